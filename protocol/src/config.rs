@@ -1,0 +1,664 @@
+//! The deployment config: one TOML file that every process of a deployment reads.
+//!
+//! Raw TOML is parsed into [`Config`] (unknown keys are errors), then [`Config::validate`]
+//! checks every value against the others and against [`crate::limits`] before anything
+//! starts. `--set key=value` overrides are applied to the TOML document first, so they
+//! are validated exactly like the file.
+
+use std::path::Path;
+
+use serde::{Deserialize, Serialize};
+
+use crate::limits::{MAX_AGENTS, MAX_CONTROL_DIM, MAX_DELAY, MAX_ENVS, MAX_OBS_DIM};
+
+/// The environment the world steps.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum EnvKind {
+    /// Coverage Control: N agents spread over M landmarks.
+    Coverage,
+    /// Formation Control: N agents on a circle of radius 0.5 around one landmark.
+    Formation,
+    /// Multiwalker (rapier2d port of PettingZoo's multiwalker_v9).
+    Multiwalker,
+}
+
+impl EnvKind {
+    pub fn name(self) -> &'static str {
+        match self {
+            EnvKind::Coverage => "coverage",
+            EnvKind::Formation => "formation",
+            EnvKind::Multiwalker => "multiwalker",
+        }
+    }
+}
+
+/// How slots are assigned.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Method {
+    /// Control-priority: each agent sends a 3-bit priority; the top-L get a slot.
+    Priority,
+    /// Baseline: L1 slots rotate over the agents; no priority exchange.
+    RoundRobin,
+}
+
+/// Which policy the agents run.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum PolicyKind {
+    /// Uniform random control in [-1, 1] and uniform random priority.
+    Random,
+    /// The environment's scripted heuristic (see the agent crate).
+    Heuristic,
+}
+
+/// `[policy]`: what each agent runs.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PolicyConfig {
+    /// Policy kind. Default: `heuristic`.
+    #[serde(default = "default_policy")]
+    pub kind: PolicyKind,
+}
+
+fn default_policy() -> PolicyKind {
+    PolicyKind::Heuristic
+}
+
+impl Default for PolicyConfig {
+    fn default() -> Self {
+        Self {
+            kind: default_policy(),
+        }
+    }
+}
+
+/// Gilbert–Elliott bursty loss: a two-state Markov chain per (instance, sender) link,
+/// stepped once per round. In the good state frames are lost with the configured
+/// `p_loss_*`; in the bad state with `loss_bad`.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct BurstConfig {
+    /// Probability per round of going good → bad.
+    pub p_enter: f64,
+    /// Probability per round of going bad → good (mean burst length 1/p_exit rounds).
+    pub p_exit: f64,
+    /// Loss probability of every frame while in the bad state.
+    pub loss_bad: f64,
+}
+
+/// `[network]`: the radio's base settings.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct NetworkConfig {
+    /// Loss probability of each frame, i.i.d. Default 0.2.
+    #[serde(default = "default_p_loss")]
+    pub p_loss: f64,
+    /// Loss probability of priority frames; default: `p_loss`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub p_loss_priority: Option<f64>,
+    /// Loss probability of observation frames; default: `p_loss`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub p_loss_obs: Option<f64>,
+    /// Steps between transmission and delivery, `1..=MAX_DELAY`. Default 1.
+    #[serde(default = "default_delay")]
+    pub delay: usize,
+    /// Bursty loss on top of the i.i.d. rates; none by default.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub burst: Option<BurstConfig>,
+    /// Agents whose every frame is dropped (a dead radio); they still receive.
+    #[serde(default)]
+    pub silenced: Vec<usize>,
+    /// Agents cut off from the others: their frames reach nobody, they receive nothing.
+    #[serde(default)]
+    pub partitioned: Vec<usize>,
+}
+
+fn default_p_loss() -> f64 {
+    0.2
+}
+fn default_delay() -> usize {
+    1
+}
+
+impl Default for NetworkConfig {
+    fn default() -> Self {
+        Self {
+            p_loss: default_p_loss(),
+            p_loss_priority: None,
+            p_loss_obs: None,
+            delay: default_delay(),
+            burst: None,
+            silenced: Vec::new(),
+            partitioned: Vec::new(),
+        }
+    }
+}
+
+/// `[[faults]]`: from `from_step` on, the network runs with `[network]` overridden by the
+/// fields given here, until the next entry. An entry that overrides nothing restores
+/// the base settings (recovery).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct FaultWindow {
+    pub from_step: u64,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub p_loss: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub p_loss_priority: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub p_loss_obs: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub delay: Option<usize>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub burst: Option<BurstConfig>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub silenced: Option<Vec<usize>>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub partitioned: Option<Vec<usize>>,
+}
+
+/// `[timeouts]`: every wait of every process is bounded by one of these.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Timeouts {
+    /// Seconds a process waits for all peers to appear at start. Default 30.
+    #[serde(default = "default_startup_s")]
+    pub startup_s: f64,
+    /// Seconds a process waits for the next message of a live peer before it gives up
+    /// and names the silent peer. Default 60 (a learning agent's update happens between
+    /// two steps, and the others wait for it).
+    #[serde(default = "default_silence_s")]
+    pub peer_silence_s: f64,
+    /// Milliseconds between liveness checks (`Node::list`) while a wait has no news.
+    /// Default 200: a crashed peer is named within about this long.
+    #[serde(default = "default_poll_ms")]
+    pub liveness_poll_ms: u64,
+}
+
+fn default_startup_s() -> f64 {
+    30.0
+}
+fn default_silence_s() -> f64 {
+    60.0
+}
+fn default_poll_ms() -> u64 {
+    200
+}
+
+impl Default for Timeouts {
+    fn default() -> Self {
+        Self {
+            startup_s: default_startup_s(),
+            peer_silence_s: default_silence_s(),
+            liveness_poll_ms: default_poll_ms(),
+        }
+    }
+}
+
+/// `[output]`: what the run writes.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct OutputConfig {
+    /// Steps per row of the arbiter's statistics CSV. Default 50.
+    #[serde(default = "default_stats_every")]
+    pub stats_every: u64,
+}
+
+fn default_stats_every() -> u64 {
+    50
+}
+
+impl Default for OutputConfig {
+    fn default() -> Self {
+        Self {
+            stats_every: default_stats_every(),
+        }
+    }
+}
+
+/// One deployment: world, arbiter and N agents.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Config {
+    /// Environment: `coverage`, `formation` or `multiwalker`.
+    pub env: EnvKind,
+    /// N, the number of agents (one process each), `2..=MAX_AGENTS`.
+    pub n_agents: usize,
+    /// E, environment instances stepped in parallel, `1..=MAX_ENVS`. Default 4.
+    #[serde(default = "default_n_envs")]
+    pub n_envs: usize,
+    /// Time steps the deployment runs (each steps all E instances once).
+    pub steps: u64,
+    /// Master seed; every process derives its own stream from it.
+    #[serde(default)]
+    pub seed: u64,
+    /// Slot assignment: `priority` (top-L) or `round_robin` (L1 rotating slots).
+    pub method: Method,
+    /// L (priority) or L1 (round robin): slots per round, `1..N`.
+    pub slots: usize,
+    /// Episode length in steps; default per environment (particles 25).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub episode_steps: Option<u32>,
+    /// Coverage only: number of landmarks M; default N.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub landmarks: Option<usize>,
+    #[serde(default)]
+    pub policy: PolicyConfig,
+    #[serde(default)]
+    pub network: NetworkConfig,
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub faults: Vec<FaultWindow>,
+    #[serde(default)]
+    pub timeouts: Timeouts,
+    #[serde(default)]
+    pub output: OutputConfig,
+}
+
+fn default_n_envs() -> usize {
+    4
+}
+
+/// A config that cannot run, with what is wrong and where.
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigError {
+    #[error("cannot read config file {path}: {source}")]
+    Read {
+        path: String,
+        source: std::io::Error,
+    },
+    #[error("config file {path} is not valid TOML: {message}")]
+    Syntax { path: String, message: String },
+    #[error("config {path}: {message}")]
+    Schema { path: String, message: String },
+    #[error("bad --set {arg:?}: {message} (expected key=value, e.g. network.p_loss=0.5)")]
+    Override { arg: String, message: String },
+    #[error("invalid config: {0}")]
+    Invalid(String),
+}
+
+/// The network settings in force during some steps, fully resolved.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct NetworkSettings {
+    pub p_loss_priority: f64,
+    pub p_loss_obs: f64,
+    pub delay: usize,
+    pub burst: Option<BurstConfig>,
+    /// Bit i: agent i's frames are all dropped.
+    pub silenced: u32,
+    /// Bit i: agent i is partitioned from the others.
+    pub partitioned: u32,
+}
+
+impl Config {
+    /// Reads, overrides, parses and validates a config file.
+    pub fn load(path: &Path, overrides: &[String]) -> Result<Self, ConfigError> {
+        let shown = path.display().to_string();
+        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read {
+            path: shown.clone(),
+            source,
+        })?;
+        Self::from_toml(&text, &shown, overrides)
+    }
+
+    /// Parses TOML text (named `origin` in errors), applies `key=value` overrides, validates.
+    pub fn from_toml(text: &str, origin: &str, overrides: &[String]) -> Result<Self, ConfigError> {
+        let mut doc: toml_edit::DocumentMut = text.parse().map_err(|e: toml_edit::TomlError| ConfigError::Syntax {
+            path: origin.to_string(),
+            message: e.to_string(),
+        })?;
+        for arg in overrides {
+            apply_override(&mut doc, arg)?;
+        }
+        let config: Config = toml::from_str(&doc.to_string()).map_err(|e| ConfigError::Schema {
+            path: origin.to_string(),
+            message: e.message().to_string(),
+        })?;
+        config.validate()?;
+        Ok(config)
+    }
+
+    /// The config as TOML, every default written out: what a run records it ran with.
+    pub fn to_toml(&self) -> String {
+        toml::to_string(self).expect("a Config always serialises")
+    }
+
+    /// Checks every value; the message names the offending key.
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        let bad = |m: String| Err(ConfigError::Invalid(m));
+        let n = self.n_agents;
+        if !(2..=MAX_AGENTS).contains(&n) {
+            return bad(format!("n_agents = {n}: must be in 2..={MAX_AGENTS} (the supported maximum)"));
+        }
+        if !(1..=MAX_ENVS).contains(&self.n_envs) {
+            return bad(format!("n_envs = {}: must be in 1..={MAX_ENVS}", self.n_envs));
+        }
+        if self.slots == 0 || self.slots >= n {
+            return bad(format!(
+                "slots = {}: must be at least 1 and less than n_agents = {n} (with L >= N every agent always broadcasts and there is nothing to schedule)",
+                self.slots
+            ));
+        }
+        if self.steps == 0 || self.steps > u32::MAX as u64 {
+            return bad(format!("steps = {}: must be in 1..={}", self.steps, u32::MAX));
+        }
+        if self.env == EnvKind::Multiwalker {
+            return bad("env = \"multiwalker\": not available in this build yet (coverage and formation are)".into());
+        }
+        if let Some(0) = self.episode_steps {
+            return bad("episode_steps = 0: an episode needs at least one step".into());
+        }
+        if let Some(m) = self.landmarks {
+            if self.env != EnvKind::Coverage {
+                return bad(format!("landmarks = {m}: only the coverage environment has a landmark count"));
+            }
+            if m == 0 || self.obs_dim() > MAX_OBS_DIM {
+                return bad(format!(
+                    "landmarks = {m}: must be at least 1 and at most {} (the observation holds {MAX_OBS_DIM} values)",
+                    (MAX_OBS_DIM - 4) / 2
+                ));
+            }
+        }
+        if self.obs_dim() > MAX_OBS_DIM {
+            return bad(format!(
+                "{} with {} landmarks has {}-value observations, more than the {MAX_OBS_DIM} supported",
+                self.env.name(),
+                self.n_landmarks(),
+                self.obs_dim()
+            ));
+        }
+        debug_assert!(self.control_dim() <= MAX_CONTROL_DIM);
+        self.check_network("network", &self.network.resolved_fields())?;
+        let mut previous = None;
+        for (i, fault) in self.faults.iter().enumerate() {
+            if let Some(p) = previous {
+                if fault.from_step <= p {
+                    return bad(format!(
+                        "faults[{i}].from_step = {}: fault windows must be listed in increasing from_step (previous: {p})",
+                        fault.from_step
+                    ));
+                }
+            }
+            previous = Some(fault.from_step);
+            self.check_network(&format!("faults[{i}]"), &self.fault_fields(fault))?;
+        }
+        let t = &self.timeouts;
+        for (name, v) in [("timeouts.startup_s", t.startup_s), ("timeouts.peer_silence_s", t.peer_silence_s)] {
+            if !(v.is_finite() && v > 0.0 && v <= 86_400.0) {
+                return bad(format!("{name} = {v}: must be a positive number of seconds, at most a day"));
+            }
+        }
+        if !(1..=10_000).contains(&t.liveness_poll_ms) {
+            return bad(format!("timeouts.liveness_poll_ms = {}: must be in 1..=10000", t.liveness_poll_ms));
+        }
+        if self.output.stats_every == 0 {
+            return bad("output.stats_every = 0: must be at least 1".into());
+        }
+        Ok(())
+    }
+
+    fn check_network(&self, at: &str, f: &NetworkFields) -> Result<(), ConfigError> {
+        let bad = |m: String| Err(ConfigError::Invalid(m));
+        for (name, p) in [("p_loss", f.p_loss), ("p_loss_priority", f.p_loss_priority), ("p_loss_obs", f.p_loss_obs)] {
+            if let Some(p) = p {
+                if !(0.0..=1.0).contains(&p) {
+                    return bad(format!("{at}.{name} = {p}: a probability must be in [0, 1]"));
+                }
+            }
+        }
+        if let Some(d) = f.delay {
+            if !(1..=MAX_DELAY).contains(&d) {
+                return bad(format!("{at}.delay = {d}: must be in 1..={MAX_DELAY} steps"));
+            }
+        }
+        if let Some(b) = f.burst {
+            for (name, p) in [("p_enter", b.p_enter), ("p_exit", b.p_exit), ("loss_bad", b.loss_bad)] {
+                if !(0.0..=1.0).contains(&p) {
+                    return bad(format!("{at}.burst.{name} = {p}: a probability must be in [0, 1]"));
+                }
+            }
+        }
+        for (name, ids) in [("silenced", f.silenced), ("partitioned", f.partitioned)] {
+            for &id in ids.unwrap_or(&[]) {
+                if id >= self.n_agents {
+                    return bad(format!("{at}.{name} names agent {id}, but agents are 0..{}", self.n_agents));
+                }
+            }
+        }
+        Ok(())
+    }
+
+    fn fault_fields<'a>(&self, f: &'a FaultWindow) -> NetworkFields<'a> {
+        NetworkFields {
+            p_loss: f.p_loss,
+            p_loss_priority: f.p_loss_priority,
+            p_loss_obs: f.p_loss_obs,
+            delay: f.delay,
+            burst: f.burst,
+            silenced: f.silenced.as_deref(),
+            partitioned: f.partitioned.as_deref(),
+        }
+    }
+
+    /// Length of an agent's local observation in this environment.
+    pub fn obs_dim(&self) -> usize {
+        match self.env {
+            EnvKind::Coverage => 4 + 2 * self.n_landmarks(),
+            EnvKind::Formation => 4 + 2,
+            EnvKind::Multiwalker => 17,
+        }
+    }
+
+    /// Length of an agent's control action.
+    pub fn control_dim(&self) -> usize {
+        match self.env {
+            EnvKind::Coverage | EnvKind::Formation => 2,
+            EnvKind::Multiwalker => 4,
+        }
+    }
+
+    /// Coverage's M (N by default); 1 for Formation.
+    pub fn n_landmarks(&self) -> usize {
+        match self.env {
+            EnvKind::Coverage => self.landmarks.unwrap_or(self.n_agents),
+            _ => 1,
+        }
+    }
+
+    /// Episode length in steps.
+    pub fn episode_steps(&self) -> u32 {
+        self.episode_steps.unwrap_or(match self.env {
+            EnvKind::Coverage | EnvKind::Formation => 25,
+            EnvKind::Multiwalker => 500,
+        })
+    }
+
+    /// Length of the policy input: local obs, 4 values per agent id, then an N-slot mask.
+    pub fn policy_input_dim(&self) -> usize {
+        self.obs_dim() + 5 * self.n_agents
+    }
+
+    /// The base network settings, resolved.
+    pub fn base_network(&self) -> NetworkSettings {
+        let n = &self.network;
+        NetworkSettings {
+            p_loss_priority: n.p_loss_priority.unwrap_or(n.p_loss),
+            p_loss_obs: n.p_loss_obs.unwrap_or(n.p_loss),
+            delay: n.delay,
+            burst: n.burst,
+            silenced: mask(&n.silenced),
+            partitioned: mask(&n.partitioned),
+        }
+    }
+
+    /// The schedule of network settings: `(from_step, settings)`, first entry at step 0.
+    pub fn network_schedule(&self) -> Vec<(u64, NetworkSettings)> {
+        let base = self.base_network();
+        let mut schedule = vec![(0, base)];
+        for f in &self.faults {
+            let mut s = base;
+            if let Some(p) = f.p_loss {
+                s.p_loss_priority = p;
+                s.p_loss_obs = p;
+            }
+            if let Some(p) = f.p_loss_priority {
+                s.p_loss_priority = p;
+            }
+            if let Some(p) = f.p_loss_obs {
+                s.p_loss_obs = p;
+            }
+            if let Some(d) = f.delay {
+                s.delay = d;
+            }
+            if f.burst.is_some() {
+                s.burst = f.burst;
+            }
+            if let Some(ids) = &f.silenced {
+                s.silenced = mask(ids);
+            }
+            if let Some(ids) = &f.partitioned {
+                s.partitioned = mask(ids);
+            }
+            if f.from_step == 0 {
+                schedule[0].1 = s;
+            } else {
+                schedule.push((f.from_step, s));
+            }
+        }
+        schedule
+    }
+}
+
+struct NetworkFields<'a> {
+    p_loss: Option<f64>,
+    p_loss_priority: Option<f64>,
+    p_loss_obs: Option<f64>,
+    delay: Option<usize>,
+    burst: Option<BurstConfig>,
+    silenced: Option<&'a [usize]>,
+    partitioned: Option<&'a [usize]>,
+}
+
+impl NetworkConfig {
+    fn resolved_fields(&self) -> NetworkFields<'_> {
+        NetworkFields {
+            p_loss: Some(self.p_loss),
+            p_loss_priority: self.p_loss_priority,
+            p_loss_obs: self.p_loss_obs,
+            delay: Some(self.delay),
+            burst: self.burst,
+            silenced: Some(&self.silenced),
+            partitioned: Some(&self.partitioned),
+        }
+    }
+}
+
+fn mask(ids: &[usize]) -> u32 {
+    ids.iter().fold(0, |m, &i| m | (1u32 << i))
+}
+
+/// Applies one `dotted.key=value` to the document; the value is read as TOML
+/// (`0.5`, `true`, `[1, 2]`, `"text"`) or, failing that, as a bare string.
+fn apply_override(doc: &mut toml_edit::DocumentMut, arg: &str) -> Result<(), ConfigError> {
+    let err = |message: &str| ConfigError::Override {
+        arg: arg.to_string(),
+        message: message.to_string(),
+    };
+    let (key, raw) = arg.split_once('=').ok_or_else(|| err("no '='"))?;
+    let path: Vec<&str> = key.trim().split('.').collect();
+    if path.iter().any(|p| p.is_empty()) {
+        return Err(err("empty key segment"));
+    }
+    let raw = raw.trim();
+    let value: toml_edit::Value = raw.parse().unwrap_or_else(|_| toml_edit::Value::from(raw));
+    let (last, parents) = path.split_last().expect("split yields one segment at least");
+    let mut table = doc.as_table_mut();
+    for part in parents {
+        let entry = table
+            .entry(part)
+            .or_insert_with(|| toml_edit::Item::Table(toml_edit::Table::new()));
+        table = entry
+            .as_table_mut()
+            .ok_or_else(|| err(&format!("'{part}' is not a table")))?;
+    }
+    table.insert(last, toml_edit::Item::Value(value));
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const SMALL: &str = r#"
+        env = "coverage"
+        n_agents = 3
+        steps = 100
+        method = "priority"
+        slots = 1
+    "#;
+
+    fn load(extra: &[&str]) -> Result<Config, ConfigError> {
+        let o: Vec<String> = extra.iter().map(|s| s.to_string()).collect();
+        Config::from_toml(SMALL, "test", &o)
+    }
+
+    fn message(extra: &[&str]) -> String {
+        load(extra).unwrap_err().to_string()
+    }
+
+    #[test]
+    fn defaults_fill_in_and_round_trip() {
+        let c = load(&[]).unwrap();
+        assert_eq!(c.n_envs, 4);
+        assert_eq!(c.network.p_loss, 0.2);
+        assert_eq!(c.network.delay, 1);
+        assert_eq!(c.obs_dim(), 10);
+        assert_eq!(c.policy_input_dim(), 10 + 15);
+        let again = Config::from_toml(&c.to_toml(), "again", &[]).unwrap();
+        assert_eq!(again, c);
+    }
+
+    #[test]
+    fn overrides_reach_nested_keys_and_are_validated() {
+        let c = load(&["network.p_loss=0.5", "n_envs=14", "network.partitioned=[2]"]).unwrap();
+        assert_eq!(c.network.p_loss, 0.5);
+        assert_eq!(c.n_envs, 14);
+        assert_eq!(c.base_network().partitioned, 0b100);
+        assert!(message(&["network.p_loss=1.5"]).contains("network.p_loss = 1.5"));
+        assert!(message(&["nonsense"]).contains("no '='"));
+    }
+
+    #[test]
+    fn invalid_values_are_named() {
+        assert!(message(&["slots=3"]).contains("slots = 3"));
+        assert!(message(&["slots=0"]).contains("slots = 0"));
+        assert!(message(&["n_agents=17", "slots=1"]).contains("supported maximum"));
+        assert!(message(&["env=\"hockey\""]).contains("unknown variant"));
+        assert!(message(&["network.delay=0"]).contains("network.delay = 0"));
+        assert!(message(&["network.silenced=[3]"]).contains("names agent 3"));
+        assert!(message(&["typo_key=1"]).contains("unknown field"));
+        assert!(message(&["n_envs=65"]).contains("n_envs = 65"));
+    }
+
+    #[test]
+    fn missing_file_is_named() {
+        let e = Config::load(Path::new("/no/such/config.toml"), &[]).unwrap_err();
+        assert!(e.to_string().contains("/no/such/config.toml"), "{e}");
+    }
+
+    #[test]
+    fn fault_schedule_overrides_base_then_recovers() {
+        let text = format!(
+            "{SMALL}\n[[faults]]\nfrom_step = 10\np_loss_obs = 0.9\ndelay = 3\n[[faults]]\nfrom_step = 20\n"
+        );
+        let c = Config::from_toml(&text, "t", &[]).unwrap();
+        let s = c.network_schedule();
+        assert_eq!(s.len(), 3);
+        assert_eq!((s[1].0, s[1].1.p_loss_obs, s[1].1.p_loss_priority, s[1].1.delay), (10, 0.9, 0.2, 3));
+        assert_eq!(s[2].1, c.base_network());
+        let unordered = format!("{SMALL}\n[[faults]]\nfrom_step = 10\n[[faults]]\nfrom_step = 5\n");
+        let e = Config::from_toml(&unordered, "t", &[]).unwrap_err().to_string();
+        assert!(e.contains("faults[1].from_step"), "{e}");
+    }
+}

@@ -1,0 +1,21 @@
+//! The shared vocabulary of a deployment: every process links this crate and nothing
+//! else of the others'.
+//!
+//! - [`limits`]: the compile-time bounds every message is sized for.
+//! - [`messages`]: the `#[repr(C)]` zero-copy samples of the step protocol.
+//! - [`services`]: the one function that opens every iceoryx2 service of a deployment.
+//! - [`config`]: the deployment config (TOML), validated once, up front.
+//! - [`priority`]: 3-bit quantisation of the continuous priority `a_p`.
+//! - [`radio`]: the frames that would go on air, encoded with postcard, and their sizes.
+//! - [`peers`]: bounded, event-driven waiting that names a dead or silent peer.
+
+pub mod config;
+pub mod limits;
+pub mod messages;
+pub mod peers;
+pub mod priority;
+pub mod radio;
+pub mod services;
+
+pub use config::{Config, ConfigError, EnvKind, Method, PolicyKind};
+pub use peers::{PeerError, Role};

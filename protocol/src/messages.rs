@@ -1,0 +1,125 @@
+//! The samples of one time step (see DESIGN.md, "One time step"). Each is a header plus
+//! a slice sized for the deployment's N agents and E instances, heap-free and
+//! `#[repr(C)]`, so it lives in shared memory as is.
+//!
+//! ```text
+//! world   --Obs(t):      StepHeader      + [ObsRecord; E·N]       (env-major)
+//! arbiter --Delivery(t): StepHeader      + [DeliveryRecord; E·N]  (env-major, by sender)
+//! agent i --Action(t):   ActionHeader    + [ActionRecord; E]
+//! ```
+
+use iceoryx2::prelude::ZeroCopySend;
+
+use crate::limits::{MAX_CONTROL_DIM, MAX_OBS_DIM, PAYLOAD_DIM};
+
+/// Header of the world's observation sample and the arbiter's delivery sample.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, ZeroCopySend)]
+#[repr(C)]
+pub struct StepHeader {
+    /// The time step `t` this sample belongs to.
+    pub step: u64,
+    /// E, the number of environment instances in the slice.
+    pub n_envs: u32,
+    /// N, the number of agents in the slice.
+    pub n_agents: u32,
+}
+
+/// One agent's view of one instance at step `t`, written by the world.
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[repr(C)]
+pub struct ObsRecord {
+    /// Local observation; the first `obs_dim` values are used, the rest are zero.
+    pub obs: [f32; MAX_OBS_DIM],
+    /// This agent's own broadcast payload: absolute x, y, vx, vy.
+    pub payload: [f32; PAYLOAD_DIM],
+    /// Shared control reward of the step that led here, r(t-1) (0 at t = 0).
+    pub reward: f32,
+    /// 1 when the step that led here ended the episode by a terminal event; `obs` is then
+    /// already the first observation of the next episode (auto-reset).
+    pub terminated: u8,
+    /// 1 when the step that led here ended the episode by its time limit.
+    pub truncated: u8,
+    _pad: [u8; 2],
+}
+
+impl Default for ObsRecord {
+    fn default() -> Self {
+        Self {
+            obs: [0.0; MAX_OBS_DIM],
+            payload: [0.0; PAYLOAD_DIM],
+            reward: 0.0,
+            terminated: 0,
+            truncated: 0,
+            _pad: [0; 2],
+        }
+    }
+}
+
+impl ObsRecord {
+    /// Whether the episode of this instance ended with the step that led here.
+    pub fn episode_ended(&self) -> bool {
+        self.terminated != 0 || self.truncated != 0
+    }
+}
+
+/// Header of an agent's action sample.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, ZeroCopySend)]
+#[repr(C)]
+pub struct ActionHeader {
+    /// The time step `t` the action answers.
+    pub step: u64,
+    /// The sending agent's id, `0..N`.
+    pub agent: u32,
+    /// 1 on the agent's last sample of a run (an acknowledgement of the final
+    /// observation, carrying no action).
+    pub last: u32,
+}
+
+/// One agent's output for one instance at step `t`: read by world and arbiter alike.
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[repr(C)]
+pub struct ActionRecord {
+    /// Control action, each value in [-1, 1]; the first `control_dim` values are used.
+    pub control: [f32; MAX_CONTROL_DIM],
+    /// The payload to broadcast if this agent gets a slot (its own x, y, vx, vy).
+    pub payload: [f32; PAYLOAD_DIM],
+    /// 3-bit priority level `0..=7` (ignored by the round-robin baseline).
+    pub priority: u8,
+    _pad: [u8; 3],
+}
+
+impl ActionRecord {
+    pub fn new(control: [f32; MAX_CONTROL_DIM], payload: [f32; PAYLOAD_DIM], priority: u8) -> Self {
+        Self {
+            control,
+            payload,
+            priority,
+            _pad: [0; 3],
+        }
+    }
+}
+
+/// What one sender's observation frame carried to the others in one instance, as
+/// delivered at step `t` (transmitted at round `t - d`).
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[repr(C)]
+pub struct DeliveryRecord {
+    /// The sender's absolute x, y, vx, vy at transmission.
+    pub payload: [f32; PAYLOAD_DIM],
+    /// Bit `j` set: agent `j` received this frame. 0: nothing from this sender.
+    pub receivers: u32,
+    /// The round (time step) in which the frame was transmitted.
+    pub round: u32,
+}
+
+impl DeliveryRecord {
+    /// Whether agent `receiver` got this frame.
+    pub fn reached(&self, receiver: usize) -> bool {
+        self.receivers & (1u32 << receiver) != 0
+    }
+}
+
+const _: () = assert!(core::mem::size_of::<StepHeader>() == 16);
+const _: () = assert!(core::mem::size_of::<ObsRecord>() == 4 * (MAX_OBS_DIM + PAYLOAD_DIM + 1) + 4);
+const _: () = assert!(core::mem::size_of::<ActionRecord>() == 4 * (MAX_CONTROL_DIM + PAYLOAD_DIM) + 4);
+const _: () = assert!(core::mem::size_of::<DeliveryRecord>() == 4 * PAYLOAD_DIM + 8);

@@ -1,0 +1,293 @@
+//! Bounded, event-driven waiting that turns a dead or silent peer into a clear error.
+//!
+//! A process waits on its one wake-up listener for at most `liveness_poll` at a time.
+//! After each wake (or timeout) it re-checks its condition; while there is no news it
+//! surveys the deployment's nodes (`Node::list`) every `liveness_poll`, and fails with
+//! [`PeerError::Gone`] naming every peer that died or left, or, after `peer_silence`
+//! without news, with [`PeerError::Silent`] naming the peers it still waits for.
+
+use std::fmt;
+use std::time::{Duration, Instant};
+
+use iceoryx2::node::{Node, NodeState, NodeView};
+use iceoryx2::port::listener::Listener;
+use iceoryx2::prelude::CallbackProgression;
+
+use crate::services::Ipc;
+
+/// A process of a deployment, named as its iceoryx2 node is.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash)]
+pub enum Role {
+    World,
+    Arbiter,
+    Agent(usize),
+}
+
+impl Role {
+    /// The node name this role's process registers.
+    pub fn node_name(self) -> String {
+        self.to_string()
+    }
+
+    /// Every process of a deployment of N agents.
+    pub fn all(n_agents: usize) -> Vec<Role> {
+        let mut roles = vec![Role::World, Role::Arbiter];
+        roles.extend((0..n_agents).map(Role::Agent));
+        roles
+    }
+}
+
+impl fmt::Display for Role {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            Role::World => write!(f, "world"),
+            Role::Arbiter => write!(f, "arbiter"),
+            Role::Agent(i) => write!(f, "agent-{i}"),
+        }
+    }
+}
+
+/// How a peer was found when surveyed.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum PeerState {
+    Alive,
+    /// Its process died without cleaning up (crash, SIGKILL).
+    Dead,
+    /// No node of that name: it exited, or never started.
+    Absent,
+}
+
+/// Why a wait ended without its condition.
+#[derive(Debug, thiserror::Error)]
+pub enum PeerError {
+    #[error("{waiting} at step {step}: peer(s) gone: {}", list(peers))]
+    Gone {
+        waiting: String,
+        step: u64,
+        peers: Vec<(Role, PeerState)>,
+    },
+    #[error("{waiting} at step {step}: no message for {silence_s:.1} s from {} (alive but silent)", names(peers))]
+    Silent {
+        waiting: String,
+        step: u64,
+        silence_s: f64,
+        peers: Vec<Role>,
+    },
+    #[error("{waiting}: not every process of the deployment appeared within {timeout_s:.1} s; missing: {}", list(missing))]
+    Startup {
+        waiting: String,
+        timeout_s: f64,
+        missing: Vec<(Role, PeerState)>,
+    },
+    #[error("termination requested (SIGINT/SIGTERM) while {waiting} at step {step}")]
+    Terminated { waiting: String, step: u64 },
+    #[error("iceoryx2 failure while {waiting}: {message}")]
+    Ipc { waiting: String, message: String },
+}
+
+impl PeerError {
+    /// The process exit code the launcher reads (documented in the README).
+    pub fn exit_code(&self) -> i32 {
+        match self {
+            PeerError::Gone { .. } => 3,
+            PeerError::Silent { .. } => 4,
+            PeerError::Startup { .. } => 5,
+            PeerError::Terminated { .. } => 130,
+            PeerError::Ipc { .. } => 6,
+        }
+    }
+}
+
+fn list(peers: &[(Role, PeerState)]) -> String {
+    let parts: Vec<String> = peers
+        .iter()
+        .map(|(r, s)| match s {
+            PeerState::Dead => format!("{r} (died)"),
+            PeerState::Absent => format!("{r} (exited or never started)"),
+            PeerState::Alive => format!("{r} (alive)"),
+        })
+        .collect();
+    parts.join(", ")
+}
+
+fn names(peers: &[Role]) -> String {
+    let parts: Vec<String> = peers.iter().map(|r| r.to_string()).collect();
+    parts.join(", ")
+}
+
+/// Surveys the deployment's nodes: the state of each role in `peers`, dead first.
+pub fn survey(config: &iceoryx2::config::Config, peers: &[Role]) -> Result<Vec<(Role, PeerState)>, String> {
+    let mut states: Vec<(Role, PeerState)> = peers.iter().map(|&r| (r, PeerState::Absent)).collect();
+    let names: Vec<String> = peers.iter().map(|r| r.node_name()).collect();
+    Node::<Ipc>::list(config, |node| {
+        let (details, state) = match &node {
+            NodeState::Alive(v) => (v.details(), PeerState::Alive),
+            NodeState::Dead(v) => (v.details(), PeerState::Dead),
+            _ => return CallbackProgression::Continue,
+        };
+        if let Some(d) = details {
+            if let Some(i) = names.iter().position(|n| n == d.name().as_str()) {
+                // A live node of a name wins over a dead one left by an earlier crash.
+                if states[i].1 != PeerState::Alive {
+                    states[i].1 = state;
+                }
+            }
+        }
+        CallbackProgression::Continue
+    })
+    .map_err(|e| format!("Node::list: {e:?}"))?;
+    states.sort_by_key(|&(r, s)| (s != PeerState::Dead, r));
+    Ok(states)
+}
+
+/// Removes the resources of dead nodes under this deployment's prefix. Returns how many
+/// dead nodes were cleaned.
+pub fn clean_dead_nodes(config: &iceoryx2::config::Config) -> Result<u64, String> {
+    let mut cleaned = 0;
+    let mut dead = Vec::new();
+    Node::<Ipc>::list(config, |node| {
+        if let NodeState::Dead(v) = node {
+            dead.push(v);
+        }
+        CallbackProgression::Continue
+    })
+    .map_err(|e| format!("Node::list: {e:?}"))?;
+    for view in dead {
+        if view.try_remove_stale_resources().is_ok() {
+            cleaned += 1;
+        }
+    }
+    Ok(cleaned)
+}
+
+/// One process's bounded waits on its wake-up listener.
+pub struct Waiter<'a> {
+    pub node: &'a Node<Ipc>,
+    pub listener: &'a Listener<Ipc>,
+    /// Every other process of the deployment.
+    pub peers: Vec<Role>,
+    pub liveness_poll: Duration,
+    pub peer_silence: Duration,
+}
+
+impl Waiter<'_> {
+    /// Waits until `ready()` returns `Ok(true)`. `silent()` names the peers still awaited
+    /// (used when the silence timeout expires). With `allow_exited`, peers that left
+    /// cleanly are not an error (the end of a run): the wait then returns `Ok(false)`.
+    pub fn wait_until(
+        &self,
+        waiting: &str,
+        step: u64,
+        mut ready: impl FnMut() -> Result<bool, String>,
+        silent: impl Fn() -> Vec<Role>,
+        allow_exited: bool,
+    ) -> Result<bool, PeerError> {
+        let ipc = |message: String| PeerError::Ipc {
+            waiting: waiting.to_string(),
+            message,
+        };
+        if ready().map_err(ipc)? {
+            return Ok(true);
+        }
+        let start = Instant::now();
+        let mut last_survey = Instant::now();
+        loop {
+            self.listener
+                .timed_wait(|_| {}, self.liveness_poll)
+                .map_err(|e| ipc(format!("listener wait: {e:?}")))?;
+            if ready().map_err(ipc)? {
+                return Ok(true);
+            }
+            if self.node.wait(Duration::ZERO).is_err() {
+                return Err(PeerError::Terminated {
+                    waiting: waiting.to_string(),
+                    step,
+                });
+            }
+            if last_survey.elapsed() >= self.liveness_poll {
+                last_survey = Instant::now();
+                let awaited = silent();
+                let gone: Vec<(Role, PeerState)> = survey(self.node.config(), &self.peers)
+                    .map_err(ipc)?
+                    .into_iter()
+                    .filter(|&(r, s)| match s {
+                        PeerState::Alive => false,
+                        PeerState::Dead => true,
+                        // A peer that left cleanly matters only if we still wait for it.
+                        PeerState::Absent => !allow_exited || awaited.contains(&r),
+                    })
+                    .collect();
+                if !gone.is_empty() {
+                    if allow_exited && gone.iter().all(|&(_, s)| s == PeerState::Absent) {
+                        return Ok(false);
+                    }
+                    return Err(PeerError::Gone {
+                        waiting: waiting.to_string(),
+                        step,
+                        peers: gone,
+                    });
+                }
+            }
+            if start.elapsed() >= self.peer_silence {
+                return Err(PeerError::Silent {
+                    waiting: waiting.to_string(),
+                    step,
+                    silence_s: self.peer_silence.as_secs_f64(),
+                    peers: silent(),
+                });
+            }
+        }
+    }
+
+    /// Waits, up to `timeout`, until `connected()` holds (all ports of the deployment
+    /// exist). Fails naming the processes whose nodes are missing or dead.
+    pub fn wait_for_startup(&self, waiting: &str, timeout: Duration, connected: impl Fn() -> bool) -> Result<(), PeerError> {
+        let start = Instant::now();
+        loop {
+            if connected() {
+                return Ok(());
+            }
+            if self.node.wait(Duration::from_millis(2)).is_err() {
+                return Err(PeerError::Terminated {
+                    waiting: waiting.to_string(),
+                    step: 0,
+                });
+            }
+            if start.elapsed() >= timeout {
+                let states = survey(self.node.config(), &self.peers).map_err(|message| PeerError::Ipc {
+                    waiting: waiting.to_string(),
+                    message,
+                })?;
+                let missing: Vec<_> = states.into_iter().filter(|&(_, s)| s != PeerState::Alive).collect();
+                return Err(PeerError::Startup {
+                    waiting: waiting.to_string(),
+                    timeout_s: timeout.as_secs_f64(),
+                    missing,
+                });
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn roles_name_their_nodes() {
+        assert_eq!(Role::Agent(3).node_name(), "agent-3");
+        assert_eq!(Role::all(2), vec![Role::World, Role::Arbiter, Role::Agent(0), Role::Agent(1)]);
+    }
+
+    #[test]
+    fn gone_error_names_dead_peer_first() {
+        let e = PeerError::Gone {
+            waiting: "world waiting for actions".into(),
+            step: 7,
+            peers: vec![(Role::Agent(2), PeerState::Dead), (Role::Arbiter, PeerState::Absent)],
+        };
+        let text = e.to_string();
+        assert!(text.contains("step 7"), "{text}");
+        assert!(text.find("agent-2 (died)").unwrap() < text.find("arbiter").unwrap(), "{text}");
+    }
+}

@@ -1,0 +1,209 @@
+//! The one place where iceoryx2 services are built. Every process calls
+//! [`Services::open`] with the same config, so open/create settings always agree.
+//!
+//! | service | payload | publishers | subscribers |
+//! |---|---|---|---|
+//! | `pdc/obs` | [`StepHeader`] + `[ObsRecord; E·N]` | world | N agents, arbiter |
+//! | `pdc/actions` | [`ActionHeader`] + `[ActionRecord; E]` | N agents | world, arbiter |
+//! | `pdc/delivery` | [`StepHeader`] + `[DeliveryRecord; E·N]` | arbiter | N agents |
+//!
+//! Wake-ups are one event service per receiving role (`pdc/wake/agents`,
+//! `pdc/wake/world`, `pdc/wake/arbiter`), so each process waits on exactly one listener
+//! and then drains all its subscribers.
+
+use std::path::Path;
+
+use iceoryx2::node::Node;
+use iceoryx2::port::publisher::Publisher;
+use iceoryx2::prelude::*;
+use iceoryx2::service::port_factory::{event, publish_subscribe};
+
+use crate::config::Config;
+use crate::messages::{ActionHeader, ActionRecord, DeliveryRecord, ObsRecord, StepHeader};
+
+pub type Ipc = ipc::Service;
+pub type ObsService = publish_subscribe::PortFactory<Ipc, [ObsRecord], StepHeader>;
+pub type ActionService = publish_subscribe::PortFactory<Ipc, [ActionRecord], ActionHeader>;
+pub type DeliveryService = publish_subscribe::PortFactory<Ipc, [DeliveryRecord], StepHeader>;
+pub type WakeService = event::PortFactory<Ipc>;
+
+/// Errors of building a deployment's services.
+#[derive(Debug, thiserror::Error)]
+pub enum ServiceError {
+    #[error("iceoryx2 {what}: {message}")]
+    Iox { what: String, message: String },
+}
+
+impl ServiceError {
+    pub fn iox(what: impl Into<String>, e: impl std::fmt::Debug) -> Self {
+        ServiceError::Iox {
+            what: what.into(),
+            message: format!("{e:?}"),
+        }
+    }
+}
+
+/// The iceoryx2 file-name prefix of the deployment writing into `run_dir`: a hash of its
+/// canonical path, so two deployments (two run folders) never share a resource, and a
+/// rerun into the same folder finds, and cleans, what a crashed run left there.
+pub fn deployment_prefix(run_dir: &Path) -> String {
+    let path = std::fs::canonicalize(run_dir).unwrap_or_else(|_| run_dir.to_path_buf());
+    // FNV-1a: stable across Rust versions, unlike DefaultHasher.
+    let hash = path
+        .to_string_lossy()
+        .bytes()
+        .fold(0xcbf2_9ce4_8422_2325u64, |h, b| (h ^ b as u64).wrapping_mul(0x0000_0100_0000_01b3));
+    format!("pdc{hash:016x}_")
+}
+
+/// iceoryx2 config of a deployment: the global defaults with its own prefix.
+pub fn iox_config(prefix: &str) -> Result<iceoryx2::config::Config, ServiceError> {
+    let mut config = iceoryx2::config::Config::default();
+    config.global.prefix = FileName::new(prefix.as_bytes()).map_err(|e| ServiceError::iox(format!("prefix {prefix:?}"), e))?;
+    Ok(config)
+}
+
+/// Creates a named node of the deployment.
+pub fn create_node(iox: &iceoryx2::config::Config, name: &str) -> Result<Node<Ipc>, ServiceError> {
+    let node_name = NodeName::new(name).map_err(|e| ServiceError::iox(format!("node name {name:?}"), e))?;
+    NodeBuilder::new()
+        .name(&node_name)
+        .config(iox)
+        .create::<Ipc>()
+        .map_err(|e| ServiceError::iox(format!("create node {name}"), e))
+}
+
+/// All services of one deployment.
+pub struct Services {
+    pub obs: ObsService,
+    pub actions: ActionService,
+    pub delivery: DeliveryService,
+    pub wake_agents: WakeService,
+    pub wake_world: WakeService,
+    pub wake_arbiter: WakeService,
+    n_agents: usize,
+    n_envs: usize,
+}
+
+impl Services {
+    /// Opens (or creates) every service, sized for the config's N agents and E instances.
+    pub fn open(node: &Node<Ipc>, config: &Config) -> Result<Self, ServiceError> {
+        let n = config.n_agents;
+        // Room for every process of the deployment plus one observer (a monitor tool).
+        let max_nodes = n + 3;
+        let obs = node
+            .service_builder(&name("pdc/obs")?)
+            .publish_subscribe::<[ObsRecord]>()
+            .user_header::<StepHeader>()
+            .max_publishers(1) // the world
+            .max_subscribers(n + 2) // N agents, the arbiter, one observer
+            .subscriber_max_buffer_size(2) // the world publishes step t+1 only after all read t
+            .history_size(0)
+            .max_nodes(max_nodes)
+            .open_or_create()
+            .map_err(|err| ServiceError::iox("service pdc/obs", err))?;
+        let actions = node
+            .service_builder(&name("pdc/actions")?)
+            .publish_subscribe::<[ActionRecord]>()
+            .user_header::<ActionHeader>()
+            .max_publishers(n) // one per agent
+            .max_subscribers(3) // world, arbiter, one observer
+            .subscriber_max_buffer_size(2 * n) // at most one step of N samples is unread
+            .history_size(0)
+            .max_nodes(max_nodes)
+            .open_or_create()
+            .map_err(|err| ServiceError::iox("service pdc/actions", err))?;
+        let delivery = node
+            .service_builder(&name("pdc/delivery")?)
+            .publish_subscribe::<[DeliveryRecord]>()
+            .user_header::<StepHeader>()
+            .max_publishers(1) // the arbiter
+            .max_subscribers(n + 1) // N agents, one observer
+            .subscriber_max_buffer_size(2) // the arbiter publishes t+1 only after all acted on t
+            .history_size(0)
+            .max_nodes(max_nodes)
+            .open_or_create()
+            .map_err(|err| ServiceError::iox("service pdc/delivery", err))?;
+        let wake = |service: &str, notifiers: usize, listeners: usize| {
+            node.service_builder(&name(service)?)
+                .event()
+                .max_notifiers(notifiers)
+                .max_listeners(listeners)
+                .max_nodes(max_nodes)
+                .open_or_create()
+                .map_err(|err| ServiceError::iox(format!("service {service}"), err))
+        };
+        Ok(Self {
+            obs,
+            actions,
+            delivery,
+            wake_agents: wake("pdc/wake/agents", 2, n)?, // world + arbiter wake N agents
+            wake_world: wake("pdc/wake/world", n, 1)?,   // N agents wake the world
+            wake_arbiter: wake("pdc/wake/arbiter", n + 1, 1)?, // agents and the world
+            n_agents: n,
+            n_envs: config.n_envs,
+        })
+    }
+
+    /// The world's observation publisher, sized for E·N records.
+    pub fn obs_publisher(&self) -> Result<Publisher<Ipc, [ObsRecord], StepHeader>, ServiceError> {
+        self.obs
+            .publisher_builder()
+            .initial_max_slice_len(self.n_envs * self.n_agents)
+            .create()
+            .map_err(|e| ServiceError::iox("obs publisher", e))
+    }
+
+    /// An agent's action publisher, sized for E records.
+    pub fn action_publisher(&self) -> Result<Publisher<Ipc, [ActionRecord], ActionHeader>, ServiceError> {
+        self.actions
+            .publisher_builder()
+            .initial_max_slice_len(self.n_envs)
+            .create()
+            .map_err(|e| ServiceError::iox("action publisher", e))
+    }
+
+    /// The arbiter's delivery publisher, sized for E·N records.
+    pub fn delivery_publisher(&self) -> Result<Publisher<Ipc, [DeliveryRecord], StepHeader>, ServiceError> {
+        self.delivery
+            .publisher_builder()
+            .initial_max_slice_len(self.n_envs * self.n_agents)
+            .create()
+            .map_err(|e| ServiceError::iox("delivery publisher", e))
+    }
+
+    /// Whether every port of a full deployment is connected: each process waits for this
+    /// before its first send, because samples sent before a subscriber exists are gone.
+    pub fn all_ports_connected(&self) -> bool {
+        let n = self.n_agents;
+        let obs = self.obs.dynamic_config();
+        let actions = self.actions.dynamic_config();
+        let delivery = self.delivery.dynamic_config();
+        obs.number_of_publishers() >= 1
+            && obs.number_of_subscribers() >= n + 1
+            && actions.number_of_publishers() >= n
+            && actions.number_of_subscribers() >= 2
+            && delivery.number_of_publishers() >= 1
+            && delivery.number_of_subscribers() >= n
+            && self.wake_agents.dynamic_config().number_of_listeners() >= n
+            && self.wake_world.dynamic_config().number_of_listeners() >= 1
+            && self.wake_arbiter.dynamic_config().number_of_listeners() >= 1
+    }
+}
+
+fn name(s: &str) -> Result<ServiceName, ServiceError> {
+    s.try_into().map_err(|e| ServiceError::iox(format!("service name {s:?}"), e))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn prefix_is_stable_per_folder_and_differs_between_folders() {
+        let a = deployment_prefix(Path::new("/tmp/run-a"));
+        assert_eq!(a, deployment_prefix(Path::new("/tmp/run-a")));
+        assert_ne!(a, deployment_prefix(Path::new("/tmp/run-b")));
+        assert!(iox_config(&a).is_ok());
+    }
+}
