@@ -99,10 +99,21 @@ impl NetworkModel {
         schedule: Vec<(u64, NetworkSettings)>,
         seed: u64,
     ) -> Self {
-        assert!((2..=MAX_AGENTS).contains(&n_agents), "n_agents {n_agents} out of range");
-        assert!((1..n_agents).contains(&slots), "slots must be in 1..n_agents");
-        assert!(schedule.first().map(|s| s.0) == Some(0), "schedule must start at step 0");
-        assert!(schedule.iter().all(|(_, s)| (1..=MAX_DELAY).contains(&s.delay)));
+        assert!(
+            (2..=MAX_AGENTS).contains(&n_agents),
+            "n_agents {n_agents} out of range"
+        );
+        assert!(
+            (1..n_agents).contains(&slots),
+            "slots must be in 1..n_agents"
+        );
+        assert!(
+            schedule.first().map(|s| s.0) == Some(0),
+            "schedule must start at step 0"
+        );
+        assert!(schedule
+            .iter()
+            .all(|(_, s)| (1..=MAX_DELAY).contains(&s.delay)));
         Self {
             n_agents,
             method,
@@ -166,7 +177,8 @@ impl NetworkModel {
                 sender: sender as u8,
                 state: inputs[sender].payload,
             };
-            let encoded = radio::encode(&frame, &mut buf).expect("an observation frame fits 32 bytes");
+            let encoded =
+                radio::encode(&frame, &mut buf).expect("an observation frame fits 32 bytes");
             report.bits += 8 * encoded.len() as u64;
             report.obs_sent += 1;
             if self.lost(env, sender, FrameKind::Observation, &settings) {
@@ -251,7 +263,13 @@ impl NetworkModel {
     }
 
     /// Draws whether one frame of `sender` is lost.
-    fn lost(&mut self, env: usize, sender: usize, kind: FrameKind, settings: &NetworkSettings) -> bool {
+    fn lost(
+        &mut self,
+        env: usize,
+        sender: usize,
+        kind: FrameKind,
+        settings: &NetworkSettings,
+    ) -> bool {
         let bit = 1u32 << sender;
         // The draw is made in every case, so that faults do not shift the random stream
         // of the other links.
@@ -306,7 +324,10 @@ mod tests {
         assert_eq!(r.bits, 4 * 3 + 2 * 17 * 8);
         let mut out = vec![DeliveryRecord::default(); 4];
         m.deliver(0, 0, &mut out);
-        assert!(out.iter().all(|r| r.receivers == 0), "nothing arrives in the same step");
+        assert!(
+            out.iter().all(|r| r.receivers == 0),
+            "nothing arrives in the same step"
+        );
         m.deliver(1, 0, &mut out);
         assert_eq!(out[1].receivers, 0b1101);
         assert_eq!(out[3].receivers, 0b0111);
@@ -340,7 +361,9 @@ mod tests {
             loss_bad: 1.0,
         });
         let mut m = NetworkModel::new(3, 1, Method::Priority, 1, vec![(0, s)], 3);
-        let lost: u32 = (0..10_000).map(|t| m.transmit(t, 0, &inputs(&[1, 2, 3])).priority_lost).sum();
+        let lost: u32 = (0..10_000)
+            .map(|t| m.transmit(t, 0, &inputs(&[1, 2, 3])).priority_lost)
+            .sum();
         let rate = lost as f64 / 30_000.0;
         // Stationary share of the bad state: p_enter / (p_enter + p_exit) = 0.5.
         assert!((rate - 0.5).abs() < 0.05, "{rate}");

@@ -183,7 +183,10 @@ fn measured_loss_is_within_three_sigma() {
         for (sent, lost) in [(prio_sent, prio_lost), (obs_sent, obs_lost)] {
             let rate = lost as f64 / sent as f64;
             let sigma = (p * (1.0 - p) / sent as f64).sqrt();
-            assert!((rate - p).abs() < 3.0 * sigma, "p = {p}: measured {rate} over {sent} frames, sigma {sigma}");
+            assert!(
+                (rate - p).abs() < 3.0 * sigma,
+                "p = {p}: measured {rate} over {sent} frames, sigma {sigma}"
+            );
         }
     }
 }
@@ -193,7 +196,9 @@ fn measured_loss_is_within_three_sigma() {
 fn model_is_deterministic() {
     let run = || {
         let mut m = model(4, 1, Method::Priority, settings(0.2, 2), 9);
-        (0..500).map(|t| m.transmit(t, 0, &inputs(&[1, 1, 5, 0], 0.0))).collect::<Vec<_>>()
+        (0..500)
+            .map(|t| m.transmit(t, 0, &inputs(&[1, 1, 5, 0], 0.0)))
+            .collect::<Vec<_>>()
     };
     assert_eq!(run(), run());
 }
@@ -208,7 +213,11 @@ fn silenced_agent_still_receives() {
     let mut heard = false;
     for t in 0..30 {
         let r = m.transmit(t, 0, &inputs(&[1, 7, 1], 0.0));
-        assert_eq!(r.selected & 0b10, 0, "its priority frame is lost, so it ranks 0");
+        assert_eq!(
+            r.selected & 0b10,
+            0,
+            "its priority frame is lost, so it ranks 0"
+        );
         m.deliver(t + 1, 0, &mut out);
         assert_eq!(out[1].receivers, 0);
         heard |= out.iter().any(|d| d.reached(1));

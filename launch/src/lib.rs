@@ -1,1 +1,7 @@
+//! Support for the launcher scripts: preparing a run folder and cleaning up after one.
+//!
+//! - [`prepare`]: validate a config (with `--set` overrides) and write the run folder.
+//! - [`clean`]: remove what a deployment left in shared memory.
 
+pub mod clean;
+pub mod prepare;

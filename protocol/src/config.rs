@@ -304,10 +304,12 @@ impl Config {
 
     /// Parses TOML text (named `origin` in errors), applies `key=value` overrides, validates.
     pub fn from_toml(text: &str, origin: &str, overrides: &[String]) -> Result<Self, ConfigError> {
-        let mut doc: toml_edit::DocumentMut = text.parse().map_err(|e: toml_edit::TomlError| ConfigError::Syntax {
-            path: origin.to_string(),
-            message: e.to_string(),
-        })?;
+        let mut doc: toml_edit::DocumentMut =
+            text.parse()
+                .map_err(|e: toml_edit::TomlError| ConfigError::Syntax {
+                    path: origin.to_string(),
+                    message: e.to_string(),
+                })?;
         for arg in overrides {
             apply_override(&mut doc, arg)?;
         }
@@ -329,10 +331,15 @@ impl Config {
         let bad = |m: String| Err(ConfigError::Invalid(m));
         let n = self.n_agents;
         if !(2..=MAX_AGENTS).contains(&n) {
-            return bad(format!("n_agents = {n}: must be in 2..={MAX_AGENTS} (the supported maximum)"));
+            return bad(format!(
+                "n_agents = {n}: must be in 2..={MAX_AGENTS} (the supported maximum)"
+            ));
         }
         if !(1..=MAX_ENVS).contains(&self.n_envs) {
-            return bad(format!("n_envs = {}: must be in 1..={MAX_ENVS}", self.n_envs));
+            return bad(format!(
+                "n_envs = {}: must be in 1..={MAX_ENVS}",
+                self.n_envs
+            ));
         }
         if self.slots == 0 || self.slots >= n {
             return bad(format!(
@@ -341,7 +348,11 @@ impl Config {
             ));
         }
         if self.steps == 0 || self.steps > u32::MAX as u64 {
-            return bad(format!("steps = {}: must be in 1..={}", self.steps, u32::MAX));
+            return bad(format!(
+                "steps = {}: must be in 1..={}",
+                self.steps,
+                u32::MAX
+            ));
         }
         if self.env == EnvKind::Multiwalker {
             return bad("env = \"multiwalker\": not available in this build yet (coverage and formation are)".into());
@@ -351,7 +362,9 @@ impl Config {
         }
         if let Some(m) = self.landmarks {
             if self.env != EnvKind::Coverage {
-                return bad(format!("landmarks = {m}: only the coverage environment has a landmark count"));
+                return bad(format!(
+                    "landmarks = {m}: only the coverage environment has a landmark count"
+                ));
             }
             if m == 0 || self.obs_dim() > MAX_OBS_DIM {
                 return bad(format!(
@@ -384,13 +397,21 @@ impl Config {
             self.check_network(&format!("faults[{i}]"), &self.fault_fields(fault))?;
         }
         let t = &self.timeouts;
-        for (name, v) in [("timeouts.startup_s", t.startup_s), ("timeouts.peer_silence_s", t.peer_silence_s)] {
+        for (name, v) in [
+            ("timeouts.startup_s", t.startup_s),
+            ("timeouts.peer_silence_s", t.peer_silence_s),
+        ] {
             if !(v.is_finite() && v > 0.0 && v <= 86_400.0) {
-                return bad(format!("{name} = {v}: must be a positive number of seconds, at most a day"));
+                return bad(format!(
+                    "{name} = {v}: must be a positive number of seconds, at most a day"
+                ));
             }
         }
         if !(1..=10_000).contains(&t.liveness_poll_ms) {
-            return bad(format!("timeouts.liveness_poll_ms = {}: must be in 1..=10000", t.liveness_poll_ms));
+            return bad(format!(
+                "timeouts.liveness_poll_ms = {}: must be in 1..=10000",
+                t.liveness_poll_ms
+            ));
         }
         if self.output.stats_every == 0 {
             return bad("output.stats_every = 0: must be at least 1".into());
@@ -400,29 +421,46 @@ impl Config {
 
     fn check_network(&self, at: &str, f: &NetworkFields) -> Result<(), ConfigError> {
         let bad = |m: String| Err(ConfigError::Invalid(m));
-        for (name, p) in [("p_loss", f.p_loss), ("p_loss_priority", f.p_loss_priority), ("p_loss_obs", f.p_loss_obs)] {
+        for (name, p) in [
+            ("p_loss", f.p_loss),
+            ("p_loss_priority", f.p_loss_priority),
+            ("p_loss_obs", f.p_loss_obs),
+        ] {
             if let Some(p) = p {
                 if !(0.0..=1.0).contains(&p) {
-                    return bad(format!("{at}.{name} = {p}: a probability must be in [0, 1]"));
+                    return bad(format!(
+                        "{at}.{name} = {p}: a probability must be in [0, 1]"
+                    ));
                 }
             }
         }
         if let Some(d) = f.delay {
             if !(1..=MAX_DELAY).contains(&d) {
-                return bad(format!("{at}.delay = {d}: must be in 1..={MAX_DELAY} steps"));
+                return bad(format!(
+                    "{at}.delay = {d}: must be in 1..={MAX_DELAY} steps"
+                ));
             }
         }
         if let Some(b) = f.burst {
-            for (name, p) in [("p_enter", b.p_enter), ("p_exit", b.p_exit), ("loss_bad", b.loss_bad)] {
+            for (name, p) in [
+                ("p_enter", b.p_enter),
+                ("p_exit", b.p_exit),
+                ("loss_bad", b.loss_bad),
+            ] {
                 if !(0.0..=1.0).contains(&p) {
-                    return bad(format!("{at}.burst.{name} = {p}: a probability must be in [0, 1]"));
+                    return bad(format!(
+                        "{at}.burst.{name} = {p}: a probability must be in [0, 1]"
+                    ));
                 }
             }
         }
         for (name, ids) in [("silenced", f.silenced), ("partitioned", f.partitioned)] {
             for &id in ids.unwrap_or(&[]) {
                 if id >= self.n_agents {
-                    return bad(format!("{at}.{name} names agent {id}, but agents are 0..{}", self.n_agents));
+                    return bad(format!(
+                        "{at}.{name} names agent {id}, but agents are 0..{}",
+                        self.n_agents
+                    ));
                 }
             }
         }
@@ -572,7 +610,9 @@ fn apply_override(doc: &mut toml_edit::DocumentMut, arg: &str) -> Result<(), Con
     }
     let raw = raw.trim();
     let value: toml_edit::Value = raw.parse().unwrap_or_else(|_| toml_edit::Value::from(raw));
-    let (last, parents) = path.split_last().expect("split yields one segment at least");
+    let (last, parents) = path
+        .split_last()
+        .expect("split yields one segment at least");
     let mut table = doc.as_table_mut();
     for part in parents {
         let entry = table
@@ -655,10 +695,20 @@ mod tests {
         let c = Config::from_toml(&text, "t", &[]).unwrap();
         let s = c.network_schedule();
         assert_eq!(s.len(), 3);
-        assert_eq!((s[1].0, s[1].1.p_loss_obs, s[1].1.p_loss_priority, s[1].1.delay), (10, 0.9, 0.2, 3));
+        assert_eq!(
+            (
+                s[1].0,
+                s[1].1.p_loss_obs,
+                s[1].1.p_loss_priority,
+                s[1].1.delay
+            ),
+            (10, 0.9, 0.2, 3)
+        );
         assert_eq!(s[2].1, c.base_network());
         let unordered = format!("{SMALL}\n[[faults]]\nfrom_step = 10\n[[faults]]\nfrom_step = 5\n");
-        let e = Config::from_toml(&unordered, "t", &[]).unwrap_err().to_string();
+        let e = Config::from_toml(&unordered, "t", &[])
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("faults[1].from_step"), "{e}");
     }
 }

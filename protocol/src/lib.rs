@@ -8,6 +8,7 @@
 //! - [`priority`]: 3-bit quantisation of the continuous priority `a_p`.
 //! - [`radio`]: the frames that would go on air, encoded with postcard, and their sizes.
 //! - [`peers`]: bounded, event-driven waiting that names a dead or silent peer.
+//! - [`runtime`]: run folder, logging, atomic result files, exit codes.
 
 pub mod config;
 pub mod limits;
@@ -15,6 +16,7 @@ pub mod messages;
 pub mod peers;
 pub mod priority;
 pub mod radio;
+pub mod runtime;
 pub mod services;
 
 pub use config::{Config, ConfigError, EnvKind, Method, PolicyKind};

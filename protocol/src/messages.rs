@@ -121,5 +121,6 @@ impl DeliveryRecord {
 
 const _: () = assert!(core::mem::size_of::<StepHeader>() == 16);
 const _: () = assert!(core::mem::size_of::<ObsRecord>() == 4 * (MAX_OBS_DIM + PAYLOAD_DIM + 1) + 4);
-const _: () = assert!(core::mem::size_of::<ActionRecord>() == 4 * (MAX_CONTROL_DIM + PAYLOAD_DIM) + 4);
+const _: () =
+    assert!(core::mem::size_of::<ActionRecord>() == 4 * (MAX_CONTROL_DIM + PAYLOAD_DIM) + 4);
 const _: () = assert!(core::mem::size_of::<DeliveryRecord>() == 4 * PAYLOAD_DIM + 8);

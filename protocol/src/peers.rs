@@ -66,7 +66,10 @@ pub enum PeerError {
         step: u64,
         peers: Vec<(Role, PeerState)>,
     },
-    #[error("{waiting} at step {step}: no message for {silence_s:.1} s from {} (alive but silent)", names(peers))]
+    #[error(
+        "{waiting} at step {step}: no message for {silence_s:.1} s from {} (alive but silent)",
+        names(peers)
+    )]
     Silent {
         waiting: String,
         step: u64,
@@ -81,7 +84,7 @@ pub enum PeerError {
     },
     #[error("termination requested (SIGINT/SIGTERM) while {waiting} at step {step}")]
     Terminated { waiting: String, step: u64 },
-    #[error("iceoryx2 failure while {waiting}: {message}")]
+    #[error("{waiting}: {message}")]
     Ipc { waiting: String, message: String },
 }
 
@@ -116,8 +119,12 @@ fn names(peers: &[Role]) -> String {
 }
 
 /// Surveys the deployment's nodes: the state of each role in `peers`, dead first.
-pub fn survey(config: &iceoryx2::config::Config, peers: &[Role]) -> Result<Vec<(Role, PeerState)>, String> {
-    let mut states: Vec<(Role, PeerState)> = peers.iter().map(|&r| (r, PeerState::Absent)).collect();
+pub fn survey(
+    config: &iceoryx2::config::Config,
+    peers: &[Role],
+) -> Result<Vec<(Role, PeerState)>, String> {
+    let mut states: Vec<(Role, PeerState)> =
+        peers.iter().map(|&r| (r, PeerState::Absent)).collect();
     let names: Vec<String> = peers.iter().map(|r| r.node_name()).collect();
     Node::<Ipc>::list(config, |node| {
         let (details, state) = match &node {
@@ -241,7 +248,12 @@ impl Waiter<'_> {
 
     /// Waits, up to `timeout`, until `connected()` holds (all ports of the deployment
     /// exist). Fails naming the processes whose nodes are missing or dead.
-    pub fn wait_for_startup(&self, waiting: &str, timeout: Duration, connected: impl Fn() -> bool) -> Result<(), PeerError> {
+    pub fn wait_for_startup(
+        &self,
+        waiting: &str,
+        timeout: Duration,
+        connected: impl Fn() -> bool,
+    ) -> Result<(), PeerError> {
         let start = Instant::now();
         loop {
             if connected() {
@@ -254,11 +266,15 @@ impl Waiter<'_> {
                 });
             }
             if start.elapsed() >= timeout {
-                let states = survey(self.node.config(), &self.peers).map_err(|message| PeerError::Ipc {
-                    waiting: waiting.to_string(),
-                    message,
-                })?;
-                let missing: Vec<_> = states.into_iter().filter(|&(_, s)| s != PeerState::Alive).collect();
+                let states =
+                    survey(self.node.config(), &self.peers).map_err(|message| PeerError::Ipc {
+                        waiting: waiting.to_string(),
+                        message,
+                    })?;
+                let missing: Vec<_> = states
+                    .into_iter()
+                    .filter(|&(_, s)| s != PeerState::Alive)
+                    .collect();
                 return Err(PeerError::Startup {
                     waiting: waiting.to_string(),
                     timeout_s: timeout.as_secs_f64(),
@@ -276,7 +292,10 @@ mod tests {
     #[test]
     fn roles_name_their_nodes() {
         assert_eq!(Role::Agent(3).node_name(), "agent-3");
-        assert_eq!(Role::all(2), vec![Role::World, Role::Arbiter, Role::Agent(0), Role::Agent(1)]);
+        assert_eq!(
+            Role::all(2),
+            vec![Role::World, Role::Arbiter, Role::Agent(0), Role::Agent(1)]
+        );
     }
 
     #[test]
@@ -284,10 +303,16 @@ mod tests {
         let e = PeerError::Gone {
             waiting: "world waiting for actions".into(),
             step: 7,
-            peers: vec![(Role::Agent(2), PeerState::Dead), (Role::Arbiter, PeerState::Absent)],
+            peers: vec![
+                (Role::Agent(2), PeerState::Dead),
+                (Role::Arbiter, PeerState::Absent),
+            ],
         };
         let text = e.to_string();
         assert!(text.contains("step 7"), "{text}");
-        assert!(text.find("agent-2 (died)").unwrap() < text.find("arbiter").unwrap(), "{text}");
+        assert!(
+            text.find("agent-2 (died)").unwrap() < text.find("arbiter").unwrap(),
+            "{text}"
+        );
     }
 }

@@ -52,20 +52,24 @@ pub fn deployment_prefix(run_dir: &Path) -> String {
     let hash = path
         .to_string_lossy()
         .bytes()
-        .fold(0xcbf2_9ce4_8422_2325u64, |h, b| (h ^ b as u64).wrapping_mul(0x0000_0100_0000_01b3));
+        .fold(0xcbf2_9ce4_8422_2325u64, |h, b| {
+            (h ^ b as u64).wrapping_mul(0x0000_0100_0000_01b3)
+        });
     format!("pdc{hash:016x}_")
 }
 
 /// iceoryx2 config of a deployment: the global defaults with its own prefix.
 pub fn iox_config(prefix: &str) -> Result<iceoryx2::config::Config, ServiceError> {
     let mut config = iceoryx2::config::Config::default();
-    config.global.prefix = FileName::new(prefix.as_bytes()).map_err(|e| ServiceError::iox(format!("prefix {prefix:?}"), e))?;
+    config.global.prefix = FileName::new(prefix.as_bytes())
+        .map_err(|e| ServiceError::iox(format!("prefix {prefix:?}"), e))?;
     Ok(config)
 }
 
 /// Creates a named node of the deployment.
 pub fn create_node(iox: &iceoryx2::config::Config, name: &str) -> Result<Node<Ipc>, ServiceError> {
-    let node_name = NodeName::new(name).map_err(|e| ServiceError::iox(format!("node name {name:?}"), e))?;
+    let node_name =
+        NodeName::new(name).map_err(|e| ServiceError::iox(format!("node name {name:?}"), e))?;
     NodeBuilder::new()
         .name(&node_name)
         .config(iox)
@@ -155,7 +159,9 @@ impl Services {
     }
 
     /// An agent's action publisher, sized for E records.
-    pub fn action_publisher(&self) -> Result<Publisher<Ipc, [ActionRecord], ActionHeader>, ServiceError> {
+    pub fn action_publisher(
+        &self,
+    ) -> Result<Publisher<Ipc, [ActionRecord], ActionHeader>, ServiceError> {
         self.actions
             .publisher_builder()
             .initial_max_slice_len(self.n_envs)
@@ -164,7 +170,9 @@ impl Services {
     }
 
     /// The arbiter's delivery publisher, sized for E·N records.
-    pub fn delivery_publisher(&self) -> Result<Publisher<Ipc, [DeliveryRecord], StepHeader>, ServiceError> {
+    pub fn delivery_publisher(
+        &self,
+    ) -> Result<Publisher<Ipc, [DeliveryRecord], StepHeader>, ServiceError> {
         self.delivery
             .publisher_builder()
             .initial_max_slice_len(self.n_envs * self.n_agents)
@@ -192,7 +200,8 @@ impl Services {
 }
 
 fn name(s: &str) -> Result<ServiceName, ServiceError> {
-    s.try_into().map_err(|e| ServiceError::iox(format!("service name {s:?}"), e))
+    s.try_into()
+        .map_err(|e| ServiceError::iox(format!("service name {s:?}"), e))
 }
 
 #[cfg(test)]

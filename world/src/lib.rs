@@ -1,1 +1,18 @@
+//! The world: environments behind one trait, stepped as E vectorised instances.
+//!
+//! - [`env`]: the [`Environment`] trait every environment implements.
+//! - [`particle`]: the double-integrator particle world shared by the particle tasks.
+//! - [`coverage`]: Coverage Control.
+//! - [`formation`]: Formation Control.
+//! - [`vec_env`]: E instances with auto-reset, episode bookkeeping and the shared reward.
+//!
+//! The `world` binary (src/main.rs) serves a [`vec_env::VecEnv`] to the deployment.
 
+pub mod coverage;
+pub mod env;
+pub mod formation;
+pub mod particle;
+pub mod vec_env;
+
+pub use env::{make_env, Environment};
+pub use vec_env::{EpisodeRecord, VecEnv};

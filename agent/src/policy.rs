@@ -1,0 +1,272 @@
+//! Policies: the decision of one agent for all E instances at once.
+
+use protocol::config::{Config, EnvKind, PolicyKind};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+/// Decides control and priority for a batch of E policy inputs.
+pub trait Policy {
+    /// For each instance e: reads `inputs[e·D..(e+1)·D]`, writes `controls[e·C..(e+1)·C]`
+    /// (each in [-1, 1]) and `priorities[e]` in (0, 1).
+    fn act(&mut self, inputs: &[f32], controls: &mut [f32], priorities: &mut [f32]);
+
+    /// What followed the last action: shared reward and episode ends per instance.
+    fn observe(&mut self, _rewards: &[f32], _terminated: &[bool], _truncated: &[bool]) {}
+}
+
+/// Layout facts the scripted policies read their inputs by.
+#[derive(Debug, Clone, Copy)]
+pub struct Layout {
+    pub env: EnvKind,
+    pub n_agents: usize,
+    pub obs_dim: usize,
+    pub control_dim: usize,
+    pub n_landmarks: usize,
+}
+
+impl Layout {
+    pub fn of(config: &Config) -> Self {
+        Self {
+            env: config.env,
+            n_agents: config.n_agents,
+            obs_dim: config.obs_dim(),
+            control_dim: config.control_dim(),
+            n_landmarks: config.n_landmarks(),
+        }
+    }
+
+    pub fn input_dim(&self) -> usize {
+        self.obs_dim + 5 * self.n_agents
+    }
+}
+
+/// Builds agent `agent`'s configured policy.
+pub fn make_policy(config: &Config, agent: usize) -> Box<dyn Policy> {
+    let layout = Layout::of(config);
+    let seed = config.seed ^ 0x4147_454e_5400_0000 ^ (agent as u64) << 8;
+    match config.policy.kind {
+        PolicyKind::Random => Box::new(RandomPolicy::new(layout, seed)),
+        PolicyKind::Heuristic => Box::new(Heuristic::new(layout)),
+    }
+}
+
+/// Uniform random control in [-1, 1]^C and priority uniform in (0, 1).
+pub struct RandomPolicy {
+    layout: Layout,
+    rng: ChaCha8Rng,
+}
+
+impl RandomPolicy {
+    pub fn new(layout: Layout, seed: u64) -> Self {
+        Self {
+            layout,
+            rng: ChaCha8Rng::seed_from_u64(seed),
+        }
+    }
+}
+
+impl Policy for RandomPolicy {
+    fn act(&mut self, _inputs: &[f32], controls: &mut [f32], priorities: &mut [f32]) {
+        debug_assert_eq!(controls.len(), priorities.len() * self.layout.control_dim);
+        for u in controls.iter_mut() {
+            *u = self.rng.random_range(-1.0..=1.0);
+        }
+        for p in priorities.iter_mut() {
+            *p = self.rng.random_range(0.001..0.999);
+        }
+    }
+}
+
+/// Proportional-derivative gains of the scripted particle controller: with the particle
+/// world's dynamics (v' = 0.75 v + 0.5 u) these reach a target ~1 m away in about 10
+/// steps without much overshoot.
+const KP: f32 = 3.0;
+const KD: f32 = 1.2;
+/// Speed (m/s) mapped to the highest priority: the particle world's terminal speed.
+const TOP_SPEED: f32 = 2.0;
+
+/// Scripted policy for the particle tasks.
+///
+/// - Coverage: greedy assignment of the landmarks to self and to the agents whose
+///   positions were delivered this step (closest pairs first); head for its own landmark,
+///   or for the nearest one when every landmark is taken.
+/// - Formation: head for the circle of radius 0.5 about the landmark, at its own angle,
+///   spread from the delivered agents' angles when all are known.
+///
+/// Priority: how fast the agent moves, relative to the top speed: an agent that moves
+/// makes the others' picture of it stale fastest.
+pub struct Heuristic {
+    layout: Layout,
+}
+
+impl Heuristic {
+    pub fn new(layout: Layout) -> Self {
+        assert!(
+            layout.env != EnvKind::Multiwalker,
+            "no scripted heuristic for multiwalker"
+        );
+        Self { layout }
+    }
+
+    /// Target position relative to self for one instance's input.
+    fn target(&self, x: &[f32]) -> [f32; 2] {
+        let l = self.layout;
+        let rel = &x[l.obs_dim..l.obs_dim + 4 * l.n_agents];
+        let mask = &x[l.obs_dim + 4 * l.n_agents..];
+        // Known agents' positions relative to self (self at the origin).
+        let known = (0..l.n_agents)
+            .filter(|&j| mask[j] > 0.5)
+            .map(|j| [rel[4 * j], rel[4 * j + 1]]);
+        match l.env {
+            EnvKind::Coverage => {
+                let landmarks: Vec<[f32; 2]> = (0..l.n_landmarks)
+                    .map(|m| [x[4 + 2 * m], x[5 + 2 * m]])
+                    .collect();
+                let mut agents = vec![[0.0f32, 0.0]];
+                agents.extend(known);
+                let mut pairs: Vec<(f32, usize, usize)> =
+                    Vec::with_capacity(agents.len() * landmarks.len());
+                for (a, p) in agents.iter().enumerate() {
+                    for (m, q) in landmarks.iter().enumerate() {
+                        pairs.push((dist(*p, *q), a, m));
+                    }
+                }
+                pairs.sort_by(|u, v| u.0.total_cmp(&v.0));
+                let (mut agent_done, mut landmark_done) =
+                    (vec![false; agents.len()], vec![false; landmarks.len()]);
+                for (_, a, m) in pairs.iter().copied() {
+                    if agent_done[a] || landmark_done[m] {
+                        continue;
+                    }
+                    if a == 0 {
+                        return landmarks[m];
+                    }
+                    agent_done[a] = true;
+                    landmark_done[m] = true;
+                }
+                // More agents than landmarks: help at the nearest one.
+                *landmarks
+                    .iter()
+                    .min_by(|p, q| dist(**p, [0.0; 2]).total_cmp(&dist(**q, [0.0; 2])))
+                    .expect("at least one landmark")
+            }
+            EnvKind::Formation => {
+                let centre = [x[4], x[5]];
+                let angle_of = |p: [f32; 2]| (p[1] - centre[1]).atan2(p[0] - centre[0]);
+                let own = angle_of([0.0, 0.0]);
+                let others: Vec<f32> = known.map(angle_of).collect();
+                let angle = if others.len() + 1 == l.n_agents {
+                    // Everyone known: take its rank's slot from the smallest angle on.
+                    let anchor = others.iter().copied().fold(own, f32::min);
+                    let rank = others.iter().filter(|&&a| a < own).count();
+                    anchor + std::f32::consts::TAU * rank as f32 / l.n_agents as f32
+                } else {
+                    own
+                };
+                [centre[0] + 0.5 * angle.cos(), centre[1] + 0.5 * angle.sin()]
+            }
+            EnvKind::Multiwalker => unreachable!(),
+        }
+    }
+}
+
+impl Policy for Heuristic {
+    fn act(&mut self, inputs: &[f32], controls: &mut [f32], priorities: &mut [f32]) {
+        let d = self.layout.input_dim();
+        for (e, x) in inputs.chunks_exact(d).enumerate() {
+            let target = self.target(x);
+            let v = [x[0], x[1]];
+            for k in 0..2 {
+                controls[2 * e + k] = (KP * target[k] - KD * v[k]).clamp(-1.0, 1.0);
+            }
+            let speed = (v[0] * v[0] + v[1] * v[1]).sqrt();
+            priorities[e] = (speed / TOP_SPEED).clamp(0.01, 0.99);
+        }
+    }
+}
+
+fn dist(a: [f32; 2], b: [f32; 2]) -> f32 {
+    ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2)).sqrt()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::input::assemble;
+    use protocol::messages::DeliveryRecord;
+    use world::make_env;
+
+    fn config(env: &str, n: usize) -> Config {
+        Config::from_toml(
+            &format!(
+                "env = \"{env}\"\nn_agents = {n}\nsteps = 1\nmethod = \"priority\"\nslots = 1\n"
+            ),
+            "t",
+            &[],
+        )
+        .unwrap()
+    }
+
+    /// Mean episode return of `policy` on fresh episodes with full (perfect, same-step)
+    /// communication, no IPC: the oracle check of the scripted policies.
+    fn mean_return(cfg: &Config, mut policies: Vec<Box<dyn Policy>>, episodes: u64) -> f64 {
+        use rand::SeedableRng;
+        let l = Layout::of(cfg);
+        let n = cfg.n_agents;
+        let mut total = 0.0;
+        for ep in 0..episodes {
+            let mut rng = ChaCha8Rng::seed_from_u64(ep);
+            let mut env = make_env(cfg);
+            env.reset(&mut rng);
+            for _ in 0..cfg.episode_steps() {
+                let all = (1u32 << n) - 1;
+                let delivered: Vec<DeliveryRecord> = (0..n)
+                    .map(|j| DeliveryRecord {
+                        payload: env.payload(j),
+                        receivers: all & !(1 << j),
+                        round: 0,
+                    })
+                    .collect();
+                let mut controls = vec![0.0; n * 2];
+                for (i, p) in policies.iter_mut().enumerate() {
+                    let mut obs = vec![0.0; l.obs_dim];
+                    env.observe(i, &mut obs);
+                    let mut x = vec![0.0; l.input_dim()];
+                    assemble(i, &obs, &env.payload(i), &delivered, &mut x);
+                    let mut prio = [0.0];
+                    p.act(&x, &mut controls[2 * i..2 * i + 2], &mut prio);
+                    assert!(prio[0] > 0.0 && prio[0] < 1.0);
+                }
+                total += env.step(&controls, &mut rng).0 as f64;
+            }
+        }
+        total / episodes as f64
+    }
+
+    #[test]
+    fn heuristic_beats_random_on_both_particle_tasks() {
+        for (env, n) in [("coverage", 3), ("formation", 8)] {
+            let cfg = config(env, n);
+            let random = mean_return(
+                &cfg,
+                (0..n)
+                    .map(|i| {
+                        Box::new(RandomPolicy::new(Layout::of(&cfg), i as u64)) as Box<dyn Policy>
+                    })
+                    .collect(),
+                50,
+            );
+            let heuristic = mean_return(
+                &cfg,
+                (0..n)
+                    .map(|_| Box::new(Heuristic::new(Layout::of(&cfg))) as Box<dyn Policy>)
+                    .collect(),
+                50,
+            );
+            assert!(
+                heuristic > random + 2.0,
+                "{env}: heuristic {heuristic:.2} vs random {random:.2}"
+            );
+        }
+    }
+}

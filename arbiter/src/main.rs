@@ -1,0 +1,269 @@
+//! `arbiter --run-dir DIR`: the wireless network of the deployment in DIR. Per step t it
+//! hands the agents what round t-d carried, then runs round t on their outputs.
+
+use std::cell::{Cell, RefCell};
+use std::path::PathBuf;
+use std::process::ExitCode;
+use std::time::Duration;
+
+use arbiter::stats::CSV_HEADER;
+use arbiter::{NetworkModel, RadioStats, RoundInput};
+use clap::Parser;
+use protocol::limits::MAX_AGENTS;
+use protocol::messages::StepHeader;
+use protocol::peers::{Role, Waiter};
+use protocol::runtime::{atomic_write, init_tracing, CsvWriter, ProcessError, RunDir};
+use protocol::services::{create_node, ServiceError, Services};
+use tracing::info;
+
+#[derive(Parser)]
+#[command(about = "The arbiter process of a deployment: the emulated wireless network")]
+struct Args {
+    /// Run folder holding config.toml; outputs are written there.
+    #[arg(long)]
+    run_dir: PathBuf,
+}
+
+fn main() -> ExitCode {
+    init_tracing();
+    match run(Args::parse()) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            tracing::error!("arbiter: {e}");
+            ExitCode::from(e.exit_code())
+        }
+    }
+}
+
+/// Totals of the run, written to `arbiter_summary.toml`.
+#[derive(serde::Serialize)]
+struct Summary {
+    steps: u64,
+    rounds: u64,
+    priority_sent: u64,
+    priority_lost: u64,
+    obs_sent: u64,
+    obs_lost: u64,
+    receptions: u64,
+    fallbacks: u64,
+    bytes_per_round: f64,
+    full_bytes_per_round: f64,
+    saving_vs_full: f64,
+}
+
+fn run(args: Args) -> Result<(), ProcessError> {
+    let run = RunDir::open(&args.run_dir)?;
+    let cfg = &run.config;
+    let (n, e) = (cfg.n_agents, cfg.n_envs);
+    let iox = run.iox_config()?;
+    let node = create_node(&iox, &Role::Arbiter.node_name())?;
+    let services = Services::open(&node, cfg)?;
+    let publisher = services.delivery_publisher()?;
+    let actions = services
+        .actions
+        .subscriber_builder()
+        .create()
+        .map_err(|err| ServiceError::iox("action subscriber", err))?;
+    let observations = services
+        .obs
+        .subscriber_builder()
+        .create()
+        .map_err(|err| ServiceError::iox("observation subscriber", err))?;
+    let listener = services
+        .wake_arbiter
+        .listener_builder()
+        .create()
+        .map_err(|err| ServiceError::iox("arbiter listener", err))?;
+    let wake_agents = services
+        .wake_agents
+        .notifier_builder()
+        .create()
+        .map_err(|err| ServiceError::iox("agent notifier", err))?;
+    let waiter = Waiter {
+        node: &node,
+        listener: &listener,
+        peers: Role::all(n)
+            .into_iter()
+            .filter(|&r| r != Role::Arbiter)
+            .collect(),
+        liveness_poll: Duration::from_millis(cfg.timeouts.liveness_poll_ms),
+        peer_silence: Duration::from_secs_f64(cfg.timeouts.peer_silence_s),
+    };
+    waiter.wait_for_startup(
+        "arbiter starting",
+        Duration::from_secs_f64(cfg.timeouts.startup_s),
+        || services.all_ports_connected(),
+    )?;
+
+    let mut model = NetworkModel::new(
+        n,
+        e,
+        cfg.method,
+        cfg.slots,
+        cfg.network_schedule(),
+        cfg.seed ^ 0x4152_4249_5445_5200,
+    );
+    let full_bits = model.full_communication_bits();
+    let mut csv = CsvWriter::create(run.file("arbiter.csv"), CSV_HEADER)?;
+    let (mut window, mut total) = (RadioStats::default(), RadioStats::default());
+    let mut window_start = 0u64;
+    // inputs[env][agent]: what each agent handed the radio this round.
+    let inputs = RefCell::new(vec![[RoundInput::default(); MAX_AGENTS]; e]);
+    let episode_ended = RefCell::new(vec![false; e]);
+    let all_agents = (1u32 << n) - 1;
+    // Final acknowledgements: an agent sends its last sample as soon as it has the final
+    // observation, which may be before this arbiter has read every agent's last action
+    // (samples of different publishers are not ordered), so acks are collected apart.
+    let acked = Cell::new(0u32);
+    info!(method = ?cfg.method, slots = cfg.slots, n, e, "arbiter running");
+
+    for t in 0..=cfg.steps {
+        // Episode ends at t (from Obs(t)): nothing in flight may cross into a new episode.
+        let have_obs = Cell::new(false);
+        waiter.wait_until(
+            "arbiter waiting for observations",
+            t,
+            || {
+                while let Some(s) = observations
+                    .receive()
+                    .map_err(|err| format!("receive observations: {err:?}"))?
+                {
+                    let h = *s.user_header();
+                    if h.step != t || s.payload().len() != e * n {
+                        return Err(format!(
+                            "observation sample for step {} with {} records, expected step {t}",
+                            h.step,
+                            s.payload().len()
+                        ));
+                    }
+                    let mut ended = episode_ended.borrow_mut();
+                    for (env, flag) in ended.iter_mut().enumerate() {
+                        *flag = s.payload()[env * n].episode_ended();
+                    }
+                    have_obs.set(true);
+                }
+                Ok(have_obs.get())
+            },
+            || vec![Role::World],
+            t == cfg.steps,
+        )?;
+        let last = t == cfg.steps;
+        if !last {
+            for (env, &ended) in episode_ended.borrow().iter().enumerate() {
+                if ended {
+                    model.reset(env);
+                }
+            }
+            // Delivery(t) = what round t-d carried.
+            let mut sample = publisher
+                .loan_slice(e * n)
+                .map_err(|err| ServiceError::iox("loan delivery sample", err))?;
+            *sample.user_header_mut() = StepHeader {
+                step: t,
+                n_envs: e as u32,
+                n_agents: n as u32,
+            };
+            for (env, chunk) in sample.payload_mut().chunks_mut(n).enumerate() {
+                model.deliver(t, env, chunk);
+            }
+            sample
+                .send()
+                .map_err(|err| ServiceError::iox("send delivery", err))?;
+            wake_agents
+                .notify()
+                .map_err(|err| ServiceError::iox("wake agents", err))?;
+        }
+
+        // Round t: every agent's priority and payload (at t = steps: acknowledgements).
+        let got = Cell::new(0u32);
+        waiter.wait_until(
+            "arbiter waiting for actions",
+            t,
+            || {
+                while let Some(s) = actions
+                    .receive()
+                    .map_err(|err| format!("receive actions: {err:?}"))?
+                {
+                    let h = *s.user_header();
+                    let agent = h.agent as usize;
+                    if h.last != 0 && h.step == cfg.steps && agent < n {
+                        acked.set(acked.get() | 1 << agent);
+                        continue;
+                    }
+                    if h.step != t || agent >= n || s.payload().len() != e {
+                        return Err(format!(
+                            "action sample of agent {} for step {}, expected step {t}",
+                            h.agent, h.step
+                        ));
+                    }
+                    let mut inputs = inputs.borrow_mut();
+                    for (env, r) in s.payload().iter().enumerate() {
+                        if r.priority > 7 {
+                            return Err(format!(
+                                "agent {agent} sent priority {} (3 bits: 0..=7)",
+                                r.priority
+                            ));
+                        }
+                        inputs[env][agent] = RoundInput {
+                            level: r.priority,
+                            payload: r.payload,
+                        };
+                    }
+                    got.set(got.get() | 1 << agent);
+                }
+                Ok(if last {
+                    acked.get() == all_agents
+                } else {
+                    got.get() == all_agents
+                })
+            },
+            || {
+                let have = if last { acked.get() } else { got.get() };
+                (0..n)
+                    .filter(|i| have & (1 << i) == 0)
+                    .map(Role::Agent)
+                    .collect()
+            },
+            last,
+        )?;
+        if last {
+            break;
+        }
+        for (env, row) in inputs.borrow().iter().enumerate() {
+            window.add(&model.transmit(t, env, &row[..n]));
+        }
+        if (t + 1) % cfg.output.stats_every == 0 || t + 1 == cfg.steps {
+            csv.row(&window.csv_row(window_start, t + 1, e, full_bits))?;
+            total.merge(&window);
+            window = RadioStats::default();
+            window_start = t + 1;
+        }
+    }
+    csv.finish()?;
+    let summary = Summary {
+        steps: cfg.steps,
+        rounds: total.rounds,
+        priority_sent: total.priority_sent,
+        priority_lost: total.priority_lost,
+        obs_sent: total.obs_sent,
+        obs_lost: total.obs_lost,
+        receptions: total.receptions,
+        fallbacks: total.fallbacks,
+        bytes_per_round: total.bytes_per_round(),
+        full_bytes_per_round: full_bits as f64 / 8.0,
+        saving_vs_full: total.saving_vs_full(full_bits),
+    };
+    atomic_write(
+        &run.file("arbiter_summary.toml"),
+        toml::to_string(&summary)
+            .expect("summary serialises")
+            .as_bytes(),
+    )?;
+    info!(
+        bytes_per_round = format!("{:.3}", summary.bytes_per_round),
+        saving_vs_full = format!("{:.4}", summary.saving_vs_full),
+        fallbacks = summary.fallbacks,
+        "arbiter done"
+    );
+    Ok(())
+}

@@ -1,0 +1,129 @@
+#!/usr/bin/env bash
+# Starts one deployment: world, arbiter and N agents, each its own process.
+#
+#   launch/deploy.sh CONFIG [--out DIR] [--set key=value ...]
+#
+# Logs go to DIR/logs/<process>.log; DIR/processes.csv records each process's exit
+# code. If any process fails, the others get PDC_GRACE_S seconds (default 3) to notice
+# and exit on their own (each names the peer it lost), then the rest are stopped.
+# Ctrl-C stops everything. Nothing is left running and no shared memory is left behind.
+# Exit status: 0 all processes succeeded; 1 a process failed; 2 bad arguments or
+# config; 130 interrupted.
+set -uo pipefail
+
+ROOT=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
+usage() {
+    echo "usage: launch/deploy.sh CONFIG [--out DIR] [--set key=value ...]" >&2
+    exit 2
+}
+[ $# -ge 1 ] || usage
+case $1 in -h | --help) usage ;; esac
+CONFIG=$1
+shift
+OUT=""
+SETS=()
+while [ $# -gt 0 ]; do
+    case $1 in
+    --out) [ $# -ge 2 ] || usage; OUT=$2; shift 2 ;;
+    --out=*) OUT=${1#--out=}; shift ;;
+    --set) [ $# -ge 2 ] || usage; SETS+=(--set "$2"); shift 2 ;;
+    --set=*) SETS+=(--set "${1#--set=}"); shift ;;
+    *) echo "deploy: unknown argument: $1" >&2; usage ;;
+    esac
+done
+[ -f "$CONFIG" ] || { echo "deploy: config file not found: $CONFIG" >&2; exit 2; }
+OUT=${OUT:-$ROOT/runs/$(basename "$CONFIG" .toml)-$(date +%Y%m%d-%H%M%S)}
+GRACE=${PDC_GRACE_S:-3}
+
+if [ -z "${PDC_BIN_DIR:-}" ]; then
+    (cd "$ROOT" && cargo build --release --quiet -p world -p arbiter -p agent -p launch) || {
+        echo "deploy: build failed" >&2
+        exit 1
+    }
+fi
+BIN=${PDC_BIN_DIR:-$ROOT/target/release}
+
+N=$("$BIN/deployctl" prepare "$CONFIG" --out "$OUT" "${SETS[@]}") || exit 2
+OUT=$(cd "$OUT" && pwd)
+"$BIN/deployctl" clean --run-dir "$OUT" || exit 1 # a crashed earlier run in this folder
+: >"$OUT/pids"
+echo "name,pid,exit_code,ended_unix_ms" >"$OUT/processes.csv"
+
+declare -A NAME_OF=()
+start() {
+    local name=$1
+    shift
+    "$@" >"$OUT/logs/$name.log" 2>&1 &
+    NAME_OF[$!]=$name
+    echo "$name $!" >>"$OUT/pids"
+}
+
+start world "$BIN/world" --run-dir "$OUT"
+start arbiter "$BIN/arbiter" --run-dir "$OUT"
+for ((i = 0; i < N; i++)); do
+    start "agent-$i" "$BIN/agent" --run-dir "$OUT" --id "$i"
+done
+echo "deploy: $((N + 2)) processes started, outputs in $OUT" >&2
+
+# Stops every process still running: TERM, then KILL after 5 s.
+stop_all() {
+    local pids=("${!NAME_OF[@]}")
+    [ ${#pids[@]} -gt 0 ] || return 0
+    kill -TERM "${pids[@]}" 2>/dev/null
+    for _ in $(seq 50); do
+        local alive=0
+        for p in "${pids[@]}"; do kill -0 "$p" 2>/dev/null && alive=1; done
+        [ $alive -eq 0 ] && return 0
+        sleep 0.1
+    done
+    kill -KILL "${pids[@]}" 2>/dev/null
+}
+
+interrupted=0
+trap 'interrupted=1' INT TERM
+failed=()
+watchdog=""
+while [ ${#NAME_OF[@]} -gt 0 ]; do
+    pid=""
+    wait -n -p pid "${!NAME_OF[@]}"
+    rc=$?
+    if [ -z "$pid" ]; then
+        if [ $interrupted -eq 1 ]; then
+            echo "deploy: interrupted, stopping all processes" >&2
+            stop_all
+            for p in "${!NAME_OF[@]}"; do wait "$p" 2>/dev/null; done
+            NAME_OF=()
+        fi
+        continue
+    fi
+    name=${NAME_OF[$pid]}
+    unset "NAME_OF[$pid]"
+    echo "$name,$pid,$rc,$(date +%s%3N)" >>"$OUT/processes.csv"
+    if [ "$rc" -ne 0 ]; then
+        if [ "$rc" -gt 128 ]; then
+            echo "deploy: $name (pid $pid) was killed by signal $((rc - 128))" >&2
+        else
+            echo "deploy: $name (pid $pid) failed with exit code $rc: $(tail -n 1 "$OUT/logs/$name.log" 2>/dev/null)" >&2
+        fi
+        failed+=("$name")
+        if [ -z "$watchdog" ] && [ ${#NAME_OF[@]} -gt 0 ]; then
+            # The others should notice within their liveness poll; stop whoever does not.
+            (sleep "$GRACE" && kill -TERM "${!NAME_OF[@]}" 2>/dev/null && sleep 5 && kill -KILL "${!NAME_OF[@]}" 2>/dev/null) &
+            watchdog=$!
+        fi
+    fi
+done
+[ -n "$watchdog" ] && kill "$watchdog" 2>/dev/null && wait "$watchdog" 2>/dev/null
+
+"$BIN/deployctl" clean --run-dir "$OUT" --force
+
+if [ $interrupted -eq 1 ]; then
+    echo "deploy: interrupted; outputs so far in $OUT" >&2
+    exit 130
+fi
+if [ ${#failed[@]} -gt 0 ]; then
+    echo "deploy: FAILED: ${failed[*]} (first: ${failed[0]}); logs in $OUT/logs" >&2
+    exit 1
+fi
+echo "deploy: all $((N + 2)) processes finished; outputs in $OUT" >&2
+exit 0

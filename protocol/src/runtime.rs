@@ -1,0 +1,168 @@
+//! What every process of a deployment does the same way: read its run folder, log,
+//! write result files atomically, and map failures to documented exit codes.
+
+use std::fs::{self, File};
+use std::io::{BufWriter, Write};
+use std::path::{Path, PathBuf};
+
+use crate::config::{Config, ConfigError};
+use crate::peers::PeerError;
+use crate::services::{self, ServiceError};
+
+/// The name of the config file inside a run folder.
+pub const CONFIG_FILE: &str = "config.toml";
+
+/// Any failure of a deployment process.
+#[derive(Debug, thiserror::Error)]
+pub enum ProcessError {
+    #[error(transparent)]
+    Config(#[from] ConfigError),
+    #[error(transparent)]
+    Peer(#[from] PeerError),
+    #[error(transparent)]
+    Service(#[from] ServiceError),
+    #[error("cannot write {path}: {source}")]
+    Io {
+        path: String,
+        source: std::io::Error,
+    },
+    #[error("protocol violation: {0}")]
+    Protocol(String),
+}
+
+impl ProcessError {
+    /// Exit codes: 2 config, 3 a peer died or left, 4 a peer went silent, 5 start-up
+    /// incomplete, 6 iceoryx2 failure, 7 I/O, 8 protocol violation, 130 terminated.
+    pub fn exit_code(&self) -> u8 {
+        match self {
+            ProcessError::Config(_) => 2,
+            ProcessError::Peer(p) => p.exit_code() as u8,
+            ProcessError::Service(_) => 6,
+            ProcessError::Io { .. } => 7,
+            ProcessError::Protocol(_) => 8,
+        }
+    }
+
+    pub fn io(path: &Path, source: std::io::Error) -> Self {
+        ProcessError::Io {
+            path: path.display().to_string(),
+            source,
+        }
+    }
+}
+
+/// Logs to stderr, filtered by `RUST_LOG` (default `info`).
+pub fn init_tracing() {
+    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
+        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info"));
+    let _ = tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_writer(std::io::stderr)
+        .try_init();
+}
+
+/// A deployment's run folder: its config and where its outputs go.
+#[derive(Debug, Clone)]
+pub struct RunDir {
+    pub path: PathBuf,
+    pub config: Config,
+    /// The iceoryx2 prefix of this deployment.
+    pub prefix: String,
+}
+
+impl RunDir {
+    /// Reads and validates `DIR/config.toml`.
+    pub fn open(path: &Path) -> Result<Self, ProcessError> {
+        let config = Config::load(&path.join(CONFIG_FILE), &[])?;
+        Ok(Self {
+            path: path.to_path_buf(),
+            config,
+            prefix: services::deployment_prefix(path),
+        })
+    }
+
+    pub fn file(&self, name: &str) -> PathBuf {
+        self.path.join(name)
+    }
+
+    pub fn iox_config(&self) -> Result<iceoryx2::config::Config, ProcessError> {
+        Ok(services::iox_config(&self.prefix)?)
+    }
+}
+
+/// Writes `contents` to `path` atomically: a temporary file in the same folder, synced,
+/// then renamed over the target.
+pub fn atomic_write(path: &Path, contents: &[u8]) -> Result<(), ProcessError> {
+    let tmp = tmp_path(path);
+    let result = (|| {
+        let mut f = File::create(&tmp)?;
+        f.write_all(contents)?;
+        f.sync_all()?;
+        fs::rename(&tmp, path)
+    })();
+    result.map_err(|e| ProcessError::io(path, e))
+}
+
+fn tmp_path(path: &Path) -> PathBuf {
+    let mut name = path.file_name().unwrap_or_default().to_os_string();
+    name.push(".partial");
+    path.with_file_name(name)
+}
+
+/// A CSV file written row by row under `NAME.partial` and renamed to `NAME` when
+/// finished, so a file under the final name is always complete.
+pub struct CsvWriter {
+    path: PathBuf,
+    tmp: PathBuf,
+    out: BufWriter<File>,
+}
+
+impl CsvWriter {
+    pub fn create(path: PathBuf, header: &str) -> Result<Self, ProcessError> {
+        let tmp = tmp_path(&path);
+        let file = File::create(&tmp).map_err(|e| ProcessError::io(&tmp, e))?;
+        let mut w = Self {
+            path,
+            tmp,
+            out: BufWriter::new(file),
+        };
+        w.row(header)?;
+        Ok(w)
+    }
+
+    pub fn row(&mut self, line: &str) -> Result<(), ProcessError> {
+        writeln!(self.out, "{line}").map_err(|e| ProcessError::io(&self.tmp, e))
+    }
+
+    /// Flushes, syncs and renames the file to its final name.
+    pub fn finish(mut self) -> Result<(), ProcessError> {
+        let tmp = self.tmp.clone();
+        self.out.flush().map_err(|e| ProcessError::io(&tmp, e))?;
+        self.out
+            .get_ref()
+            .sync_all()
+            .map_err(|e| ProcessError::io(&tmp, e))?;
+        fs::rename(&self.tmp, &self.path).map_err(|e| ProcessError::io(&self.path, e))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn atomic_write_leaves_no_partial_file() {
+        let dir = std::env::temp_dir().join(format!("pdc-rt-{}", std::process::id()));
+        fs::create_dir_all(&dir).unwrap();
+        let p = dir.join("x.toml");
+        atomic_write(&p, b"a = 1\n").unwrap();
+        assert_eq!(fs::read_to_string(&p).unwrap(), "a = 1\n");
+        assert!(!tmp_path(&p).exists());
+        let mut w = CsvWriter::create(dir.join("y.csv"), "a,b").unwrap();
+        w.row("1,2").unwrap();
+        assert!(!dir.join("y.csv").exists(), "not visible before finish");
+        w.finish().unwrap();
+        assert_eq!(fs::read_to_string(dir.join("y.csv")).unwrap(), "a,b\n1,2\n");
+        fs::remove_dir_all(&dir).unwrap();
+    }
+}

@@ -1,0 +1,36 @@
+//! The environment trait. One instance holds N agents; the world runs E of them.
+
+use protocol::config::{Config, EnvKind};
+use protocol::limits::PAYLOAD_DIM;
+use rand_chacha::ChaCha8Rng;
+
+use crate::{coverage::Coverage, formation::Formation};
+
+/// One multi-agent environment instance with a shared (team) reward.
+pub trait Environment: Send {
+    /// N.
+    fn n_agents(&self) -> usize;
+    /// Length of one agent's local observation.
+    fn obs_dim(&self) -> usize;
+    /// Length of one agent's control action; each value in [-1, 1].
+    fn control_dim(&self) -> usize;
+    /// Starts a new episode, drawing everything random from `rng`.
+    fn reset(&mut self, rng: &mut ChaCha8Rng);
+    /// Applies `controls` (N × control_dim, agent-major, clipped to [-1, 1] by the
+    /// caller) for one step. Returns the shared control reward of the step and whether
+    /// the episode reached a terminal state (time limits are the caller's).
+    fn step(&mut self, controls: &[f32], rng: &mut ChaCha8Rng) -> (f32, bool);
+    /// Writes agent `agent`'s local observation into `out` (`obs_dim` values).
+    fn observe(&self, agent: usize, out: &mut [f32]);
+    /// Agent `agent`'s broadcast payload: absolute x, y, vx, vy.
+    fn payload(&self, agent: usize) -> [f32; PAYLOAD_DIM];
+}
+
+/// Builds one instance of the configured environment.
+pub fn make_env(config: &Config) -> Box<dyn Environment> {
+    match config.env {
+        EnvKind::Coverage => Box::new(Coverage::new(config.n_agents, config.n_landmarks())),
+        EnvKind::Formation => Box::new(Formation::new(config.n_agents)),
+        EnvKind::Multiwalker => unreachable!("rejected by Config::validate"),
+    }
+}
