@@ -51,6 +51,8 @@ struct Summary {
     steps: u64,
     /// Observation frames of other agents that reached this agent.
     frames_received: u64,
+    /// Frames received from each sender, agent 0 first.
+    frames_from: Vec<u64>,
     /// Steps (summed over instances) in which at least one frame arrived.
     instance_steps_with_delivery: u64,
     mean_reward: f64,
@@ -126,6 +128,7 @@ fn run(args: Args) -> Result<(), ProcessError> {
     let mut priorities = vec![0.5f32; e];
     let mut histogram = vec![0u64; PRIORITY_LEVELS as usize];
     let (mut frames_received, mut steps_with_delivery, mut reward_sum) = (0u64, 0u64, 0.0f64);
+    let mut frames_from = vec![0u64; n];
 
     for t in 0..=cfg.steps {
         let last = t == cfg.steps;
@@ -203,6 +206,9 @@ fn run(args: Args) -> Result<(), ProcessError> {
                     &mut inputs[env * in_dim..(env + 1) * in_dim],
                 );
                 frames_received += received as u64;
+                for (j, rec) in delivered[env * n..(env + 1) * n].iter().enumerate() {
+                    frames_from[j] += (j != me && rec.reached(me)) as u64;
+                }
                 steps_with_delivery += (received > 0) as u64;
             }
             policy.act(&inputs, &mut controls, &mut priorities);
@@ -232,6 +238,7 @@ fn run(args: Args) -> Result<(), ProcessError> {
         agent: me,
         steps: cfg.steps,
         frames_received,
+        frames_from,
         instance_steps_with_delivery: steps_with_delivery,
         mean_reward: reward_sum / (cfg.steps * e as u64) as f64,
         priority_histogram: histogram,

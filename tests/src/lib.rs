@@ -1,1 +1,126 @@
+//! Helpers of the integration tests: run `launch/deploy.sh` on real processes and read
+//! what a run wrote. The binaries must be built in release first (`launch/test.sh`
+//! does: `cargo build --release --bins`).
 
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+use std::time::{Duration, Instant};
+
+/// The repository root.
+pub fn root() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).parent().expect("tests/ has a parent").to_path_buf()
+}
+
+/// Where the release binaries are: `PDC_BIN_DIR`, or `target/release`.
+pub fn bin_dir() -> PathBuf {
+    let dir = std::env::var_os("PDC_BIN_DIR")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| root().join("target/release"));
+    for bin in ["world", "arbiter", "agent", "deployctl"] {
+        assert!(
+            dir.join(bin).exists(),
+            "{} missing: build the binaries first (cargo build --release --bins), or set PDC_BIN_DIR",
+            dir.join(bin).display()
+        );
+    }
+    dir
+}
+
+/// A fresh, empty run folder for one test under `target/test-runs/`.
+pub fn run_dir(name: &str) -> PathBuf {
+    let dir = root().join("target/test-runs").join(name);
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(dir.parent().unwrap()).unwrap();
+    dir
+}
+
+/// The deploy command for `config` into `out` with `--set` overrides.
+pub fn deploy_command(config: &Path, out: &Path, sets: &[&str]) -> Command {
+    let mut cmd = Command::new(root().join("launch/deploy.sh"));
+    cmd.arg(config).arg("--out").arg(out);
+    for s in sets {
+        cmd.arg("--set").arg(s);
+    }
+    cmd.env("PDC_BIN_DIR", bin_dir());
+    cmd
+}
+
+/// Runs a deployment to its end (bounded by `timeout`).
+pub fn deploy(config: &Path, out: &Path, sets: &[&str], timeout: Duration) -> Output {
+    let mut child = deploy_command(config, out, sets)
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .expect("launch/deploy.sh starts");
+    let start = Instant::now();
+    while child.try_wait().expect("wait on deploy.sh").is_none() {
+        if start.elapsed() > timeout {
+            let _ = child.kill();
+            panic!("deployment into {} did not finish within {timeout:?}", out.display());
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    child.wait_with_output().expect("deploy output")
+}
+
+/// The small default config of the launcher.
+pub fn default_config() -> PathBuf {
+    root().join("launch/configs/default.toml")
+}
+
+/// Parses a TOML output file of a run.
+pub fn read_toml(path: &Path) -> toml::Table {
+    let text = std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    text.parse().unwrap_or_else(|e| panic!("{}: {e}", path.display()))
+}
+
+/// Rows of a CSV output (header dropped), each split on commas.
+pub fn read_csv(path: &Path) -> (Vec<String>, Vec<Vec<String>>) {
+    let text = std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    let mut lines = text.lines();
+    let header = lines.next().expect("a header").split(',').map(str::to_string).collect();
+    (header, lines.map(|l| l.split(',').map(str::to_string).collect()).collect())
+}
+
+/// Column `name` of CSV rows as f64.
+pub fn column(header: &[String], rows: &[Vec<String>], name: &str) -> Vec<f64> {
+    let i = header.iter().position(|h| h == name).unwrap_or_else(|| panic!("no column {name}"));
+    rows.iter().map(|r| r[i].parse().expect("a number")).collect()
+}
+
+/// Files iceoryx2 left in shared memory or its root folder for the deployment of `out`.
+pub fn leftovers(out: &Path) -> Vec<PathBuf> {
+    let prefix = protocol::services::deployment_prefix(out);
+    let mut found = Vec::new();
+    for dir in ["/dev/shm", "/tmp/iceoryx2", "/tmp/iceoryx2/nodes", "/tmp/iceoryx2/services"] {
+        if let Ok(entries) = std::fs::read_dir(dir) {
+            found.extend(
+                entries
+                    .filter_map(|e| e.ok())
+                    .filter(|e| e.file_name().to_string_lossy().starts_with(&prefix))
+                    .map(|e| e.path()),
+            );
+        }
+    }
+    found
+}
+
+/// `(name, pid)` of every process a deployment started (from `OUT/pids`).
+pub fn pids(out: &Path) -> Vec<(String, u32)> {
+    std::fs::read_to_string(out.join("pids"))
+        .unwrap_or_default()
+        .lines()
+        .filter_map(|l| {
+            let (name, pid) = l.split_once(' ')?;
+            Some((name.to_string(), pid.parse().ok()?))
+        })
+        .collect()
+}
+
+/// Whether a process with this pid is still running (not a zombie).
+pub fn alive(pid: u32) -> bool {
+    match std::fs::read_to_string(format!("/proc/{pid}/stat")) {
+        Ok(stat) => !stat.split(") ").nth(1).is_some_and(|s| s.starts_with('Z')),
+        Err(_) => false,
+    }
+}
