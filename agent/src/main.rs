@@ -38,7 +38,7 @@ fn main() -> ExitCode {
     match run(args) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
-            tracing::error!("agent-{id}: {e}");
+            tracing::error!(agent = id, "{e}");
             ExitCode::from(e.exit_code())
         }
     }
@@ -123,6 +123,10 @@ fn run(args: Args) -> Result<(), ProcessError> {
     let mut terminated = vec![false; e];
     let mut truncated = vec![false; e];
     let mut delivered = vec![DeliveryRecord::default(); e * n];
+    // Per instance: the step its current episode began at. A frame transmitted before
+    // then belongs to the previous episode and is dropped (the arbiter clears its
+    // pipeline at an episode end, but Delivery(t) leaves before it learns of one at t).
+    let mut episode_start = vec![0u64; e];
     let mut inputs = vec![0.0f32; e * in_dim];
     let mut controls = vec![0.0f32; e * ctrl_dim];
     let mut priorities = vec![0.5f32; e];
@@ -184,6 +188,16 @@ fn run(args: Args) -> Result<(), ProcessError> {
             },
             false,
         )?;
+        for env in 0..e {
+            if terminated[env] || truncated[env] {
+                episode_start[env] = t;
+            }
+            for rec in delivered[env * n..(env + 1) * n].iter_mut() {
+                if (rec.round as u64) < episode_start[env] {
+                    rec.receivers = 0;
+                }
+            }
+        }
         if t > 0 {
             policy.observe(&rewards, &terminated, &truncated);
             reward_sum += rewards.iter().map(|&r| r as f64).sum::<f64>();

@@ -1,5 +1,6 @@
 //! `arbiter --run-dir DIR`: the wireless network of the deployment in DIR. Per step t it
-//! hands the agents what round t-d carried, then runs round t on their outputs.
+//! runs round t on the agents' outputs, then at once hands out Delivery(t+1) (what round
+//! t+1-d carried), while the world steps the physics in parallel.
 
 use std::cell::{Cell, RefCell};
 use std::path::PathBuf;
@@ -29,7 +30,7 @@ fn main() -> ExitCode {
     match run(Args::parse()) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
-            tracing::error!("arbiter: {e}");
+            tracing::error!("{e}");
             ExitCode::from(e.exit_code())
         }
     }
@@ -109,7 +110,6 @@ fn run(args: Args) -> Result<(), ProcessError> {
     let mut window_start = 0u64;
     // inputs[env][agent]: what each agent handed the radio this round.
     let inputs = RefCell::new(vec![[RoundInput::default(); MAX_AGENTS]; e]);
-    let episode_ended = RefCell::new(vec![false; e]);
     let all_agents = (1u32 << n) - 1;
     // Final acknowledgements: an agent sends its last sample as soon as it has the final
     // observation, which may be before this arbiter has read every agent's last action
@@ -117,63 +117,13 @@ fn run(args: Args) -> Result<(), ProcessError> {
     let acked = Cell::new(0u32);
     info!(method = ?cfg.method, slots = cfg.slots, n, e, "arbiter running");
 
+    // Delivery(0): nothing was transmitted before the first step.
+    publish_delivery(&publisher, &mut model, 0, e, n)?;
+    wake_agents
+        .notify()
+        .map_err(|err| ServiceError::iox("wake agents", err))?;
     for t in 0..=cfg.steps {
-        // Episode ends at t (from Obs(t)): nothing in flight may cross into a new episode.
-        let have_obs = Cell::new(false);
-        waiter.wait_until(
-            "arbiter waiting for observations",
-            t,
-            || {
-                while let Some(s) = observations
-                    .receive()
-                    .map_err(|err| format!("receive observations: {err:?}"))?
-                {
-                    let h = *s.user_header();
-                    if h.step != t || s.payload().len() != e * n {
-                        return Err(format!(
-                            "observation sample for step {} with {} records, expected step {t}",
-                            h.step,
-                            s.payload().len()
-                        ));
-                    }
-                    let mut ended = episode_ended.borrow_mut();
-                    for (env, flag) in ended.iter_mut().enumerate() {
-                        *flag = s.payload()[env * n].episode_ended();
-                    }
-                    have_obs.set(true);
-                }
-                Ok(have_obs.get())
-            },
-            || vec![Role::World],
-            t == cfg.steps,
-        )?;
         let last = t == cfg.steps;
-        if !last {
-            for (env, &ended) in episode_ended.borrow().iter().enumerate() {
-                if ended {
-                    model.reset(env);
-                }
-            }
-            // Delivery(t) = what round t-d carried.
-            let mut sample = publisher
-                .loan_slice(e * n)
-                .map_err(|err| ServiceError::iox("loan delivery sample", err))?;
-            *sample.user_header_mut() = StepHeader {
-                step: t,
-                n_envs: e as u32,
-                n_agents: n as u32,
-            };
-            for (env, chunk) in sample.payload_mut().chunks_mut(n).enumerate() {
-                model.deliver(t, env, chunk);
-            }
-            sample
-                .send()
-                .map_err(|err| ServiceError::iox("send delivery", err))?;
-            wake_agents
-                .notify()
-                .map_err(|err| ServiceError::iox("wake agents", err))?;
-        }
-
         // Round t: every agent's priority and payload (at t = steps: acknowledgements).
         let got = Cell::new(0u32);
         waiter.wait_until(
@@ -229,8 +179,49 @@ fn run(args: Args) -> Result<(), ProcessError> {
         if last {
             break;
         }
+        // Episode ends at t, from Obs(t): published before any agent could act on step t,
+        // so it is (all but always) already here. Nothing in flight may cross into a new
+        // episode. (Delivery(t) is already out; the agents drop what it carried from before
+        // an episode's start, see agent::input.)
+        let have_obs = Cell::new(false);
+        waiter.yield_until(
+            "arbiter reading observations",
+            t,
+            || {
+                // One sample at a time: the world may already have published Obs(t+1),
+                // which stays queued for the next round.
+                if let Some(s) = observations
+                    .receive()
+                    .map_err(|err| format!("receive observations: {err:?}"))?
+                {
+                    let h = *s.user_header();
+                    if h.step != t || s.payload().len() != e * n {
+                        return Err(format!(
+                            "observation sample for step {} with {} records, expected step {t}",
+                            h.step,
+                            s.payload().len()
+                        ));
+                    }
+                    for env in 0..e {
+                        if s.payload()[env * n].episode_ended() {
+                            model.reset(env);
+                        }
+                    }
+                    have_obs.set(true);
+                }
+                Ok(have_obs.get())
+            },
+            || vec![Role::World],
+        )?;
         for (env, row) in inputs.borrow().iter().enumerate() {
             window.add(&model.transmit(t, env, &row[..n]));
+        }
+        // Delivery(t+1) = what round t+1-d carried: out at once, in parallel with physics.
+        if t + 1 < cfg.steps {
+            publish_delivery(&publisher, &mut model, t + 1, e, n)?;
+            wake_agents
+                .notify()
+                .map_err(|err| ServiceError::iox("wake agents", err))?;
         }
         if (t + 1) % cfg.output.stats_every == 0 || t + 1 == cfg.steps {
             csv.row(&window.csv_row(window_start, t + 1, e, full_bits))?;
@@ -265,5 +256,34 @@ fn run(args: Args) -> Result<(), ProcessError> {
         fallbacks = summary.fallbacks,
         "arbiter done"
     );
+    Ok(())
+}
+
+/// Publishes Delivery(`step`): for each instance, one record per sender.
+fn publish_delivery(
+    publisher: &iceoryx2::port::publisher::Publisher<
+        protocol::services::Ipc,
+        [protocol::messages::DeliveryRecord],
+        StepHeader,
+    >,
+    model: &mut NetworkModel,
+    step: u64,
+    e: usize,
+    n: usize,
+) -> Result<(), ProcessError> {
+    let mut sample = publisher
+        .loan_slice(e * n)
+        .map_err(|err| ServiceError::iox("loan delivery sample", err))?;
+    *sample.user_header_mut() = StepHeader {
+        step,
+        n_envs: e as u32,
+        n_agents: n as u32,
+    };
+    for (env, chunk) in sample.payload_mut().chunks_mut(n).enumerate() {
+        model.deliver(step, env, chunk);
+    }
+    sample
+        .send()
+        .map_err(|err| ServiceError::iox("send delivery", err))?;
     Ok(())
 }

@@ -185,9 +185,34 @@ impl Waiter<'_> {
         &self,
         waiting: &str,
         step: u64,
+        ready: impl FnMut() -> Result<bool, String>,
+        silent: impl Fn() -> Vec<Role>,
+        allow_exited: bool,
+    ) -> Result<bool, PeerError> {
+        self.wait_impl(waiting, step, ready, silent, allow_exited, false)
+    }
+
+    /// Like [`Waiter::wait_until`] for a condition that holds almost always at once and
+    /// has no wake-up of its own (a sample published before the one that woke us):
+    /// yields the core between checks instead of sleeping on the listener.
+    pub fn yield_until(
+        &self,
+        waiting: &str,
+        step: u64,
+        ready: impl FnMut() -> Result<bool, String>,
+        silent: impl Fn() -> Vec<Role>,
+    ) -> Result<bool, PeerError> {
+        self.wait_impl(waiting, step, ready, silent, false, true)
+    }
+
+    fn wait_impl(
+        &self,
+        waiting: &str,
+        step: u64,
         mut ready: impl FnMut() -> Result<bool, String>,
         silent: impl Fn() -> Vec<Role>,
         allow_exited: bool,
+        yield_only: bool,
     ) -> Result<bool, PeerError> {
         let ipc = |message: String| PeerError::Ipc {
             waiting: waiting.to_string(),
@@ -199,9 +224,13 @@ impl Waiter<'_> {
         let start = Instant::now();
         let mut last_survey = Instant::now();
         loop {
-            self.listener
-                .timed_wait(|_| {}, self.liveness_poll)
-                .map_err(|e| ipc(format!("listener wait: {e:?}")))?;
+            if yield_only {
+                std::thread::yield_now();
+            } else {
+                self.listener
+                    .timed_wait(|_| {}, self.liveness_poll)
+                    .map_err(|e| ipc(format!("listener wait: {e:?}")))?;
+            }
             if ready().map_err(ipc)? {
                 return Ok(true);
             }

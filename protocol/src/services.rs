@@ -9,7 +9,8 @@
 //!
 //! Wake-ups are one event service per receiving role (`pdc/wake/agents`,
 //! `pdc/wake/world`, `pdc/wake/arbiter`), so each process waits on exactly one listener
-//! and then drains all its subscribers.
+//! and then drains all its subscribers. The world does not wake the arbiter: the
+//! arbiter reads Obs(t) only after every agent's Action(t), which needed Obs(t) first.
 
 use std::path::Path;
 
@@ -101,7 +102,7 @@ impl Services {
             .user_header::<StepHeader>()
             .max_publishers(1) // the world
             .max_subscribers(n + 2) // N agents, the arbiter, one observer
-            .subscriber_max_buffer_size(2) // the world publishes step t+1 only after all read t
+            .subscriber_max_buffer_size(3) // agents hold at most Obs(t); the arbiter Obs(t) and Obs(t+1)
             .history_size(0)
             .max_nodes(max_nodes)
             .open_or_create()
@@ -143,7 +144,7 @@ impl Services {
             delivery,
             wake_agents: wake("pdc/wake/agents", 2, n)?, // world + arbiter wake N agents
             wake_world: wake("pdc/wake/world", n, 1)?,   // N agents wake the world
-            wake_arbiter: wake("pdc/wake/arbiter", n + 1, 1)?, // agents and the world
+            wake_arbiter: wake("pdc/wake/arbiter", n, 1)?, // N agents wake the arbiter
             n_agents: n,
             n_envs: config.n_envs,
         })
@@ -188,7 +189,7 @@ impl Services {
         let actions = self.actions.dynamic_config();
         let delivery = self.delivery.dynamic_config();
         obs.number_of_publishers() >= 1
-            && obs.number_of_subscribers() >= n + 1
+            && obs.number_of_subscribers() > n // N agents and the arbiter
             && actions.number_of_publishers() >= n
             && actions.number_of_subscribers() >= 2
             && delivery.number_of_publishers() >= 1

@@ -8,7 +8,10 @@ use std::time::{Duration, Instant};
 
 /// The repository root.
 pub fn root() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).parent().expect("tests/ has a parent").to_path_buf()
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .parent()
+        .expect("tests/ has a parent")
+        .to_path_buf()
 }
 
 /// Where the release binaries are: `PDC_BIN_DIR`, or `target/release`.
@@ -56,7 +59,10 @@ pub fn deploy(config: &Path, out: &Path, sets: &[&str], timeout: Duration) -> Ou
     while child.try_wait().expect("wait on deploy.sh").is_none() {
         if start.elapsed() > timeout {
             let _ = child.kill();
-            panic!("deployment into {} did not finish within {timeout:?}", out.display());
+            panic!(
+                "deployment into {} did not finish within {timeout:?}",
+                out.display()
+            );
         }
         std::thread::sleep(Duration::from_millis(20));
     }
@@ -71,28 +77,49 @@ pub fn default_config() -> PathBuf {
 /// Parses a TOML output file of a run.
 pub fn read_toml(path: &Path) -> toml::Table {
     let text = std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
-    text.parse().unwrap_or_else(|e| panic!("{}: {e}", path.display()))
+    text.parse()
+        .unwrap_or_else(|e| panic!("{}: {e}", path.display()))
 }
 
 /// Rows of a CSV output (header dropped), each split on commas.
 pub fn read_csv(path: &Path) -> (Vec<String>, Vec<Vec<String>>) {
     let text = std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
     let mut lines = text.lines();
-    let header = lines.next().expect("a header").split(',').map(str::to_string).collect();
-    (header, lines.map(|l| l.split(',').map(str::to_string).collect()).collect())
+    let header = lines
+        .next()
+        .expect("a header")
+        .split(',')
+        .map(str::to_string)
+        .collect();
+    (
+        header,
+        lines
+            .map(|l| l.split(',').map(str::to_string).collect())
+            .collect(),
+    )
 }
 
 /// Column `name` of CSV rows as f64.
 pub fn column(header: &[String], rows: &[Vec<String>], name: &str) -> Vec<f64> {
-    let i = header.iter().position(|h| h == name).unwrap_or_else(|| panic!("no column {name}"));
-    rows.iter().map(|r| r[i].parse().expect("a number")).collect()
+    let i = header
+        .iter()
+        .position(|h| h == name)
+        .unwrap_or_else(|| panic!("no column {name}"));
+    rows.iter()
+        .map(|r| r[i].parse().expect("a number"))
+        .collect()
 }
 
 /// Files iceoryx2 left in shared memory or its root folder for the deployment of `out`.
 pub fn leftovers(out: &Path) -> Vec<PathBuf> {
     let prefix = protocol::services::deployment_prefix(out);
     let mut found = Vec::new();
-    for dir in ["/dev/shm", "/tmp/iceoryx2", "/tmp/iceoryx2/nodes", "/tmp/iceoryx2/services"] {
+    for dir in [
+        "/dev/shm",
+        "/tmp/iceoryx2",
+        "/tmp/iceoryx2/nodes",
+        "/tmp/iceoryx2/services",
+    ] {
         if let Ok(entries) = std::fs::read_dir(dir) {
             found.extend(
                 entries

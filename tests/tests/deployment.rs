@@ -9,8 +9,21 @@ use tests::*;
 fn n3_e4_takes_every_step_and_every_agent_gets_deliveries() {
     let out = run_dir("n3-e4");
     let steps = 400;
-    let o = deploy(&default_config(), &out, &["n_envs=4", &format!("steps={steps}"), "output.stats_every=50"], Duration::from_secs(60));
-    assert!(o.status.success(), "deploy failed: {}", String::from_utf8_lossy(&o.stderr));
+    let o = deploy(
+        &default_config(),
+        &out,
+        &[
+            "n_envs=4",
+            &format!("steps={steps}"),
+            "output.stats_every=50",
+        ],
+        Duration::from_secs(60),
+    );
+    assert!(
+        o.status.success(),
+        "deploy failed: {}",
+        String::from_utf8_lossy(&o.stderr)
+    );
 
     // The config it ran with, defaults filled in.
     let config = read_toml(&out.join("config.toml"));
@@ -22,17 +35,33 @@ fn n3_e4_takes_every_step_and_every_agent_gets_deliveries() {
     assert_eq!(world["steps"].as_integer(), Some(steps));
     let (header, episodes) = read_csv(&out.join("episodes.csv"));
     assert_eq!(episodes.len(), 4 * 400 / 25);
-    assert!(column(&header, &episodes, "length").iter().all(|&l| l == 25.0));
+    assert!(column(&header, &episodes, "length")
+        .iter()
+        .all(|&l| l == 25.0));
     for env in 0..4 {
-        let ends: Vec<f64> = episodes.iter().filter(|r| r[0] == env.to_string()).map(|r| r[2].parse().unwrap()).collect();
-        assert_eq!(ends, (1..=16).map(|k| (25 * k) as f64).collect::<Vec<_>>(), "instance {env}");
+        let ends: Vec<f64> = episodes
+            .iter()
+            .filter(|r| r[0] == env.to_string())
+            .map(|r| r[2].parse().unwrap())
+            .collect();
+        assert_eq!(
+            ends,
+            (1..=16).map(|k| (25 * k) as f64).collect::<Vec<_>>(),
+            "instance {env}"
+        );
     }
 
     // The arbiter ran one round per instance and step, one slot each, and windows cover the run.
     let (header, rows) = read_csv(&out.join("arbiter.csv"));
     assert_eq!(rows.len(), 8);
-    assert_eq!(column(&header, &rows, "rounds").iter().sum::<f64>(), 4.0 * 400.0);
-    assert_eq!(column(&header, &rows, "slots_used").iter().sum::<f64>(), 4.0 * 400.0);
+    assert_eq!(
+        column(&header, &rows, "rounds").iter().sum::<f64>(),
+        4.0 * 400.0
+    );
+    assert_eq!(
+        column(&header, &rows, "slots_used").iter().sum::<f64>(),
+        4.0 * 400.0
+    );
     assert_eq!(column(&header, &rows, "step_to").last(), Some(&400.0));
     let arbiter = read_toml(&out.join("arbiter_summary.toml"));
     // N = 3, L = 1: 9 priority bits + one 17-byte frame per round against 3 × 17 bytes.
@@ -45,12 +74,19 @@ fn n3_e4_takes_every_step_and_every_agent_gets_deliveries() {
         let received = s["frames_received"].as_integer().unwrap();
         // Each frame reaches the 2 others with p = 0.8 after a 0.8 priority round: expect
         // about 1600 × 0.8 × 2/3 ≈ 850 per agent; far from zero either way.
-        assert!(received > 400, "agent {agent} received only {received} frames");
+        assert!(
+            received > 400,
+            "agent {agent} received only {received} frames"
+        );
     }
     let (_, procs) = read_csv(&out.join("processes.csv"));
     assert_eq!(procs.len(), 5);
     assert!(procs.iter().all(|p| p[2] == "0"), "{procs:?}");
-    assert!(leftovers(&out).is_empty(), "left behind: {:?}", leftovers(&out));
+    assert!(
+        leftovers(&out).is_empty(),
+        "left behind: {:?}",
+        leftovers(&out)
+    );
 }
 
 #[test]
@@ -65,7 +101,11 @@ fn round_robin_baseline_runs_without_priority_frames() {
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let a = read_toml(&out.join("arbiter_summary.toml"));
     assert_eq!(a["priority_sent"].as_integer(), Some(0));
-    assert_eq!(a["obs_sent"].as_integer(), Some(2 * 100 * 2), "L1 = 2 slots every round");
+    assert_eq!(
+        a["obs_sent"].as_integer(),
+        Some(2 * 100 * 2),
+        "L1 = 2 slots every round"
+    );
     // 2 frames of 17 bytes against 8.
     assert!((a["saving_vs_full"].as_float().unwrap() - 0.75).abs() < 1e-9);
 }
@@ -83,10 +123,18 @@ fn invalid_configs_are_rejected_up_front_with_the_reason() {
         let o = deploy(&default_config(), &out, &sets, Duration::from_secs(20));
         let stderr = String::from_utf8_lossy(&o.stderr);
         assert_eq!(o.status.code(), Some(2), "{sets:?}: {stderr}");
-        assert!(stderr.contains(reason), "{sets:?}: expected {reason:?} in {stderr}");
+        assert!(
+            stderr.contains(reason),
+            "{sets:?}: expected {reason:?} in {stderr}"
+        );
         assert!(!stderr.contains("panicked"), "{stderr}");
     }
-    let o = deploy(&root().join("launch/configs/no-such.toml"), &out, &[], Duration::from_secs(20));
+    let o = deploy(
+        &root().join("launch/configs/no-such.toml"),
+        &out,
+        &[],
+        Duration::from_secs(20),
+    );
     assert_eq!(o.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&o.stderr).contains("config file not found"));
 }

@@ -7,7 +7,12 @@ use tests::*;
 #[test]
 fn every_priority_frame_lost_means_round_robin_every_round() {
     let out = run_dir("all-priority-lost");
-    let o = deploy(&default_config(), &out, &["steps=200", "network.p_loss_priority=1.0"], Duration::from_secs(60));
+    let o = deploy(
+        &default_config(),
+        &out,
+        &["steps=200", "network.p_loss_priority=1.0"],
+        Duration::from_secs(60),
+    );
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let (header, rows) = read_csv(&out.join("arbiter.csv"));
     let rounds = column(&header, &rows, "rounds");
@@ -20,7 +25,10 @@ fn every_priority_frame_lost_means_round_robin_every_round() {
         let from = s["frames_from"].as_array().unwrap();
         for (j, count) in from.iter().enumerate() {
             if j != agent {
-                assert!(count.as_integer().unwrap() > 100, "agent {agent} from {j}: {count}");
+                assert!(
+                    count.as_integer().unwrap() > 100,
+                    "agent {agent} from {j}: {count}"
+                );
             }
         }
     }
@@ -29,15 +37,28 @@ fn every_priority_frame_lost_means_round_robin_every_round() {
 #[test]
 fn partitioned_agent_receives_nothing_and_reaches_nobody() {
     let out = run_dir("partitioned");
-    let o = deploy(&default_config(), &out, &["steps=200", "network.partitioned=[2]"], Duration::from_secs(60));
+    let o = deploy(
+        &default_config(),
+        &out,
+        &["steps=200", "network.partitioned=[2]"],
+        Duration::from_secs(60),
+    );
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let cut = read_toml(&out.join("agent-2_summary.toml"));
     assert_eq!(cut["frames_received"].as_integer(), Some(0));
     for agent in 0..2 {
         let s = read_toml(&out.join(format!("agent-{agent}_summary.toml")));
-        let from: Vec<i64> = s["frames_from"].as_array().unwrap().iter().map(|v| v.as_integer().unwrap()).collect();
+        let from: Vec<i64> = s["frames_from"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|v| v.as_integer().unwrap())
+            .collect();
         assert_eq!(from[2], 0, "agent {agent} heard the partitioned agent");
-        assert!(from[1 - agent] > 50, "agent {agent} still hears the other: {from:?}");
+        assert!(
+            from[1 - agent] > 50,
+            "agent {agent} still hears the other: {from:?}"
+        );
     }
 }
 
@@ -49,10 +70,17 @@ fn scheduled_burst_raises_loss_only_while_it_lasts() {
     let base = std::fs::read_to_string(default_config()).unwrap();
     std::fs::write(
         &config,
-        format!("{base}\n[[faults]]\nfrom_step = 200\np_loss = 0.8\n\n[[faults]]\nfrom_step = 400\n"),
+        format!(
+            "{base}\n[[faults]]\nfrom_step = 200\np_loss = 0.8\n\n[[faults]]\nfrom_step = 400\n"
+        ),
     )
     .unwrap();
-    let o = deploy(&config, &out, &["steps=600", "output.stats_every=50", "n_envs=8"], Duration::from_secs(60));
+    let o = deploy(
+        &config,
+        &out,
+        &["steps=600", "output.stats_every=50", "n_envs=8"],
+        Duration::from_secs(60),
+    );
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let (header, rows) = read_csv(&out.join("arbiter.csv"));
     let from = column(&header, &rows, "step_from");
@@ -63,9 +91,21 @@ fn scheduled_burst_raises_loss_only_while_it_lasts() {
         // 50 steps × 8 instances × 3 agents = 1200 priority frames per window:
         // sigma ≈ 0.012 at p = 0.2, so these bounds are far outside chance.
         if in_burst {
-            assert!(prio[i] > 0.7 && obs[i] > 0.6, "window at {}: {} {}", from[i], prio[i], obs[i]);
+            assert!(
+                prio[i] > 0.7 && obs[i] > 0.6,
+                "window at {}: {} {}",
+                from[i],
+                prio[i],
+                obs[i]
+            );
         } else {
-            assert!(prio[i] < 0.3 && obs[i] < 0.35, "window at {}: {} {}", from[i], prio[i], obs[i]);
+            assert!(
+                prio[i] < 0.3 && obs[i] < 0.35,
+                "window at {}: {} {}",
+                from[i],
+                prio[i],
+                obs[i]
+            );
         }
     }
 }

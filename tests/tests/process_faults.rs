@@ -6,7 +6,10 @@ use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 use tests::*;
 
 fn now_ms() -> u128 {
-    SystemTime::now().duration_since(UNIX_EPOCH).unwrap().as_millis()
+    SystemTime::now()
+        .duration_since(UNIX_EPOCH)
+        .unwrap()
+        .as_millis()
 }
 
 #[test]
@@ -19,17 +22,33 @@ fn killing_an_agent_makes_the_others_exit_naming_it_within_two_seconds() {
         .unwrap();
     // Wait until the run is stepping: the arbiter has written its first statistics row.
     let start = Instant::now();
-    while !std::fs::read_to_string(out.join("arbiter.csv.partial")).is_ok_and(|s| s.lines().count() > 2) {
-        assert!(start.elapsed() < Duration::from_secs(30), "deployment did not start stepping");
+    while !std::fs::read_to_string(out.join("arbiter.csv.partial"))
+        .is_ok_and(|s| s.lines().count() > 2)
+    {
+        assert!(
+            start.elapsed() < Duration::from_secs(30),
+            "deployment did not start stepping"
+        );
         std::thread::sleep(Duration::from_millis(20));
     }
-    let victim = pids(&out).into_iter().find(|(n, _)| n == "agent-1").expect("agent-1 pid").1;
+    let victim = pids(&out)
+        .into_iter()
+        .find(|(n, _)| n == "agent-1")
+        .expect("agent-1 pid")
+        .1;
     let killed_at = now_ms();
-    assert!(std::process::Command::new("kill").args(["-KILL", &victim.to_string()]).status().unwrap().success());
+    assert!(std::process::Command::new("kill")
+        .args(["-KILL", &victim.to_string()])
+        .status()
+        .unwrap()
+        .success());
 
     let start = Instant::now();
     while child.try_wait().unwrap().is_none() {
-        assert!(start.elapsed() < Duration::from_secs(20), "deploy.sh did not end after the kill");
+        assert!(
+            start.elapsed() < Duration::from_secs(20),
+            "deploy.sh did not end after the kill"
+        );
         std::thread::sleep(Duration::from_millis(20));
     }
     let o = child.wait_with_output().unwrap();
@@ -40,20 +59,32 @@ fn killing_an_agent_makes_the_others_exit_naming_it_within_two_seconds() {
     let (_, procs) = read_csv(&out.join("processes.csv"));
     assert_eq!(procs.len(), 5, "{procs:?}");
     for p in &procs {
-        let (name, code, ended): (&str, i32, u128) = (&p[0], p[2].parse().unwrap(), p[3].parse().unwrap());
+        let (name, code, ended): (&str, i32, u128) =
+            (&p[0], p[2].parse().unwrap(), p[3].parse().unwrap());
         if name == "agent-1" {
             assert_eq!(code, 137, "killed by SIGKILL");
             continue;
         }
         assert_eq!(code, 3, "{name} should exit with 3 (peer gone): {procs:?}");
-        assert!(ended - killed_at < 2000, "{name} took {} ms to notice", ended - killed_at);
+        assert!(
+            ended - killed_at < 2000,
+            "{name} took {} ms to notice",
+            ended - killed_at
+        );
         let log = std::fs::read_to_string(out.join(format!("logs/{name}.log"))).unwrap();
-        assert!(log.contains("agent-1 (died)"), "{name}'s log does not name agent-1:\n{log}");
+        assert!(
+            log.contains("agent-1 (died)"),
+            "{name}'s log does not name agent-1:\n{log}"
+        );
     }
     for (name, pid) in pids(&out) {
         assert!(!alive(pid), "{name} (pid {pid}) still running");
     }
-    assert!(leftovers(&out).is_empty(), "left behind: {:?}", leftovers(&out));
+    assert!(
+        leftovers(&out).is_empty(),
+        "left behind: {:?}",
+        leftovers(&out)
+    );
 }
 
 #[test]
@@ -63,16 +94,25 @@ fn two_deployments_at_once_both_complete_correctly() {
         .iter()
         .enumerate()
         .map(|(i, out)| {
-            deploy_command(&default_config(), out, &["steps=600", &format!("seed={}", 10 + i)])
-                .stdout(Stdio::piped())
-                .stderr(Stdio::piped())
-                .spawn()
-                .unwrap()
+            deploy_command(
+                &default_config(),
+                out,
+                &["steps=600", &format!("seed={}", 10 + i)],
+            )
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .unwrap()
         })
         .collect();
     for (child, out) in children.into_iter().zip(&dirs) {
         let o = child.wait_with_output().unwrap();
-        assert!(o.status.success(), "{}: {}", out.display(), String::from_utf8_lossy(&o.stderr));
+        assert!(
+            o.status.success(),
+            "{}: {}",
+            out.display(),
+            String::from_utf8_lossy(&o.stderr)
+        );
         let (_, episodes) = read_csv(&out.join("episodes.csv"));
         assert_eq!(episodes.len(), 4 * 600 / 25);
         let a = read_toml(&out.join("arbiter_summary.toml"));
@@ -82,7 +122,11 @@ fn two_deployments_at_once_both_complete_correctly() {
     // Different seeds: the two runs really were separate deployments.
     let r: Vec<f64> = dirs
         .iter()
-        .map(|d| read_toml(&d.join("world_summary.toml"))["mean_episode_return"].as_float().unwrap())
+        .map(|d| {
+            read_toml(&d.join("world_summary.toml"))["mean_episode_return"]
+                .as_float()
+                .unwrap()
+        })
         .collect();
     assert_ne!(r[0], r[1]);
 }
@@ -101,10 +145,22 @@ fn a_peer_that_never_starts_is_named_at_startup() {
         .output()
         .unwrap();
     assert!(prep.status.success());
-    let world = std::process::Command::new(bin.join("world")).arg("--run-dir").arg(&out).output().unwrap();
+    let world = std::process::Command::new(bin.join("world"))
+        .arg("--run-dir")
+        .arg(&out)
+        .output()
+        .unwrap();
     assert_eq!(world.status.code(), Some(5));
     let log = String::from_utf8_lossy(&world.stderr);
-    assert!(log.contains("agent-0 (exited or never started)") && log.contains("arbiter"), "{log}");
-    let _ = std::process::Command::new(bin.join("deployctl")).arg("clean").arg("--run-dir").arg(&out).arg("--force").status();
+    assert!(
+        log.contains("agent-0 (exited or never started)") && log.contains("arbiter"),
+        "{log}"
+    );
+    let _ = std::process::Command::new(bin.join("deployctl"))
+        .arg("clean")
+        .arg("--run-dir")
+        .arg(&out)
+        .arg("--force")
+        .status();
     assert!(leftovers(&out).is_empty());
 }

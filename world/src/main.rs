@@ -27,7 +27,7 @@ fn main() -> ExitCode {
     match run(Args::parse()) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
-            tracing::error!("world: {e}");
+            tracing::error!("{e}");
             ExitCode::from(e.exit_code())
         }
     }
@@ -72,11 +72,6 @@ fn run(args: Args) -> Result<(), ProcessError> {
         .notifier_builder()
         .create()
         .map_err(|err| ServiceError::iox("agent notifier", err))?;
-    let wake_arbiter = services
-        .wake_arbiter
-        .notifier_builder()
-        .create()
-        .map_err(|err| ServiceError::iox("arbiter notifier", err))?;
     let waiter = Waiter {
         node: &node,
         listener: &listener,
@@ -139,9 +134,6 @@ fn run(args: Args) -> Result<(), ProcessError> {
         wake_agents
             .notify()
             .map_err(|err| ServiceError::iox("wake agents", err))?;
-        wake_arbiter
-            .notify()
-            .map_err(|err| ServiceError::iox("wake arbiter", err))?;
 
         // Action(t) of every agent (at t = steps: their acknowledgements).
         let got = Cell::new(0u32);

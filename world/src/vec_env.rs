@@ -142,7 +142,7 @@ mod tests {
             let mut v = VecEnv::new(&config());
             let mut obs = vec![0.0; 10];
             for t in 0..30 {
-                v.step(&vec![(t as f32 * 0.1).sin(); 12], |_| {});
+                v.step(&[(t as f32 * 0.1).sin(); 12], |_| {});
             }
             v.instance(1).observe(2, &mut obs);
             obs

@@ -1,0 +1,19 @@
+#!/usr/bin/env bash
+# The main job: builds what is missing, then runs one deployment on the embedded default
+# config (launch/configs/default.toml) and prints where its outputs are.
+#
+#   launch/run.sh [CONFIG] [--out DIR] [--set key=value ...]
+set -euo pipefail
+ROOT=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
+cd "$ROOT"
+command -v cargo >/dev/null || { echo "run.sh: cargo not found: install Rust (https://rustup.rs)" >&2; exit 1; }
+CONFIG=launch/configs/default.toml
+if [ $# -gt 0 ] && [ "${1#--}" = "$1" ]; then CONFIG=$1; shift; fi
+cargo build --release --quiet --bins
+OUT=runs/$(basename "$CONFIG" .toml)-$(date +%Y%m%d-%H%M%S)
+for ((i = 1; i <= $#; i++)); do [ "${!i}" = "--out" ] && j=$((i + 1)) && OUT=${!j}; done
+PDC_BIN_DIR=target/release launch/deploy.sh "$CONFIG" --out "$OUT" "$@"
+echo
+echo "== world";   cat "$OUT/world_summary.toml"
+echo "== arbiter"; cat "$OUT/arbiter_summary.toml"
+echo "== outputs in $OUT: config.toml, episodes.csv, arbiter.csv, *_summary.toml, logs/"

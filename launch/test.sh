@@ -1,0 +1,17 @@
+#!/usr/bin/env bash
+# The whole test suite: format and lint checks, unit and property tests, and the
+# integration tests that start real deployments. Installs what is missing itself.
+set -euo pipefail
+ROOT=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
+cd "$ROOT"
+command -v cargo >/dev/null || { echo "test.sh: cargo not found: install Rust (https://rustup.rs)" >&2; exit 1; }
+rustup component list --installed 2>/dev/null | grep -q rustfmt || rustup component add rustfmt clippy 2>/dev/null || true
+
+echo "== cargo fmt --check"
+cargo fmt --all -- --check
+echo "== cargo clippy -D warnings"
+cargo clippy --release --workspace --all-targets --quiet -- -D warnings
+echo "== build binaries (release)"
+cargo build --release --workspace --bins --quiet
+echo "== tests"
+PDC_BIN_DIR="$ROOT/target/release" cargo test --release --workspace
