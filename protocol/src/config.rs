@@ -51,6 +51,8 @@ pub enum PolicyKind {
     Random,
     /// The environment's scripted heuristic (see the agent crate).
     Heuristic,
+    /// Control-priority IPPO (or the round-robin IPPO baseline), learned in the agent.
+    Learned,
 }
 
 /// `[policy]`: what each agent runs.
@@ -70,6 +72,100 @@ impl Default for PolicyConfig {
     fn default() -> Self {
         Self {
             kind: default_policy(),
+        }
+    }
+}
+
+/// Hidden-layer activation of the actor and critic.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Activation {
+    Tanh,
+    Relu,
+}
+
+/// `[learn]`: each agent's PPO learner (used when `policy.kind = "learned"`). Defaults
+/// are this project's; the paper's configuration is in `launch/configs/*-paper.toml`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct LearnConfig {
+    /// Width of each hidden layer. Default 64 (paper: 256).
+    pub hidden: usize,
+    /// Hidden layers of actor and critic each. Default 2.
+    pub layers: usize,
+    /// Hidden activation. Default tanh (paper: relu).
+    pub activation: Activation,
+    /// LayerNorm on the network input. Default false (paper: true).
+    pub input_layer_norm: bool,
+    /// Actor learning rate (Adam). Default 3e-4 (paper: 7e-4).
+    pub lr_actor: f64,
+    /// Critic learning rate (Adam). Default 1e-3 (paper: 7e-4).
+    pub lr_critic: f64,
+    /// Anneal both learning rates linearly to 0 over the run. Default false.
+    pub anneal_lr: bool,
+    /// Discount γ. Default 0.99.
+    pub gamma: f64,
+    /// GAE λ. Default 0.95.
+    pub gae_lambda: f64,
+    /// T, steps per rollout (each of the E instances). Default 100 (paper: 375).
+    pub rollout_steps: usize,
+    /// K, epochs per update. Default 10 (paper: 15).
+    pub epochs: usize,
+    /// M, minibatches per epoch. Default 4 (paper: 1).
+    pub minibatches: usize,
+    /// PPO ratio clip ε. Default 0.2.
+    pub clip: f64,
+    /// Value clip ε; 0 disables value clipping. Default 0.2.
+    pub value_clip: f64,
+    /// Entropy bonus coefficient. Default 0.0 (paper: 0.015).
+    pub entropy_coef: f64,
+    /// Value-loss coefficient. Default 0.5.
+    pub value_coef: f64,
+    /// Huber instead of squared value loss. Default false (paper: true).
+    pub huber_value_loss: bool,
+    /// Global gradient-norm clip. Default 0.5.
+    pub max_grad_norm: f64,
+    /// Initial log standard deviation of every action dimension. Default -0.5.
+    pub log_std_init: f64,
+    /// ξ, the penalty per unit of continuous priority a_p. Default 0.05.
+    pub xi: f64,
+    /// Running normalisation of the policy input. Default true.
+    pub normalize_obs: bool,
+    /// Reward scaling by the running std of the discounted return. Default true.
+    pub scale_rewards: bool,
+    /// Checkpoint every this many updates (and at the end). Default 10.
+    pub checkpoint_every: usize,
+    /// `cpu` or `cuda`. Default cpu.
+    pub device: String,
+}
+
+impl Default for LearnConfig {
+    fn default() -> Self {
+        Self {
+            hidden: 64,
+            layers: 2,
+            activation: Activation::Tanh,
+            input_layer_norm: false,
+            lr_actor: 3e-4,
+            lr_critic: 1e-3,
+            anneal_lr: false,
+            gamma: 0.99,
+            gae_lambda: 0.95,
+            rollout_steps: 100,
+            epochs: 10,
+            minibatches: 4,
+            clip: 0.2,
+            value_clip: 0.2,
+            entropy_coef: 0.0,
+            value_coef: 0.5,
+            huber_value_loss: false,
+            max_grad_norm: 0.5,
+            log_std_init: -0.5,
+            xi: 0.05,
+            normalize_obs: true,
+            scale_rewards: true,
+            checkpoint_every: 10,
+            device: "cpu".to_string(),
         }
     }
 }
@@ -247,6 +343,8 @@ pub struct Config {
     #[serde(default)]
     pub policy: PolicyConfig,
     #[serde(default)]
+    pub learn: LearnConfig,
+    #[serde(default)]
     pub network: NetworkConfig,
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub faults: Vec<FaultWindow>,
@@ -413,8 +511,50 @@ impl Config {
                 t.liveness_poll_ms
             ));
         }
+        self.check_learn()?;
         if self.output.stats_every == 0 {
             return bad("output.stats_every = 0: must be at least 1".into());
+        }
+        Ok(())
+    }
+
+    fn check_learn(&self) -> Result<(), ConfigError> {
+        let l = &self.learn;
+        let bad = |m: String| Err(ConfigError::Invalid(m));
+        for (name, v) in [("hidden", l.hidden), ("layers", l.layers), ("rollout_steps", l.rollout_steps), ("epochs", l.epochs), ("minibatches", l.minibatches), ("checkpoint_every", l.checkpoint_every)] {
+            if v == 0 {
+                return bad(format!("learn.{name} = 0: must be at least 1"));
+            }
+        }
+        if l.hidden > 4096 || l.layers > 8 {
+            return bad(format!("learn.hidden = {} / learn.layers = {}: at most 4096 wide and 8 deep", l.hidden, l.layers));
+        }
+        if l.minibatches > l.rollout_steps * self.n_envs {
+            return bad(format!("learn.minibatches = {}: more than the {} samples of a rollout", l.minibatches, l.rollout_steps * self.n_envs));
+        }
+        for (name, v) in [("lr_actor", l.lr_actor), ("lr_critic", l.lr_critic), ("max_grad_norm", l.max_grad_norm)] {
+            if !(v.is_finite() && v > 0.0) {
+                return bad(format!("learn.{name} = {v}: must be positive"));
+            }
+        }
+        for (name, v) in [("gamma", l.gamma), ("gae_lambda", l.gae_lambda), ("clip", l.clip)] {
+            if !(v > 0.0 && v <= 1.0) {
+                return bad(format!("learn.{name} = {v}: must be in (0, 1]"));
+            }
+        }
+        for (name, v) in [("value_clip", l.value_clip), ("entropy_coef", l.entropy_coef), ("value_coef", l.value_coef), ("xi", l.xi)] {
+            if !(v.is_finite() && v >= 0.0) {
+                return bad(format!("learn.{name} = {v}: must be a non-negative number"));
+            }
+        }
+        if !(l.log_std_init.is_finite() && (-5.0..=2.0).contains(&l.log_std_init)) {
+            return bad(format!("learn.log_std_init = {}: must be in [-5, 2]", l.log_std_init));
+        }
+        if l.device != "cpu" && l.device != "cuda" {
+            return bad(format!("learn.device = {:?}: must be \"cpu\" or \"cuda\"", l.device));
+        }
+        if self.policy.kind == PolicyKind::Learned && self.env == EnvKind::Multiwalker {
+            return bad("policy.kind = \"learned\" with env = \"multiwalker\": multiwalker is not available yet".into());
         }
         Ok(())
     }

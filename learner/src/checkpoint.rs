@@ -1,0 +1,113 @@
+//! Checkpoints: one file per agent holding its networks, both Adam states, normaliser
+//! statistics, random-stream state, counters and the rollout collected so far, plus an
+//! opaque blob of the caller's own state, so a restored learner continues exactly as
+//! the saved one would have. Written atomically (temp file, fsync, rename).
+//!
+//! Layout: `PDCKPT01` | u64 LE length of the postcard metadata | metadata | libtorch
+//! tensor archive (`Tensor::save_multi_to_stream`).
+
+use std::collections::HashMap;
+use std::io::{Cursor, Write};
+use std::path::Path;
+
+use tch::Tensor;
+
+use crate::buffer::Rollout;
+use crate::ppo::{LearnError, Learner, Progress};
+
+const MAGIC: &[u8; 8] = b"PDCKPT01";
+
+#[derive(serde::Serialize, serde::Deserialize)]
+struct Meta {
+    progress: Progress,
+    rollout: Rollout,
+    input_dim: usize,
+    action_dim: usize,
+    n_envs: usize,
+    extra: Vec<u8>,
+}
+
+fn err(path: &Path, message: impl ToString) -> LearnError {
+    LearnError::Checkpoint {
+        path: path.display().to_string(),
+        message: message.to_string(),
+    }
+}
+
+impl Learner {
+    /// Writes a checkpoint to `path` atomically, with `extra` bytes of the caller's.
+    pub fn save(&self, path: &Path, extra: &[u8]) -> Result<(), LearnError> {
+        let meta = Meta {
+            progress: self.progress.clone(),
+            rollout: self.rollout.clone(),
+            input_dim: self.shape.input_dim,
+            action_dim: self.shape.action_dim(),
+            n_envs: self.shape.n_envs,
+            extra: extra.to_vec(),
+        };
+        let meta = postcard::to_allocvec(&meta).map_err(|e| err(path, e))?;
+        let mut named: Vec<(String, Tensor)> = Vec::new();
+        for (prefix, vs) in [("actor_vs", &self.net.actor_vs), ("critic_vs", &self.net.critic_vs)] {
+            for (name, t) in vs.variables() {
+                named.push((format!("{prefix}/{name}"), t));
+            }
+        }
+        named.extend(self.adam_actor.state("adam_actor"));
+        named.extend(self.adam_critic.state("adam_critic"));
+        named.sort_by(|a, b| a.0.cmp(&b.0));
+        let mut tensors = Vec::new();
+        Tensor::save_multi_to_stream(&named, &mut tensors).map_err(|e| err(path, e))?;
+        let mut bytes = Vec::with_capacity(16 + meta.len() + tensors.len());
+        bytes.write_all(MAGIC).and_then(|_| bytes.write_all(&(meta.len() as u64).to_le_bytes())).map_err(|e| err(path, e))?;
+        bytes.extend_from_slice(&meta);
+        bytes.extend_from_slice(&tensors);
+        protocol::runtime::atomic_write(path, &bytes).map_err(|e| err(path, e))
+    }
+
+    /// Restores a checkpoint written by [`Learner::save`] into this learner (built with
+    /// the same config and shape). Returns the caller's extra bytes.
+    pub fn load(&mut self, path: &Path) -> Result<Vec<u8>, LearnError> {
+        let bytes = std::fs::read(path).map_err(|e| err(path, e))?;
+        if bytes.len() < 16 || &bytes[..8] != MAGIC {
+            return Err(err(path, "not a checkpoint of this project (bad magic)"));
+        }
+        let meta_len = u64::from_le_bytes(bytes[8..16].try_into().expect("8 bytes")) as usize;
+        let meta_end = 16usize.checked_add(meta_len).filter(|&end| end <= bytes.len()).ok_or_else(|| err(path, "truncated"))?;
+        let meta: Meta = postcard::from_bytes(&bytes[16..meta_end]).map_err(|e| err(path, e))?;
+        if (meta.input_dim, meta.action_dim, meta.n_envs) != (self.shape.input_dim, self.shape.action_dim(), self.shape.n_envs) {
+            return Err(err(
+                path,
+                format!(
+                    "made for input {} / actions {} / {} instances, this run has {} / {} / {}",
+                    meta.input_dim,
+                    meta.action_dim,
+                    meta.n_envs,
+                    self.shape.input_dim,
+                    self.shape.action_dim(),
+                    self.shape.n_envs
+                ),
+            ));
+        }
+        let tensors: HashMap<String, Tensor> = Tensor::load_multi_from_stream_with_device(Cursor::new(&bytes[meta_end..]), self.device)
+            .map_err(|e| err(path, e))?
+            .into_iter()
+            .collect();
+        tch::no_grad(|| -> Result<(), LearnError> {
+            for (prefix, vs) in [("actor_vs", &self.net.actor_vs), ("critic_vs", &self.net.critic_vs)] {
+                for (name, mut t) in vs.variables() {
+                    let key = format!("{prefix}/{name}");
+                    let saved = tensors.get(&key).ok_or_else(|| err(path, format!("lacks {key}")))?;
+                    t.copy_(saved);
+                }
+            }
+            Ok(())
+        })?;
+        self.adam_actor.load_state("adam_actor", &tensors).map_err(|m| err(path, m))?;
+        self.adam_critic.load_state("adam_critic", &tensors).map_err(|m| err(path, m))?;
+        self.adam_actor.step = meta.progress.adam_steps.0;
+        self.adam_critic.step = meta.progress.adam_steps.1;
+        self.progress = meta.progress;
+        self.rollout = meta.rollout;
+        Ok(meta.extra)
+    }
+}

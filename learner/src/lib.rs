@@ -1,0 +1,20 @@
+//! One agent's learning, with no IPC: Control-Priority IPPO and the round-robin IPPO
+//! baseline share this code (the baseline has no priority dimension).
+//!
+//! - [`nets`]: actor and critic MLPs (tch), orthogonal init, state-independent log-std.
+//! - [`distribution`]: Gaussian control, logistic-squashed Gaussian priority.
+//! - [`normalize`]: running input normalisation, reward scaling.
+//! - [`buffer`]: the E × T rollout buffer and GAE(γ, λ).
+//! - [`adam`]: Adam on plain tensors (its state is checkpointed).
+//! - [`ppo`]: the [`Learner`]: acting, rollouts, the clipped PPO update, metrics.
+//! - [`checkpoint`]: atomic save and exact restore of a learner.
+
+pub mod adam;
+pub mod buffer;
+pub mod checkpoint;
+pub mod distribution;
+pub mod nets;
+pub mod normalize;
+pub mod ppo;
+
+pub use ppo::{LearnError, Learner, Shape, UpdateStats, METRICS_HEADER};

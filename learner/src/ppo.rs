@@ -1,0 +1,434 @@
+//! One agent's learner: acts on a batch of E inputs, collects a rollout of T steps, and
+//! runs the clipped PPO update on it (Schulman et al. 2017; details as in CleanRL's
+//! `ppo_continuous_action.py`).
+//!
+//! The reward an agent learns from is the shared control reward minus ξ·a_p of its own
+//! continuous priority (priority method), or the shared reward alone (round-robin
+//! baseline, no priority dimension).
+
+use std::time::{Duration, Instant};
+
+use protocol::config::LearnConfig;
+use rand::seq::SliceRandom;
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use rand_distr::{Distribution, StandardNormal};
+use tch::{Device, Kind, Tensor};
+
+use crate::adam::Adam;
+use crate::buffer::{gae, Rollout};
+use crate::distribution::{gaussian_entropy, gaussian_log_prob, squash, LOG_SQRT_2PI};
+use crate::nets::ActorCritic;
+use crate::normalize::{RewardScaler, RunningMeanStd};
+
+/// Errors of building or restoring a learner.
+#[derive(Debug, thiserror::Error)]
+pub enum LearnError {
+    #[error("learn.device = \"cuda\" but libtorch sees no CUDA device")]
+    NoCuda,
+    #[error("checkpoint {path}: {message}")]
+    Checkpoint { path: String, message: String },
+}
+
+/// What one update did: one row of an agent's metrics CSV.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct UpdateStats {
+    pub update: u64,
+    /// Steps of each instance so far (the deployment's step).
+    pub steps: u64,
+    /// Environment steps so far, over all instances.
+    pub env_steps: u64,
+    /// Episodes finished since the previous update.
+    pub episodes: u64,
+    /// Mean episode return of those, penalty included (NaN when none finished).
+    pub mean_return: f64,
+    /// The same without the priority penalty (the shared control reward alone).
+    pub mean_return_control: f64,
+    pub policy_loss: f64,
+    pub value_loss: f64,
+    pub entropy: f64,
+    pub approx_kl: f64,
+    pub clip_frac: f64,
+    /// Mean continuous priority a_p over the rollout (NaN for the baseline).
+    pub mean_priority: f64,
+    /// How often each 3-bit level was chosen in the rollout.
+    pub levels: [u64; 8],
+    pub rollout_s: f64,
+    pub update_s: f64,
+}
+
+/// Column names of [`UpdateStats::csv_row`].
+pub const METRICS_HEADER: &str = "update,steps,env_steps,episodes,mean_return,mean_return_control,policy_loss,value_loss,entropy,approx_kl,clip_frac,mean_priority,level0,level1,level2,level3,level4,level5,level6,level7,rollout_s,update_s";
+
+impl UpdateStats {
+    pub fn csv_row(&self) -> String {
+        let levels: Vec<String> = self.levels.iter().map(|l| l.to_string()).collect();
+        format!(
+            "{},{},{},{},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{},{:.4},{:.4}",
+            self.update,
+            self.steps,
+            self.env_steps,
+            self.episodes,
+            self.mean_return,
+            self.mean_return_control,
+            self.policy_loss,
+            self.value_loss,
+            self.entropy,
+            self.approx_kl,
+            self.clip_frac,
+            self.mean_priority,
+            levels.join(","),
+            self.rollout_s,
+            self.update_s
+        )
+    }
+}
+
+/// Sizes fixed for a learner's life.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Shape {
+    pub n_envs: usize,
+    pub input_dim: usize,
+    pub control_dim: usize,
+    /// Whether the actor has the priority dimension (priority method).
+    pub with_priority: bool,
+}
+
+impl Shape {
+    pub fn action_dim(&self) -> usize {
+        self.control_dim + self.with_priority as usize
+    }
+}
+
+/// Everything of a learner that is not a tensor (checkpointed with postcard).
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
+pub(crate) struct Progress {
+    pub updates: u64,
+    pub steps: u64,
+    pub planned_updates: u64,
+    pub obs_rms: RunningMeanStd,
+    pub reward_scaler: RewardScaler,
+    pub rng: ChaCha8Rng,
+    pub adam_steps: (i64, i64),
+    pub episode_return: Vec<f64>,
+    pub episode_return_control: Vec<f64>,
+    pub finished: Vec<(f64, f64)>,
+    pub last_priority: Vec<f32>,
+    pub priority_sum: f64,
+    pub levels: [u64; 8],
+}
+
+/// One agent's actor-critic and its PPO.
+pub struct Learner {
+    pub(crate) cfg: LearnConfig,
+    pub(crate) shape: Shape,
+    pub(crate) device: Device,
+    pub(crate) net: ActorCritic,
+    pub(crate) adam_actor: Adam,
+    pub(crate) adam_critic: Adam,
+    pub(crate) rollout: Rollout,
+    pub(crate) progress: Progress,
+    rollout_started: Instant,
+    normalized: Vec<f32>,
+}
+
+impl Learner {
+    /// A fresh learner. `total_steps` (steps of each instance) plans the learning-rate
+    /// annealing; `seed` fixes initialisation, sampling and minibatch order.
+    pub fn new(cfg: &LearnConfig, shape: Shape, total_steps: u64, seed: u64) -> Result<Self, LearnError> {
+        let device = match cfg.device.as_str() {
+            "cuda" if tch::Cuda::is_available() => Device::Cuda(0),
+            "cuda" => return Err(LearnError::NoCuda),
+            _ => Device::Cpu,
+        };
+        let a = shape.action_dim();
+        let net = ActorCritic::new(shape.input_dim, a, cfg, device, seed);
+        let adam_actor = Adam::new(&net.actor_vs, cfg.lr_actor);
+        let adam_critic = Adam::new(&net.critic_vs, cfg.lr_critic);
+        Ok(Self {
+            cfg: cfg.clone(),
+            shape,
+            device,
+            rollout: Rollout::new(shape.n_envs, cfg.rollout_steps, shape.input_dim, a),
+            progress: Progress {
+                updates: 0,
+                steps: 0,
+                planned_updates: (total_steps / cfg.rollout_steps as u64).max(1),
+                obs_rms: RunningMeanStd::new(shape.input_dim),
+                reward_scaler: RewardScaler::new(shape.n_envs, cfg.gamma),
+                rng: ChaCha8Rng::seed_from_u64(seed ^ 0x5050_4f00),
+                adam_steps: (0, 0),
+                episode_return: vec![0.0; shape.n_envs],
+                episode_return_control: vec![0.0; shape.n_envs],
+                finished: Vec::new(),
+                last_priority: vec![0.5; shape.n_envs],
+                priority_sum: 0.0,
+                levels: [0; 8],
+            },
+            net,
+            adam_actor,
+            adam_critic,
+            rollout_started: Instant::now(),
+            normalized: vec![0.0; shape.n_envs * shape.input_dim],
+        })
+    }
+
+    pub fn shape(&self) -> Shape {
+        self.shape
+    }
+
+    /// Updates so far.
+    pub fn updates(&self) -> u64 {
+        self.progress.updates
+    }
+
+    /// Whether the next [`Learner::act`] starts with an update.
+    pub fn update_due(&self) -> bool {
+        self.rollout.is_full()
+    }
+
+    /// Samples actions for E inputs (`[E, input_dim]`, row-major). Writes controls
+    /// (`[E, control_dim]`, clipped to [-1, 1]) and priorities (`[E]`, in (0, 1); 0.5
+    /// for the baseline). When the rollout is full it first runs the update, whose
+    /// statistics it returns.
+    pub fn act(&mut self, inputs: &[f32], controls: &mut [f32], priorities: &mut [f32]) -> Option<UpdateStats> {
+        let Shape { n_envs: e, input_dim: d, control_dim: c, with_priority } = self.shape;
+        let a = self.shape.action_dim();
+        assert_eq!(inputs.len(), e * d);
+        self.normalized.copy_from_slice(inputs);
+        if self.cfg.normalize_obs {
+            self.progress.obs_rms.update(&self.normalized);
+            self.progress.obs_rms.normalize(&mut self.normalized);
+        }
+        let x = Tensor::from_slice(&self.normalized).view([e as i64, d as i64]).to_device(self.device);
+        let stats = if self.rollout.is_full() { Some(self.update(&x)) } else { None };
+
+        let (mean, value) = tch::no_grad(|| (self.net.mean(&x), self.net.value(&x)));
+        let mean: Vec<f32> = Vec::try_from(mean.to_device(Device::Cpu).reshape([-1])).expect("f32 means");
+        let value: Vec<f32> = Vec::try_from(value.to_device(Device::Cpu)).expect("f32 values");
+        let log_std: Vec<f32> = Vec::try_from(self.net.log_std.detach().to_device(Device::Cpu)).expect("f32 log-std");
+        let mut raw = vec![0.0f32; e * a];
+        let mut log_probs = vec![0.0f32; e];
+        for env in 0..e {
+            for k in 0..a {
+                let noise: f32 = StandardNormal.sample(&mut self.progress.rng);
+                raw[env * a + k] = mean[env * a + k] + log_std[k].exp() * noise;
+                log_probs[env] += -0.5 * noise * noise - log_std[k] - LOG_SQRT_2PI as f32;
+            }
+            for k in 0..c {
+                controls[env * c + k] = raw[env * a + k].clamp(-1.0, 1.0);
+            }
+            priorities[env] = if with_priority { squash(raw[env * a + c]) } else { 0.5 };
+            self.progress.last_priority[env] = priorities[env];
+            self.progress.priority_sum += priorities[env] as f64;
+            self.progress.levels[protocol::priority::quantise3(priorities[env]) as usize] += 1;
+        }
+        self.rollout.push(&self.normalized, &raw, &log_probs, &value);
+        stats
+    }
+
+    /// Takes the shared rewards and episode ends that followed the last action.
+    pub fn observe(&mut self, rewards: &[f32], terminated: &[bool], truncated: &[bool]) {
+        if self.rollout.len == 0 {
+            return;
+        }
+        self.progress.steps += 1;
+        let xi = if self.shape.with_priority { self.cfg.xi as f32 } else { 0.0 };
+        let mut learned = vec![0.0f32; rewards.len()];
+        let mut done = vec![false; rewards.len()];
+        for env in 0..rewards.len() {
+            learned[env] = rewards[env] - xi * self.progress.last_priority[env];
+            done[env] = terminated[env] || truncated[env];
+            self.progress.episode_return[env] += learned[env] as f64;
+            self.progress.episode_return_control[env] += rewards[env] as f64;
+            if done[env] {
+                let finished = (self.progress.episode_return[env], self.progress.episode_return_control[env]);
+                self.progress.finished.push(finished);
+                self.progress.episode_return[env] = 0.0;
+                self.progress.episode_return_control[env] = 0.0;
+            }
+        }
+        if self.cfg.scale_rewards {
+            self.progress.reward_scaler.scale(&mut learned, &done);
+        }
+        self.rollout.reward_last(&learned, &done);
+    }
+
+    /// The clipped PPO update on the full rollout; `next_x` is the input after it.
+    fn update(&mut self, next_x: &Tensor) -> UpdateStats {
+        let rollout_s = self.rollout_started.elapsed().as_secs_f64();
+        let started = Instant::now();
+        let cfg = self.cfg.clone();
+        let Shape { n_envs: e, input_dim: d, .. } = self.shape;
+        let a = self.shape.action_dim();
+        let r = &self.rollout;
+        let last_values: Vec<f32> = Vec::try_from(tch::no_grad(|| self.net.value(next_x)).to_device(Device::Cpu)).expect("f32");
+        let (advantages, returns) = gae(&r.rewards, &r.values, &r.dones, &last_values, cfg.gamma as f32, cfg.gae_lambda as f32);
+
+        if cfg.anneal_lr {
+            let frac = 1.0 - self.progress.updates as f64 / self.progress.planned_updates as f64;
+            self.adam_actor.lr = cfg.lr_actor * frac.max(0.0);
+            self.adam_critic.lr = cfg.lr_critic * frac.max(0.0);
+        }
+        let n = r.len * e;
+        let dev = self.device;
+        let b_inputs = Tensor::from_slice(&r.inputs[..n * d]).view([n as i64, d as i64]).to_device(dev);
+        let b_actions = Tensor::from_slice(&r.actions[..n * a]).view([n as i64, a as i64]).to_device(dev);
+        let b_log_probs = Tensor::from_slice(&r.log_probs[..n]).to_device(dev);
+        let b_values = Tensor::from_slice(&r.values[..n]).to_device(dev);
+        let b_advantages = Tensor::from_slice(&advantages).to_device(dev);
+        let b_returns = Tensor::from_slice(&returns).to_device(dev);
+
+        let minibatch = n / cfg.minibatches;
+        let mut order: Vec<i64> = (0..n as i64).collect();
+        let (mut pg_sum, mut v_sum, mut ent_sum, mut kl_sum, mut clip_sum, mut count) = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0);
+        for _epoch in 0..cfg.epochs {
+            order.shuffle(&mut self.progress.rng);
+            for mb in 0..cfg.minibatches {
+                let idx = Tensor::from_slice(&order[mb * minibatch..(mb + 1) * minibatch]).to_device(dev);
+                let mb_inputs = b_inputs.index_select(0, &idx);
+                let mb_actions = b_actions.index_select(0, &idx);
+                let mb_old_log_probs = b_log_probs.index_select(0, &idx);
+                let mb_old_values = b_values.index_select(0, &idx);
+                let mb_returns = b_returns.index_select(0, &idx);
+                let mb_adv = b_advantages.index_select(0, &idx);
+                let mb_adv = (&mb_adv - mb_adv.mean(Kind::Float)) / (mb_adv.std(true) + 1e-8);
+
+                let mean = self.net.mean(&mb_inputs);
+                let new_log_probs = gaussian_log_prob(&mb_actions, &mean, &self.net.log_std).sum_dim_intlist(-1, false, Kind::Float);
+                let log_ratio = &new_log_probs - &mb_old_log_probs;
+                let ratio = log_ratio.exp();
+                let pg_loss = policy_loss(&ratio, &mb_adv, cfg.clip);
+                let values = self.net.value(&mb_inputs);
+                let v_loss = value_loss(&values, &mb_old_values, &mb_returns, cfg.value_clip, cfg.huber_value_loss);
+                let entropy = gaussian_entropy(&self.net.log_std);
+                let loss = &pg_loss - &entropy * cfg.entropy_coef + &v_loss * cfg.value_coef;
+
+                self.adam_actor.zero_grad();
+                self.adam_critic.zero_grad();
+                loss.backward();
+                clip_grad_norm(self.adam_actor.params().iter().chain(self.adam_critic.params()), cfg.max_grad_norm);
+                self.adam_actor.step();
+                self.adam_critic.step();
+
+                tch::no_grad(|| {
+                    pg_sum += pg_loss.double_value(&[]);
+                    v_sum += v_loss.double_value(&[]);
+                    ent_sum += entropy.double_value(&[]);
+                    kl_sum += ((&ratio - 1.0) - &log_ratio).mean(Kind::Float).double_value(&[]);
+                    clip_sum += (&ratio - 1.0).abs().gt(cfg.clip).to_kind(Kind::Float).mean(Kind::Float).double_value(&[]);
+                });
+                count += 1.0;
+            }
+        }
+        self.progress.updates += 1;
+        self.progress.adam_steps = (self.adam_actor.step, self.adam_critic.step);
+        let finished = std::mem::take(&mut self.progress.finished);
+        let mean_of = |f: fn(&(f64, f64)) -> f64| {
+            if finished.is_empty() {
+                f64::NAN
+            } else {
+                finished.iter().map(f).sum::<f64>() / finished.len() as f64
+            }
+        };
+        let stats = UpdateStats {
+            update: self.progress.updates,
+            steps: self.progress.steps,
+            env_steps: self.progress.steps * e as u64,
+            episodes: finished.len() as u64,
+            mean_return: mean_of(|f| f.0),
+            mean_return_control: mean_of(|f| f.1),
+            policy_loss: pg_sum / count,
+            value_loss: v_sum / count,
+            entropy: ent_sum / count,
+            approx_kl: kl_sum / count,
+            clip_frac: clip_sum / count,
+            mean_priority: if self.shape.with_priority { self.progress.priority_sum / n as f64 } else { f64::NAN },
+            levels: std::mem::take(&mut self.progress.levels),
+            rollout_s,
+            update_s: started.elapsed().as_secs_f64(),
+        };
+        self.progress.priority_sum = 0.0;
+        self.rollout.clear();
+        self.rollout_started = Instant::now();
+        stats
+    }
+
+    /// The deterministic action means for E inputs (no sampling, statistics unchanged):
+    /// `[E, action_dim]`, raw (before clipping and squashing).
+    pub fn mean_action(&self, inputs: &[f32]) -> Vec<f32> {
+        let Shape { n_envs: e, input_dim: d, .. } = self.shape;
+        let mut x = inputs.to_vec();
+        if self.cfg.normalize_obs {
+            self.progress.obs_rms.normalize(&mut x);
+        }
+        let x = Tensor::from_slice(&x).view([e as i64, d as i64]).to_device(self.device);
+        let mean = tch::no_grad(|| self.net.mean(&x));
+        Vec::try_from(mean.to_device(Device::Cpu).reshape([-1])).expect("f32")
+    }
+
+    /// exp(log π_now(a) − log π_at_collection(a)) for every stored sample: all ones
+    /// before any update (the first epoch's ratio), by construction.
+    pub fn rollout_ratios(&self) -> Vec<f32> {
+        let Shape { input_dim: d, .. } = self.shape;
+        let a = self.shape.action_dim();
+        let n = self.rollout.len * self.shape.n_envs;
+        let x = Tensor::from_slice(&self.rollout.inputs[..n * d]).view([n as i64, d as i64]).to_device(self.device);
+        let actions = Tensor::from_slice(&self.rollout.actions[..n * a]).view([n as i64, a as i64]).to_device(self.device);
+        let old = Tensor::from_slice(&self.rollout.log_probs[..n]).to_device(self.device);
+        let ratio = tch::no_grad(|| {
+            let lp = gaussian_log_prob(&actions, &self.net.mean(&x), &self.net.log_std).sum_dim_intlist(-1, false, Kind::Float);
+            (lp - old).exp()
+        });
+        Vec::try_from(ratio.to_device(Device::Cpu)).expect("f32")
+    }
+
+    /// Time since the current rollout began (for progress reports).
+    pub fn rollout_elapsed(&self) -> Duration {
+        self.rollout_started.elapsed()
+    }
+}
+
+/// Clipped surrogate: mean of max(−A·r, −A·clip(r, 1−ε, 1+ε)).
+pub fn policy_loss(ratio: &Tensor, advantages: &Tensor, clip: f64) -> Tensor {
+    let unclipped = -advantages * ratio;
+    let clipped = -advantages * ratio.clamp(1.0 - clip, 1.0 + clip);
+    unclipped.max_other(&clipped).mean(Kind::Float)
+}
+
+/// Value loss, clipped around the rollout's values when `clip > 0`: ½·mean of
+/// max(ℓ(v − R), ℓ(v_clipped − R)) with ℓ squared error or Huber (δ = 1).
+pub fn value_loss(values: &Tensor, old_values: &Tensor, returns: &Tensor, clip: f64, huber: bool) -> Tensor {
+    let loss = |v: &Tensor| {
+        let err = v - returns;
+        if huber {
+            let abs = err.abs();
+            abs.le(1.0).where_self(&(err.square() * 0.5), &(&abs - 0.5)) * 2.0
+        } else {
+            err.square()
+        }
+    };
+    let unclipped = loss(values);
+    if clip > 0.0 {
+        let clipped = old_values + (values - old_values).clamp(-clip, clip);
+        unclipped.max_other(&loss(&clipped)).mean(Kind::Float) * 0.5
+    } else {
+        unclipped.mean(Kind::Float) * 0.5
+    }
+}
+
+/// Scales all gradients so their global L2 norm is at most `max_norm`; returns the norm.
+pub fn clip_grad_norm<'a>(params: impl Iterator<Item = &'a Tensor>, max_norm: f64) -> f64 {
+    let grads: Vec<Tensor> = params.map(|p| p.grad()).filter(|g| g.defined()).collect();
+    tch::no_grad(|| {
+        let total: f64 = grads.iter().map(|g| g.square().sum(Kind::Float).double_value(&[])).sum::<f64>().sqrt();
+        if total > max_norm {
+            let scale = max_norm / (total + 1e-6);
+            for g in &grads {
+                let mut g = g.shallow_clone();
+                let _ = g.g_mul_scalar_(scale);
+            }
+        }
+        total
+    })
+}
