@@ -2,6 +2,7 @@
 # Starts one deployment: world, arbiter and N agents, each its own process.
 #
 #   launch/deploy.sh CONFIG [--out DIR] [--set key=value ...]
+#   launch/deploy.sh --resume DIR      continue the run in DIR from its last checkpoint
 #
 # Logs go to DIR/logs/<process>.log; DIR/processes.csv records each process's exit
 # code. If any process fails, the others get PDC_GRACE_S seconds (default 3) to notice
@@ -18,10 +19,19 @@ usage() {
 }
 [ $# -ge 1 ] || usage
 case $1 in -h | --help) usage ;; esac
-CONFIG=$1
-shift
 OUT=""
 SETS=()
+RESUME=""
+if [ "$1" = "--resume" ]; then
+    [ $# -ge 2 ] || usage
+    OUT=$2
+    RESUME=1
+    CONFIG=$OUT/config.toml
+    shift 2
+else
+    CONFIG=$1
+    shift
+fi
 while [ $# -gt 0 ]; do
     case $1 in
     --out) [ $# -ge 2 ] || usage; OUT=$2; shift 2 ;;
@@ -36,6 +46,8 @@ OUT=${OUT:-$ROOT/runs/$(basename "$CONFIG" .toml)-$(date +%Y%m%d-%H%M%S)}
 GRACE=${PDC_GRACE_S:-3}
 
 if [ -z "${PDC_BIN_DIR:-}" ]; then
+    # shellcheck source=launch/env.sh
+    source "$ROOT/launch/env.sh"
     (cd "$ROOT" && cargo build --release --quiet -p world -p arbiter -p agent -p launch) || {
         echo "deploy: build failed" >&2
         exit 1
@@ -43,27 +55,40 @@ if [ -z "${PDC_BIN_DIR:-}" ]; then
 fi
 BIN=${PDC_BIN_DIR:-$ROOT/target/release}
 
-N=$("$BIN/deployctl" prepare "$CONFIG" --out "$OUT" "${SETS[@]}") || exit 2
+RESUME_ARGS=()
+if [ -n "$RESUME" ]; then
+    [ ${#SETS[@]} -eq 0 ] || { echo "deploy: --resume takes no --set: the run continues with its own config" >&2; exit 2; }
+    N=$(sed -n 's/^n_agents = \([0-9]*\)$/\1/p' "$CONFIG")
+    STEP=$("$BIN/deployctl" resume-step --run-dir "$OUT") || exit 2
+    RESUME_ARGS=(--resume-step "$STEP")
+    echo "deploy: resuming $OUT from step $STEP" >&2
+else
+    N=$("$BIN/deployctl" prepare "$CONFIG" --out "$OUT" "${SETS[@]}") || exit 2
+fi
 OUT=$(cd "$OUT" && pwd)
 "$BIN/deployctl" clean --run-dir "$OUT" || exit 1 # a crashed earlier run in this folder
 : >"$OUT/pids"
 echo "name,pid,exit_code,ended_unix_ms" >"$OUT/processes.csv"
+mkdir -p "$OUT/logs"
 
 declare -A NAME_OF=()
 start() {
     local name=$1
     shift
-    "$@" >"$OUT/logs/$name.log" 2>&1 &
+    "$@" >>"$OUT/logs/$name.log" 2>&1 &
     NAME_OF[$!]=$name
     echo "$name $!" >>"$OUT/pids"
 }
 
-start world "$BIN/world" --run-dir "$OUT"
-start arbiter "$BIN/arbiter" --run-dir "$OUT"
+start world "$BIN/world" --run-dir "$OUT" "${RESUME_ARGS[@]}"
+start arbiter "$BIN/arbiter" --run-dir "$OUT" "${RESUME_ARGS[@]}"
 for ((i = 0; i < N; i++)); do
-    start "agent-$i" "$BIN/agent" --run-dir "$OUT" --id "$i"
+    start "agent-$i" "$BIN/agent" --run-dir "$OUT" --id "$i" "${RESUME_ARGS[@]}"
 done
 echo "deploy: $((N + 2)) processes started, outputs in $OUT" >&2
+# Progress of a learning run: agent 0 logs a line per update.
+tail -n 0 -F "$OUT/logs/agent-0.log" 2>/dev/null > >(grep --line-buffered -o "progress: .*" | sed -u 's/^/deploy: /' >&2) &
+PROGRESS=$!
 
 # Stops every process still running: TERM, then KILL after 5 s.
 stop_all() {
@@ -114,6 +139,7 @@ while [ ${#NAME_OF[@]} -gt 0 ]; do
     fi
 done
 [ -n "$watchdog" ] && kill "$watchdog" 2>/dev/null && wait "$watchdog" 2>/dev/null
+kill "$PROGRESS" 2>/dev/null; wait "$PROGRESS" 2>/dev/null
 
 "$BIN/deployctl" clean --run-dir "$OUT" --force
 

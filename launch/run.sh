@@ -6,6 +6,8 @@
 set -euo pipefail
 ROOT=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
 cd "$ROOT"
+# shellcheck source=launch/env.sh
+source launch/env.sh # the libtorch venv (created once) for tch's build
 command -v cargo >/dev/null || { echo "run.sh: cargo not found: install Rust (https://rustup.rs)" >&2; exit 1; }
 CONFIG=launch/configs/default.toml
 if [ $# -gt 0 ] && [ "${1#--}" = "$1" ]; then CONFIG=$1; shift; fi

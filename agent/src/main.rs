@@ -9,6 +9,10 @@ use std::time::Duration;
 
 use agent::input::assemble;
 use agent::policy::make_policy;
+use learner::{UpdateStats, METRICS_HEADER};
+use protocol::config::PolicyKind;
+use protocol::runtime::{checkpoint_path, prune_checkpoints, CsvWriter};
+use std::time::Instant;
 use clap::Parser;
 use protocol::config::Method;
 use protocol::limits::{MAX_CONTROL_DIM, PAYLOAD_DIM, PRIORITY_LEVELS};
@@ -29,6 +33,29 @@ struct Args {
     /// This agent's id, 0..N.
     #[arg(long)]
     id: usize,
+    /// Continue from this agent's checkpoint at this step (learned policies).
+    #[arg(long)]
+    resume_step: Option<u64>,
+}
+
+/// The agent's own counters, checkpointed beside its learner.
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
+struct Counters {
+    /// Per instance: the step its current episode began at. A frame transmitted before
+    /// then belongs to the previous episode and is dropped (the arbiter clears its
+    /// pipeline at an episode end, but Delivery(t) leaves before it learns of one at t).
+    episode_start: Vec<u64>,
+    histogram: Vec<u64>,
+    frames_received: u64,
+    frames_from: Vec<u64>,
+    steps_with_delivery: u64,
+    reward_sum: f64,
+}
+
+/// What decides: a scripted policy, or a learner.
+enum Brain {
+    Scripted(Box<dyn agent::policy::Policy>),
+    Learned(Box<learner::Learner>),
 }
 
 fn main() -> ExitCode {
@@ -115,26 +142,60 @@ fn run(args: Args) -> Result<(), ProcessError> {
         || services.all_ports_connected(),
     )?;
 
-    let mut policy = make_policy(cfg, me);
-    // Per instance: local obs, own payload, r(t-1), episode ends; deliveries per sender.
+    let role = Role::Agent(me).node_name();
+    let mut brain = match cfg.policy.kind {
+        PolicyKind::Learned => {
+            tch::set_num_threads(1); // N agents share the machine's cores
+            let shape = learner::Shape {
+                n_envs: e,
+                input_dim: in_dim,
+                control_dim: ctrl_dim,
+                with_priority: cfg.method == Method::Priority,
+            };
+            let seed = cfg.seed.wrapping_mul(1_000_003).wrapping_add(me as u64);
+            let l = learner::Learner::new(&cfg.learn, shape, cfg.steps, seed)
+                .map_err(|err| ConfigError::Invalid(err.to_string()))?;
+            Brain::Learned(Box::new(l))
+        }
+        _ => Brain::Scripted(make_policy(cfg, me)),
+    };
+    let mut c = Counters {
+        episode_start: vec![0; e],
+        histogram: vec![0; PRIORITY_LEVELS as usize],
+        frames_received: 0,
+        frames_from: vec![0; n],
+        steps_with_delivery: 0,
+        reward_sum: 0.0,
+    };
+    let first_step = args.resume_step.unwrap_or(0);
+    if let Some(step) = args.resume_step {
+        let Brain::Learned(l) = &mut brain else {
+            return Err(ConfigError::Invalid("--resume-step: only learned policies checkpoint".into()).into());
+        };
+        let path = checkpoint_path(&run.path, &role, step);
+        let extra = l.load(&path).map_err(|err| ProcessError::Protocol(err.to_string()))?;
+        c = postcard::from_bytes(&extra).map_err(|err| ProcessError::Protocol(format!("{}: agent counters: {err}", path.display())))?;
+        info!(step, "{role} resumed from {}", path.display());
+    }
+    let mut metrics = match brain {
+        Brain::Learned(_) => Some(CsvWriter::resume(run.file(&format!("metrics-{role}.csv")), METRICS_HEADER, |row| {
+            // Rows of updates before the checkpoint stay; later ones are redone.
+            row.split(',').nth(1).and_then(|s| s.parse::<u64>().ok()).is_some_and(|s| s < first_step)
+        })?),
+        Brain::Scripted(_) => None,
+    };
     let mut obs = vec![0.0f32; e * obs_dim];
     let mut own = vec![[0.0f32; PAYLOAD_DIM]; e];
     let mut rewards = vec![0.0f32; e];
     let mut terminated = vec![false; e];
     let mut truncated = vec![false; e];
     let mut delivered = vec![DeliveryRecord::default(); e * n];
-    // Per instance: the step its current episode began at. A frame transmitted before
-    // then belongs to the previous episode and is dropped (the arbiter clears its
-    // pipeline at an episode end, but Delivery(t) leaves before it learns of one at t).
-    let mut episode_start = vec![0u64; e];
     let mut inputs = vec![0.0f32; e * in_dim];
     let mut controls = vec![0.0f32; e * ctrl_dim];
     let mut priorities = vec![0.5f32; e];
-    let mut histogram = vec![0u64; PRIORITY_LEVELS as usize];
-    let (mut frames_received, mut steps_with_delivery, mut reward_sum) = (0u64, 0u64, 0.0f64);
-    let mut frames_from = vec![0u64; n];
+    let started = Instant::now();
 
-    for t in 0..=cfg.steps {
+    for t in first_step..=cfg.steps {
         let last = t == cfg.steps;
         let (have_obs, have_delivery) = (Cell::new(false), Cell::new(last));
         waiter.wait_until(
@@ -188,19 +249,35 @@ fn run(args: Args) -> Result<(), ProcessError> {
             },
             false,
         )?;
+        let resumed_here = args.resume_step == Some(t);
         for env in 0..e {
-            if terminated[env] || truncated[env] {
-                episode_start[env] = t;
+            if (terminated[env] || truncated[env]) && !resumed_here {
+                c.episode_start[env] = t;
             }
             for rec in delivered[env * n..(env + 1) * n].iter_mut() {
-                if (rec.round as u64) < episode_start[env] {
+                if (rec.round as u64) < c.episode_start[env] {
                     rec.receivers = 0;
                 }
             }
         }
-        if t > 0 {
-            policy.observe(&rewards, &terminated, &truncated);
-            reward_sum += rewards.iter().map(|&r| r as f64).sum::<f64>();
+        // On resume, r(t-1) is already in the checkpoint.
+        if t > 0 && !resumed_here {
+            match &mut brain {
+                Brain::Scripted(p) => p.observe(&rewards, &terminated, &truncated),
+                Brain::Learned(l) => l.observe(&rewards, &terminated, &truncated),
+            }
+            c.reward_sum += rewards.iter().map(|&r| r as f64).sum::<f64>();
+        }
+        if let Brain::Learned(l) = &brain {
+            if cfg.checkpoint_at(t) && !resumed_here {
+                let extra = postcard::to_allocvec(&c).expect("counters serialise");
+                if let Some(m) = metrics.as_mut() {
+                    m.flush()?;
+                }
+                l.save(&checkpoint_path(&run.path, &role, t), &extra)
+                    .map_err(|err| ProcessError::Protocol(err.to_string()))?;
+                prune_checkpoints(&run.path, &role, 2);
+            }
         }
         let mut sample = publisher
             .loan_slice(e)
@@ -219,13 +296,25 @@ fn run(args: Args) -> Result<(), ProcessError> {
                     &delivered[env * n..(env + 1) * n],
                     &mut inputs[env * in_dim..(env + 1) * in_dim],
                 );
-                frames_received += received as u64;
+                c.frames_received += received as u64;
                 for (j, rec) in delivered[env * n..(env + 1) * n].iter().enumerate() {
-                    frames_from[j] += (j != me && rec.reached(me)) as u64;
+                    c.frames_from[j] += (j != me && rec.reached(me)) as u64;
                 }
-                steps_with_delivery += (received > 0) as u64;
+                c.steps_with_delivery += (received > 0) as u64;
             }
-            policy.act(&inputs, &mut controls, &mut priorities);
+            match &mut brain {
+                Brain::Scripted(p) => p.act(&inputs, &mut controls, &mut priorities),
+                Brain::Learned(l) => {
+                    if let Some(stats) = l.act(&inputs, &mut controls, &mut priorities) {
+                        if let Some(m) = metrics.as_mut() {
+                            m.row(&stats.csv_row())?;
+                        }
+                        if me == 0 {
+                            report_progress(&stats, t, cfg.steps, first_step, started);
+                        }
+                    }
+                }
+            }
             for (env, r) in sample.payload_mut().iter_mut().enumerate() {
                 let mut control = [0.0f32; MAX_CONTROL_DIM];
                 control[..ctrl_dim]
@@ -234,7 +323,7 @@ fn run(args: Args) -> Result<(), ProcessError> {
                     Method::Priority => quantise3(priorities[env]),
                     Method::RoundRobin => 0,
                 };
-                histogram[level as usize] += 1;
+                c.histogram[level as usize] += 1;
                 *r = ActionRecord::new(control, own[env], level);
             }
         }
@@ -248,14 +337,17 @@ fn run(args: Args) -> Result<(), ProcessError> {
             .notify()
             .map_err(|err| ServiceError::iox("wake arbiter", err))?;
     }
+    if let Some(m) = metrics {
+        m.finish()?;
+    }
     let summary = Summary {
         agent: me,
         steps: cfg.steps,
-        frames_received,
-        frames_from,
-        instance_steps_with_delivery: steps_with_delivery,
-        mean_reward: reward_sum / (cfg.steps * e as u64) as f64,
-        priority_histogram: histogram,
+        frames_received: c.frames_received,
+        frames_from: c.frames_from,
+        instance_steps_with_delivery: c.steps_with_delivery,
+        mean_reward: c.reward_sum / (cfg.steps * e as u64) as f64,
+        priority_histogram: c.histogram,
     };
     atomic_write(
         &run.file(&format!("agent-{me}_summary.toml")),
@@ -264,9 +356,24 @@ fn run(args: Args) -> Result<(), ProcessError> {
             .as_bytes(),
     )?;
     info!(
-        frames_received,
+        frames_received = summary.frames_received,
         mean_reward = format!("{:.4}", summary.mean_reward),
         "agent-{me} done"
     );
     Ok(())
+}
+
+/// One progress line per update (agent 0 only): where the run is and when it ends.
+fn report_progress(stats: &UpdateStats, t: u64, steps: u64, first_step: u64, started: Instant) {
+    let elapsed = started.elapsed().as_secs_f64();
+    let rate = (t - first_step) as f64 / elapsed.max(1e-9);
+    let left = (steps - t) as f64 / rate.max(1e-9);
+    info!(
+        "progress: step {t}/{steps} ({:.1} %), {rate:.0} steps/s, update {}, mean return {:.3} (control {:.3}), about {:.0} s left",
+        100.0 * t as f64 / steps as f64,
+        stats.update,
+        stats.mean_return,
+        stats.mean_return_control,
+        left
+    );
 }

@@ -40,13 +40,15 @@ impl Layout {
     }
 }
 
-/// Builds agent `agent`'s configured policy.
+/// Builds agent `agent`'s scripted policy (`random` or `heuristic`; a learned policy
+/// is the `learner` crate's, built by the agent binary).
 pub fn make_policy(config: &Config, agent: usize) -> Box<dyn Policy> {
     let layout = Layout::of(config);
     let seed = config.seed ^ 0x4147_454e_5400_0000 ^ (agent as u64) << 8;
     match config.policy.kind {
         PolicyKind::Random => Box::new(RandomPolicy::new(layout, seed)),
         PolicyKind::Heuristic => Box::new(Heuristic::new(layout)),
+        PolicyKind::Learned => panic!("make_policy builds scripted policies only"),
     }
 }
 

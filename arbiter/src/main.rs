@@ -1,6 +1,6 @@
 //! `arbiter --run-dir DIR`: the wireless network of the deployment in DIR. Per step t it
-//! runs round t on the agents' outputs, then at once hands out Delivery(t+1) (what round
-//! t+1-d carried), while the world steps the physics in parallel.
+//! hands out Delivery(t) (what round t-d carried), then runs round t on the agents'
+//! outputs; Delivery(t+1) leaves at once, while the world steps the physics.
 
 use std::cell::{Cell, RefCell};
 use std::path::PathBuf;
@@ -13,7 +13,7 @@ use clap::Parser;
 use protocol::limits::MAX_AGENTS;
 use protocol::messages::StepHeader;
 use protocol::peers::{Role, Waiter};
-use protocol::runtime::{atomic_write, init_tracing, CsvWriter, ProcessError, RunDir};
+use protocol::runtime::{atomic_write, checkpoint_path, init_tracing, write_checkpoint, CsvWriter, ProcessError, RunDir};
 use protocol::services::{create_node, ServiceError, Services};
 use tracing::info;
 
@@ -23,6 +23,18 @@ struct Args {
     /// Run folder holding config.toml; outputs are written there.
     #[arg(long)]
     run_dir: PathBuf,
+    /// Continue from the arbiter's checkpoint at this step.
+    #[arg(long)]
+    resume_step: Option<u64>,
+}
+
+/// What the arbiter checkpoints: the network's state and its statistics so far.
+#[derive(serde::Serialize, serde::Deserialize)]
+struct Checkpoint {
+    model: Vec<u8>,
+    window: RadioStats,
+    total: RadioStats,
+    window_start: u64,
 }
 
 fn main() -> ExitCode {
@@ -105,9 +117,20 @@ fn run(args: Args) -> Result<(), ProcessError> {
         cfg.seed ^ 0x4152_4249_5445_5200,
     );
     let full_bits = model.full_communication_bits();
-    let mut csv = CsvWriter::create(run.file("arbiter.csv"), CSV_HEADER)?;
     let (mut window, mut total) = (RadioStats::default(), RadioStats::default());
     let mut window_start = 0u64;
+    let first_step = args.resume_step.unwrap_or(0);
+    if let Some(step) = args.resume_step {
+        let path = checkpoint_path(&run.path, "arbiter", step);
+        let bytes = std::fs::read(&path).map_err(|err| ProcessError::io(&path, err))?;
+        let ckpt: Checkpoint = postcard::from_bytes(&bytes).map_err(|err| ProcessError::Protocol(format!("{}: {err}", path.display())))?;
+        model.restore(&ckpt.model).map_err(ProcessError::Protocol)?;
+        (window, total, window_start) = (ckpt.window, ckpt.total, ckpt.window_start);
+        info!(step, "arbiter resumed from {}", path.display());
+    }
+    let mut csv = CsvWriter::resume(run.file("arbiter.csv"), CSV_HEADER, |row| {
+        row.split(',').nth(1).and_then(|s| s.parse::<u64>().ok()).is_some_and(|s| s <= first_step)
+    })?;
     // inputs[env][agent]: what each agent handed the radio this round.
     let inputs = RefCell::new(vec![[RoundInput::default(); MAX_AGENTS]; e]);
     let all_agents = (1u32 << n) - 1;
@@ -117,13 +140,26 @@ fn run(args: Args) -> Result<(), ProcessError> {
     let acked = Cell::new(0u32);
     info!(method = ?cfg.method, slots = cfg.slots, n, e, "arbiter running");
 
-    // Delivery(0): nothing was transmitted before the first step.
-    publish_delivery(&publisher, &mut model, 0, e, n)?;
-    wake_agents
-        .notify()
-        .map_err(|err| ServiceError::iox("wake agents", err))?;
-    for t in 0..=cfg.steps {
+    for t in first_step..=cfg.steps {
         let last = t == cfg.steps;
+        if cfg.checkpoint_at(t) && args.resume_step != Some(t) {
+            csv.flush()?;
+            let ckpt = Checkpoint {
+                model: model.snapshot(),
+                window,
+                total,
+                window_start,
+            };
+            write_checkpoint(&run.path, "arbiter", t, &postcard::to_allocvec(&ckpt).expect("checkpoint serialises"))?;
+        }
+        // Delivery(t) = what round t-d carried (nothing at t = 0). Published as soon as
+        // round t-1 is done, in parallel with the world's physics.
+        if !last {
+            publish_delivery(&publisher, &mut model, t, e, n)?;
+            wake_agents
+                .notify()
+                .map_err(|err| ServiceError::iox("wake agents", err))?;
+        }
         // Round t: every agent's priority and payload (at t = steps: acknowledgements).
         let got = Cell::new(0u32);
         waiter.wait_until(
@@ -215,13 +251,6 @@ fn run(args: Args) -> Result<(), ProcessError> {
         )?;
         for (env, row) in inputs.borrow().iter().enumerate() {
             window.add(&model.transmit(t, env, &row[..n]));
-        }
-        // Delivery(t+1) = what round t+1-d carried: out at once, in parallel with physics.
-        if t + 1 < cfg.steps {
-            publish_delivery(&publisher, &mut model, t + 1, e, n)?;
-            wake_agents
-                .notify()
-                .map_err(|err| ServiceError::iox("wake agents", err))?;
         }
         if (t + 1) % cfg.output.stats_every == 0 || t + 1 == cfg.steps {
             csv.row(&window.csv_row(window_start, t + 1, e, full_bits))?;

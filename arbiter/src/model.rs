@@ -49,7 +49,7 @@ pub struct RoundReport {
 }
 
 /// Per-instance state: the rotating pointer, the delivery pipeline, link states.
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
 struct Instance {
     /// First agent in the rotation: tie-break order and round-robin start.
     pointer: usize,
@@ -122,6 +122,23 @@ impl NetworkModel {
             rng: ChaCha8Rng::seed_from_u64(seed),
             instances: vec![Instance::new(); n_envs],
         }
+    }
+
+    /// The mutable state (random stream, per-instance pointers, pipelines and link
+    /// states), for checkpoints.
+    pub fn snapshot(&self) -> Vec<u8> {
+        postcard::to_allocvec(&(&self.rng, &self.instances)).expect("model state serialises")
+    }
+
+    /// Restores a state taken by [`NetworkModel::snapshot`] of the same configuration.
+    pub fn restore(&mut self, bytes: &[u8]) -> Result<(), String> {
+        let (rng, instances): (ChaCha8Rng, Vec<Instance>) = postcard::from_bytes(bytes).map_err(|e| format!("network state: {e}"))?;
+        if instances.len() != self.instances.len() {
+            return Err(format!("network state has {} instances, this run {}", instances.len(), self.instances.len()));
+        }
+        self.rng = rng;
+        self.instances = instances;
+        Ok(())
     }
 
     /// The settings in force at `step`.
@@ -349,6 +366,20 @@ mod tests {
             if r.selected & 0b110 == 0b110 {
                 assert_eq!(out[1].receivers, 0b100);
             }
+        }
+    }
+
+    #[test]
+    fn snapshot_restore_continues_identically() {
+        let s = settings(0.3, 2);
+        let mut a = NetworkModel::new(4, 2, Method::Priority, 1, vec![(0, s)], 8);
+        for t in 0..50 {
+            a.transmit(t, t as usize % 2, &inputs(&[1, 2, 2, 0]));
+        }
+        let mut b = NetworkModel::new(4, 2, Method::Priority, 1, vec![(0, s)], 0);
+        b.restore(&a.snapshot()).unwrap();
+        for t in 50..300 {
+            assert_eq!(a.transmit(t, 1, &inputs(&[3, 3, 1, 0])), b.transmit(t, 1, &inputs(&[3, 3, 1, 0])));
         }
     }
 

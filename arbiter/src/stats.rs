@@ -6,7 +6,7 @@ use crate::model::RoundReport;
 pub const CSV_HEADER: &str = "step_from,step_to,rounds,priority_sent,priority_lost,obs_sent,obs_lost,obs_delivered,receptions,slots_used,fallbacks,bytes,bytes_per_step,full_bytes_per_step,saving_vs_full,priority_loss_rate,obs_loss_rate";
 
 /// Sums of [`RoundReport`]s over a window of steps.
-#[derive(Debug, Clone, Copy, Default, PartialEq)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct RadioStats {
     pub rounds: u64,
     pub priority_sent: u64,

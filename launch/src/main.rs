@@ -2,6 +2,7 @@
 //!
 //! - `deployctl prepare CONFIG --out DIR [--set k=v ...]`: validate and write DIR/config.toml;
 //!   prints N (the number of agents) on stdout for the script.
+//! - `deployctl resume-step --run-dir DIR`: the step `deploy.sh --resume` continues from.
 //! - `deployctl clean --run-dir DIR [--force]`: clean what the deployment left behind.
 //!
 //! Exit codes: 0 ok, 2 invalid config, 7 I/O, 1 otherwise.
@@ -30,6 +31,11 @@ enum Command {
         #[arg(long = "set")]
         overrides: Vec<String>,
     },
+    /// Print the latest step at which every process of the run in DIR has a checkpoint.
+    ResumeStep {
+        #[arg(long)]
+        run_dir: PathBuf,
+    },
     /// Remove the deployment's stale iceoryx2 resources.
     Clean {
         #[arg(long)]
@@ -50,6 +56,7 @@ fn main() -> ExitCode {
         } => {
             launch::prepare::prepare(&config, &out, &overrides).map(|c| println!("{}", c.n_agents))
         }
+        Command::ResumeStep { run_dir } => launch::prepare::resume_step(&run_dir).map(|s| println!("{s}")),
         Command::Clean { run_dir, force } => launch::clean::clean(&run_dir, force).map(|r| {
             if r.dead_nodes_cleaned > 0 || !r.leftovers_removed.is_empty() {
                 eprintln!(

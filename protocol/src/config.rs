@@ -652,6 +652,20 @@ impl Config {
         })
     }
 
+    /// Steps between checkpoints (learned policies only): every `learn.checkpoint_every`
+    /// updates of `learn.rollout_steps` steps. All processes checkpoint at these steps.
+    pub fn checkpoint_period(&self) -> Option<u64> {
+        (self.policy.kind == PolicyKind::Learned).then(|| (self.learn.rollout_steps * self.learn.checkpoint_every) as u64)
+    }
+
+    /// Whether the processes checkpoint at step `t` (a period boundary, or the end).
+    pub fn checkpoint_at(&self, t: u64) -> bool {
+        match self.checkpoint_period() {
+            Some(period) => t > 0 && (t % period == 0 || t == self.steps),
+            None => false,
+        }
+    }
+
     /// Length of the policy input: local obs, 4 values per agent id, then an N-slot mask.
     pub fn policy_input_dim(&self) -> usize {
         self.obs_dim() + 5 * self.n_agents

@@ -11,6 +11,46 @@ use crate::services::{self, ServiceError};
 
 /// The name of the config file inside a run folder.
 pub const CONFIG_FILE: &str = "config.toml";
+/// The folder of checkpoints inside a run folder.
+pub const CHECKPOINT_DIR: &str = "checkpoints";
+
+/// The checkpoint file of `role` (`world`, `arbiter`, `agent-3`) at step `step`.
+pub fn checkpoint_path(run_dir: &Path, role: &str, step: u64) -> PathBuf {
+    run_dir.join(CHECKPOINT_DIR).join(format!("{role}-{step:012}.ckpt"))
+}
+
+/// Steps at which `role` has a checkpoint, ascending.
+pub fn checkpoint_steps(run_dir: &Path, role: &str) -> Vec<u64> {
+    let prefix = format!("{role}-");
+    let mut steps: Vec<u64> = fs::read_dir(run_dir.join(CHECKPOINT_DIR))
+        .into_iter()
+        .flatten()
+        .filter_map(|e| e.ok())
+        .filter_map(|e| {
+            let name = e.file_name().to_string_lossy().to_string();
+            name.strip_prefix(&prefix)?.strip_suffix(".ckpt")?.parse().ok()
+        })
+        .collect();
+    steps.sort_unstable();
+    steps
+}
+
+/// Keeps the newest `keep` checkpoints of `role`, removing older ones.
+pub fn prune_checkpoints(run_dir: &Path, role: &str, keep: usize) {
+    let steps = checkpoint_steps(run_dir, role);
+    for &s in steps.iter().take(steps.len().saturating_sub(keep)) {
+        let _ = fs::remove_file(checkpoint_path(run_dir, role, s));
+    }
+}
+
+/// Writes a checkpoint atomically into the run folder and prunes old ones.
+pub fn write_checkpoint(run_dir: &Path, role: &str, step: u64, bytes: &[u8]) -> Result<(), ProcessError> {
+    let dir = run_dir.join(CHECKPOINT_DIR);
+    fs::create_dir_all(&dir).map_err(|e| ProcessError::io(&dir, e))?;
+    atomic_write(&checkpoint_path(run_dir, role, step), bytes)?;
+    prune_checkpoints(run_dir, role, 2);
+    Ok(())
+}
 
 /// Any failure of a deployment process.
 #[derive(Debug, thiserror::Error)]
@@ -130,8 +170,25 @@ impl CsvWriter {
         Ok(w)
     }
 
+    /// Continues a CSV of an interrupted run: keeps the existing rows (from `NAME` or
+    /// `NAME.partial`) for which `keep(row)` holds and appends after them.
+    pub fn resume(path: PathBuf, header: &str, keep: impl Fn(&str) -> bool) -> Result<Self, ProcessError> {
+        let tmp = tmp_path(&path);
+        let existing = fs::read_to_string(&path).or_else(|_| fs::read_to_string(&tmp)).unwrap_or_default();
+        let mut w = Self::create(path, header)?;
+        for line in existing.lines().skip(1).filter(|l| !l.is_empty() && keep(l)) {
+            w.row(line)?;
+        }
+        Ok(w)
+    }
+
     pub fn row(&mut self, line: &str) -> Result<(), ProcessError> {
         writeln!(self.out, "{line}").map_err(|e| ProcessError::io(&self.tmp, e))
+    }
+
+    /// Flushes buffered rows to the `.partial` file (before a checkpoint).
+    pub fn flush(&mut self) -> Result<(), ProcessError> {
+        self.out.flush().map_err(|e| ProcessError::io(&self.tmp, e))
     }
 
     /// Flushes, syncs and renames the file to its final name.

@@ -8,7 +8,7 @@ use rand_chacha::ChaCha8Rng;
 use crate::env::Environment;
 use crate::particle::{dist, Particles};
 
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
 pub struct Coverage {
     agents: Particles,
     landmarks: Vec<[f32; 2]>,
@@ -78,6 +78,7 @@ impl Environment for Coverage {
     fn payload(&self, agent: usize) -> [f32; 4] {
         self.agents.payload(agent)
     }
+    crate::postcard_state!();
 }
 
 #[cfg(test)]

@@ -24,6 +24,24 @@ pub trait Environment: Send {
     fn observe(&self, agent: usize, out: &mut [f32]);
     /// Agent `agent`'s broadcast payload: absolute x, y, vx, vy.
     fn payload(&self, agent: usize) -> [f32; PAYLOAD_DIM];
+    /// The instance's whole state, for checkpoints.
+    fn snapshot(&self) -> Vec<u8>;
+    /// Restores a state taken by [`Environment::snapshot`].
+    fn restore(&mut self, bytes: &[u8]) -> Result<(), String>;
+}
+
+/// Implements `snapshot`/`restore` with postcard for a serde type.
+#[macro_export]
+macro_rules! postcard_state {
+    () => {
+        fn snapshot(&self) -> Vec<u8> {
+            postcard::to_allocvec(self).expect("environment state serialises")
+        }
+        fn restore(&mut self, bytes: &[u8]) -> Result<(), String> {
+            *self = postcard::from_bytes(bytes).map_err(|e| format!("environment state: {e}"))?;
+            Ok(())
+        }
+    };
 }
 
 /// Builds one instance of the configured environment.

@@ -19,7 +19,7 @@ pub const RADIUS: f32 = 0.5;
 /// Distances are scaled to integers for the exact assignment solver (µm resolution).
 const ASSIGNMENT_SCALE: f32 = 1e6;
 
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
 pub struct Formation {
     agents: Particles,
     landmark: [f32; 2],
@@ -106,6 +106,7 @@ impl Environment for Formation {
     fn payload(&self, agent: usize) -> [f32; 4] {
         self.agents.payload(agent)
     }
+    crate::postcard_state!();
 }
 
 #[cfg(test)]

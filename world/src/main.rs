@@ -9,7 +9,7 @@ use std::time::{Duration, Instant};
 use clap::Parser;
 use protocol::messages::{ActionRecord, ObsRecord, StepHeader};
 use protocol::peers::{Role, Waiter};
-use protocol::runtime::{atomic_write, init_tracing, CsvWriter, ProcessError, RunDir};
+use protocol::runtime::{atomic_write, checkpoint_path, init_tracing, write_checkpoint, CsvWriter, ProcessError, RunDir};
 use protocol::services::{create_node, ServiceError, Services};
 use tracing::info;
 use world::VecEnv;
@@ -20,6 +20,17 @@ struct Args {
     /// Run folder holding config.toml; outputs are written there.
     #[arg(long)]
     run_dir: PathBuf,
+    /// Continue from the world's checkpoint at this step.
+    #[arg(long)]
+    resume_step: Option<u64>,
+}
+
+/// What the world checkpoints: its instances and its episode totals.
+#[derive(serde::Serialize, serde::Deserialize)]
+struct Checkpoint {
+    envs: Vec<u8>,
+    n_episodes: u64,
+    return_sum: f64,
 }
 
 fn main() -> ExitCode {
@@ -96,17 +107,34 @@ fn run(args: Args) -> Result<(), ProcessError> {
     );
 
     let mut envs = VecEnv::new(cfg);
-    let mut episodes = CsvWriter::create(
-        run.file("episodes.csv"),
-        "env,episode,end_step,length,return,terminated",
-    )?;
     let (mut n_episodes, mut return_sum) = (0u64, 0.0f64);
+    let first_step = args.resume_step.unwrap_or(0);
+    if let Some(step) = args.resume_step {
+        let path = checkpoint_path(&run.path, "world", step);
+        let bytes = std::fs::read(&path).map_err(|err| ProcessError::io(&path, err))?;
+        let ckpt: Checkpoint = postcard::from_bytes(&bytes).map_err(|err| ProcessError::Protocol(format!("{}: {err}", path.display())))?;
+        envs.restore(&ckpt.envs).map_err(ProcessError::Protocol)?;
+        (n_episodes, return_sum) = (ckpt.n_episodes, ckpt.return_sum);
+        info!(step, "world resumed from {}", path.display());
+    }
+    let mut episodes = CsvWriter::resume(run.file("episodes.csv"), "env,episode,end_step,length,return,terminated", |row| {
+        row.split(',').nth(2).and_then(|s| s.parse::<u64>().ok()).is_some_and(|s| s <= first_step)
+    })?;
     let mut controls = vec![0.0f32; e * n * ctrl_dim];
     let all_agents = (1u32 << n) - 1;
     let started = Instant::now();
     let (mut physics, mut waiting) = (Duration::ZERO, Duration::ZERO);
 
-    for t in 0..=cfg.steps {
+    for t in first_step..=cfg.steps {
+        if cfg.checkpoint_at(t) && args.resume_step != Some(t) {
+            episodes.flush()?;
+            let ckpt = Checkpoint {
+                envs: envs.snapshot(),
+                n_episodes,
+                return_sum,
+            };
+            write_checkpoint(&run.path, "world", t, &postcard::to_allocvec(&ckpt).expect("checkpoint serialises"))?;
+        }
         // Obs(t): local observations, r(t-1), episode ends, own payloads.
         let mut sample = publisher
             .loan_slice(e * n)
@@ -194,8 +222,8 @@ fn run(args: Args) -> Result<(), ProcessError> {
             0.0
         },
         wall_s: wall,
-        steps_per_s: cfg.steps as f64 / wall,
-        env_steps_per_s: (cfg.steps * e as u64) as f64 / wall,
+        steps_per_s: (cfg.steps - first_step) as f64 / wall,
+        env_steps_per_s: ((cfg.steps - first_step) * e as u64) as f64 / wall,
         physics_s: physics.as_secs_f64(),
         waiting_for_agents_s: waiting.as_secs_f64(),
     };

@@ -19,7 +19,7 @@ pub const FORCE_GAIN: f32 = 5.0;
 pub const AGENT_RADIUS: f32 = 0.03;
 
 /// Positions and velocities of N point agents.
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
 pub struct Particles {
     pub pos: Vec<[f32; 2]>,
     pub vel: Vec<[f32; 2]>,

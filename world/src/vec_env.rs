@@ -23,11 +23,22 @@ pub struct EpisodeRecord {
 }
 
 /// What one step did to one instance.
-#[derive(Debug, Clone, Copy, Default, PartialEq)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct StepResult {
     pub reward: f32,
     pub terminated: bool,
     pub truncated: bool,
+}
+
+#[derive(serde::Serialize, serde::Deserialize)]
+struct VecEnvState {
+    envs: Vec<Vec<u8>>,
+    rngs: Vec<ChaCha8Rng>,
+    elapsed: Vec<u32>,
+    returns: Vec<f64>,
+    episodes: Vec<u64>,
+    results: Vec<StepResult>,
+    step: u64,
 }
 
 /// E instances; instance `e` draws from its own seeded stream, so runs replay.
@@ -61,6 +72,38 @@ impl VecEnv {
             env.reset(rng);
         }
         v
+    }
+
+    /// The whole state, for checkpoints: instances, random streams, episode counters.
+    pub fn snapshot(&self) -> Vec<u8> {
+        let state = VecEnvState {
+            envs: self.envs.iter().map(|e| e.snapshot()).collect(),
+            rngs: self.rngs.clone(),
+            elapsed: self.elapsed.clone(),
+            returns: self.returns.clone(),
+            episodes: self.episodes.clone(),
+            results: self.results.clone(),
+            step: self.step,
+        };
+        postcard::to_allocvec(&state).expect("state serialises")
+    }
+
+    /// Restores a state taken by [`VecEnv::snapshot`] of the same configuration.
+    pub fn restore(&mut self, bytes: &[u8]) -> Result<(), String> {
+        let state: VecEnvState = postcard::from_bytes(bytes).map_err(|e| format!("world state: {e}"))?;
+        if state.envs.len() != self.envs.len() {
+            return Err(format!("world state has {} instances, this run {}", state.envs.len(), self.envs.len()));
+        }
+        for (env, bytes) in self.envs.iter_mut().zip(&state.envs) {
+            env.restore(bytes)?;
+        }
+        self.rngs = state.rngs;
+        self.elapsed = state.elapsed;
+        self.returns = state.returns;
+        self.episodes = state.episodes;
+        self.results = state.results;
+        self.step = state.step;
+        Ok(())
     }
 
     pub fn n_envs(&self) -> usize {
@@ -134,6 +177,27 @@ mod tests {
         assert_eq!(ended.len(), 4, "two instances, 25-step episodes, 60 steps");
         assert!(ended.iter().all(|r| r.length == 25 && !r.terminated));
         assert_eq!(ended[2].end_step, 50);
+    }
+
+    #[test]
+    fn snapshot_restore_continues_identically() {
+        let mut a = VecEnv::new(&config());
+        let step = |v: &mut VecEnv, t: usize| v.step(&[(t as f32 * 0.3).cos(); 12], |_| {});
+        for t in 0..37 {
+            step(&mut a, t);
+        }
+        let snap = a.snapshot();
+        let mut b = VecEnv::new(&Config { seed: 99, ..config() });
+        b.restore(&snap).unwrap();
+        let (mut oa, mut ob) = (vec![0.0; 10], vec![0.0; 10]);
+        for t in 37..80 {
+            step(&mut a, t);
+            step(&mut b, t);
+            a.instance(1).observe(0, &mut oa);
+            b.instance(1).observe(0, &mut ob);
+            assert_eq!(oa, ob, "step {t}");
+            assert_eq!(a.results(), b.results());
+        }
     }
 
     #[test]
