@@ -69,9 +69,9 @@ pub fn deploy(config: &Path, out: &Path, sets: &[&str], timeout: Duration) -> Ou
     child.wait_with_output().expect("deploy output")
 }
 
-/// The small default config of the launcher.
-pub fn default_config() -> PathBuf {
-    root().join("launch/configs/default.toml")
+/// The small scripted config the tests start from.
+pub fn smoke_config() -> PathBuf {
+    root().join("launch/configs/smoke.toml")
 }
 
 /// Parses a TOML output file of a run.

@@ -10,7 +10,7 @@ fn n3_e4_takes_every_step_and_every_agent_gets_deliveries() {
     let out = run_dir("n3-e4");
     let steps = 400;
     let o = deploy(
-        &default_config(),
+        &smoke_config(),
         &out,
         &[
             "n_envs=4",
@@ -95,7 +95,7 @@ fn round_robin_baseline_runs_without_priority_frames() {
     let o = deploy(
         &root().join("launch/configs/formation-8-roundrobin.toml"),
         &out,
-        &["steps=100", "n_envs=2"],
+        &["steps=100", "n_envs=2", "policy.kind=\"heuristic\""],
         Duration::from_secs(60),
     );
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
@@ -120,7 +120,7 @@ fn invalid_configs_are_rejected_up_front_with_the_reason() {
         (vec!["env=\"hockey\""], "unknown variant `hockey`"),
         (vec!["network.delay=0"], "network.delay = 0"),
     ] {
-        let o = deploy(&default_config(), &out, &sets, Duration::from_secs(20));
+        let o = deploy(&smoke_config(), &out, &sets, Duration::from_secs(20));
         let stderr = String::from_utf8_lossy(&o.stderr);
         assert_eq!(o.status.code(), Some(2), "{sets:?}: {stderr}");
         assert!(

@@ -8,7 +8,7 @@ use tests::*;
 fn every_priority_frame_lost_means_round_robin_every_round() {
     let out = run_dir("all-priority-lost");
     let o = deploy(
-        &default_config(),
+        &smoke_config(),
         &out,
         &["steps=200", "network.p_loss_priority=1.0"],
         Duration::from_secs(60),
@@ -38,7 +38,7 @@ fn every_priority_frame_lost_means_round_robin_every_round() {
 fn partitioned_agent_receives_nothing_and_reaches_nobody() {
     let out = run_dir("partitioned");
     let o = deploy(
-        &default_config(),
+        &smoke_config(),
         &out,
         &["steps=200", "network.partitioned=[2]"],
         Duration::from_secs(60),
@@ -67,7 +67,7 @@ fn scheduled_burst_raises_loss_only_while_it_lasts() {
     let out = run_dir("burst");
     std::fs::create_dir_all(&out).unwrap();
     let config = out.with_extension("toml");
-    let base = std::fs::read_to_string(default_config()).unwrap();
+    let base = std::fs::read_to_string(smoke_config()).unwrap();
     std::fs::write(
         &config,
         format!(

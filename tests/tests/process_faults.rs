@@ -15,7 +15,7 @@ fn now_ms() -> u128 {
 #[test]
 fn killing_an_agent_makes_the_others_exit_naming_it_within_two_seconds() {
     let out = run_dir("kill-agent");
-    let mut child = deploy_command(&default_config(), &out, &["steps=100000000"])
+    let mut child = deploy_command(&smoke_config(), &out, &["steps=100000000"])
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
         .spawn()
@@ -95,7 +95,7 @@ fn two_deployments_at_once_both_complete_correctly() {
         .enumerate()
         .map(|(i, out)| {
             deploy_command(
-                &default_config(),
+                &smoke_config(),
                 out,
                 &["steps=600", &format!("seed={}", 10 + i)],
             )
@@ -138,7 +138,7 @@ fn a_peer_that_never_starts_is_named_at_startup() {
     let bin = bin_dir();
     let prep = std::process::Command::new(bin.join("deployctl"))
         .args(["prepare"])
-        .arg(default_config())
+        .arg(smoke_config())
         .arg("--out")
         .arg(&out)
         .args(["--set", "timeouts.startup_s=1"])
