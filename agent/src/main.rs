@@ -9,19 +9,19 @@ use std::time::Duration;
 
 use agent::input::assemble;
 use agent::policy::make_policy;
-use learner::{UpdateStats, METRICS_HEADER};
-use protocol::config::PolicyKind;
-use protocol::runtime::{checkpoint_path, prune_checkpoints, CsvWriter};
-use std::time::Instant;
 use clap::Parser;
+use learner::{UpdateStats, METRICS_HEADER};
 use protocol::config::Method;
+use protocol::config::PolicyKind;
 use protocol::limits::{MAX_CONTROL_DIM, PAYLOAD_DIM, PRIORITY_LEVELS};
 use protocol::messages::{ActionHeader, ActionRecord, DeliveryRecord};
 use protocol::peers::{Role, Waiter};
 use protocol::priority::quantise3;
 use protocol::runtime::{atomic_write, init_tracing, ProcessError, RunDir};
+use protocol::runtime::{checkpoint_path, prune_checkpoints, CsvWriter};
 use protocol::services::{create_node, ServiceError, Services};
 use protocol::ConfigError;
+use std::time::Instant;
 use tracing::info;
 
 #[derive(Parser)]
@@ -170,18 +170,32 @@ fn run(args: Args) -> Result<(), ProcessError> {
     let first_step = args.resume_step.unwrap_or(0);
     if let Some(step) = args.resume_step {
         let Brain::Learned(l) = &mut brain else {
-            return Err(ConfigError::Invalid("--resume-step: only learned policies checkpoint".into()).into());
+            return Err(ConfigError::Invalid(
+                "--resume-step: only learned policies checkpoint".into(),
+            )
+            .into());
         };
         let path = checkpoint_path(&run.path, &role, step);
-        let extra = l.load(&path).map_err(|err| ProcessError::Protocol(err.to_string()))?;
-        c = postcard::from_bytes(&extra).map_err(|err| ProcessError::Protocol(format!("{}: agent counters: {err}", path.display())))?;
+        let extra = l
+            .load(&path)
+            .map_err(|err| ProcessError::Protocol(err.to_string()))?;
+        c = postcard::from_bytes(&extra).map_err(|err| {
+            ProcessError::Protocol(format!("{}: agent counters: {err}", path.display()))
+        })?;
         info!(step, "{role} resumed from {}", path.display());
     }
     let mut metrics = match brain {
-        Brain::Learned(_) => Some(CsvWriter::resume(run.file(&format!("metrics-{role}.csv")), METRICS_HEADER, |row| {
-            // Rows of updates before the checkpoint stay; later ones are redone.
-            row.split(',').nth(1).and_then(|s| s.parse::<u64>().ok()).is_some_and(|s| s < first_step)
-        })?),
+        Brain::Learned(_) => Some(CsvWriter::resume(
+            run.file(&format!("metrics-{role}.csv")),
+            METRICS_HEADER,
+            |row| {
+                // Rows of updates before the checkpoint stay; later ones are redone.
+                row.split(',')
+                    .nth(1)
+                    .and_then(|s| s.parse::<u64>().ok())
+                    .is_some_and(|s| s < first_step)
+            },
+        )?),
         Brain::Scripted(_) => None,
     };
     let mut obs = vec![0.0f32; e * obs_dim];

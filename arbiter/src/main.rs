@@ -13,7 +13,9 @@ use clap::Parser;
 use protocol::limits::MAX_AGENTS;
 use protocol::messages::StepHeader;
 use protocol::peers::{Role, Waiter};
-use protocol::runtime::{atomic_write, checkpoint_path, init_tracing, write_checkpoint, CsvWriter, ProcessError, RunDir};
+use protocol::runtime::{
+    atomic_write, checkpoint_path, init_tracing, write_checkpoint, CsvWriter, ProcessError, RunDir,
+};
 use protocol::services::{create_node, ServiceError, Services};
 use tracing::info;
 
@@ -123,13 +125,17 @@ fn run(args: Args) -> Result<(), ProcessError> {
     if let Some(step) = args.resume_step {
         let path = checkpoint_path(&run.path, "arbiter", step);
         let bytes = std::fs::read(&path).map_err(|err| ProcessError::io(&path, err))?;
-        let ckpt: Checkpoint = postcard::from_bytes(&bytes).map_err(|err| ProcessError::Protocol(format!("{}: {err}", path.display())))?;
+        let ckpt: Checkpoint = postcard::from_bytes(&bytes)
+            .map_err(|err| ProcessError::Protocol(format!("{}: {err}", path.display())))?;
         model.restore(&ckpt.model).map_err(ProcessError::Protocol)?;
         (window, total, window_start) = (ckpt.window, ckpt.total, ckpt.window_start);
         info!(step, "arbiter resumed from {}", path.display());
     }
     let mut csv = CsvWriter::resume(run.file("arbiter.csv"), CSV_HEADER, |row| {
-        row.split(',').nth(1).and_then(|s| s.parse::<u64>().ok()).is_some_and(|s| s <= first_step)
+        row.split(',')
+            .nth(1)
+            .and_then(|s| s.parse::<u64>().ok())
+            .is_some_and(|s| s <= first_step)
     })?;
     // inputs[env][agent]: what each agent handed the radio this round.
     let inputs = RefCell::new(vec![[RoundInput::default(); MAX_AGENTS]; e]);
@@ -150,7 +156,12 @@ fn run(args: Args) -> Result<(), ProcessError> {
                 total,
                 window_start,
             };
-            write_checkpoint(&run.path, "arbiter", t, &postcard::to_allocvec(&ckpt).expect("checkpoint serialises"))?;
+            write_checkpoint(
+                &run.path,
+                "arbiter",
+                t,
+                &postcard::to_allocvec(&ckpt).expect("checkpoint serialises"),
+            )?;
         }
         // Delivery(t) = what round t-d carried (nothing at t = 0). Published as soon as
         // round t-1 is done, in parallel with the world's physics.

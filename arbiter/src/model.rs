@@ -132,9 +132,14 @@ impl NetworkModel {
 
     /// Restores a state taken by [`NetworkModel::snapshot`] of the same configuration.
     pub fn restore(&mut self, bytes: &[u8]) -> Result<(), String> {
-        let (rng, instances): (ChaCha8Rng, Vec<Instance>) = postcard::from_bytes(bytes).map_err(|e| format!("network state: {e}"))?;
+        let (rng, instances): (ChaCha8Rng, Vec<Instance>) =
+            postcard::from_bytes(bytes).map_err(|e| format!("network state: {e}"))?;
         if instances.len() != self.instances.len() {
-            return Err(format!("network state has {} instances, this run {}", instances.len(), self.instances.len()));
+            return Err(format!(
+                "network state has {} instances, this run {}",
+                instances.len(),
+                self.instances.len()
+            ));
         }
         self.rng = rng;
         self.instances = instances;
@@ -379,7 +384,10 @@ mod tests {
         let mut b = NetworkModel::new(4, 2, Method::Priority, 1, vec![(0, s)], 0);
         b.restore(&a.snapshot()).unwrap();
         for t in 50..300 {
-            assert_eq!(a.transmit(t, 1, &inputs(&[3, 3, 1, 0])), b.transmit(t, 1, &inputs(&[3, 3, 1, 0])));
+            assert_eq!(
+                a.transmit(t, 1, &inputs(&[3, 3, 1, 0])),
+                b.transmit(t, 1, &inputs(&[3, 3, 1, 0]))
+            );
         }
     }
 

@@ -56,7 +56,9 @@ fn main() -> ExitCode {
         } => {
             launch::prepare::prepare(&config, &out, &overrides).map(|c| println!("{}", c.n_agents))
         }
-        Command::ResumeStep { run_dir } => launch::prepare::resume_step(&run_dir).map(|s| println!("{s}")),
+        Command::ResumeStep { run_dir } => {
+            launch::prepare::resume_step(&run_dir).map(|s| println!("{s}"))
+        }
         Command::Clean { run_dir, force } => launch::clean::clean(&run_dir, force).map(|r| {
             if r.dead_nodes_cleaned > 0 || !r.leftovers_removed.is_empty() {
                 eprintln!(

@@ -31,7 +31,11 @@ pub fn resume_step(run_dir: &Path) -> Result<u64, ProcessError> {
             Some(c) => c.into_iter().filter(|s| steps.contains(s)).collect(),
         });
     }
-    common
-        .and_then(|c| c.last().copied())
-        .ok_or_else(|| ProcessError::Protocol(format!("{}: no step at which all {} processes have a checkpoint", run_dir.display(), roles.len())))
+    common.and_then(|c| c.last().copied()).ok_or_else(|| {
+        ProcessError::Protocol(format!(
+            "{}: no step at which all {} processes have a checkpoint",
+            run_dir.display(),
+            roles.len()
+        ))
+    })
 }

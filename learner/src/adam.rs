@@ -53,13 +53,22 @@ impl Adam {
         let bias1 = 1.0 - self.beta1.powi(self.step as i32);
         let bias2 = 1.0 - self.beta2.powi(self.step as i32);
         tch::no_grad(|| {
-            for ((p, m), v) in self.params.iter_mut().zip(self.m.iter_mut()).zip(self.v.iter_mut()) {
+            for ((p, m), v) in self
+                .params
+                .iter_mut()
+                .zip(self.m.iter_mut())
+                .zip(self.v.iter_mut())
+            {
                 let g = p.grad();
                 if !g.defined() {
                     continue;
                 }
-                let _ = m.g_mul_scalar_(self.beta1).g_add_(&(&g * (1.0 - self.beta1)));
-                let _ = v.g_mul_scalar_(self.beta2).g_add_(&(g.square() * (1.0 - self.beta2)));
+                let _ = m
+                    .g_mul_scalar_(self.beta1)
+                    .g_add_(&(&g * (1.0 - self.beta1)));
+                let _ = v
+                    .g_mul_scalar_(self.beta2)
+                    .g_add_(&(g.square() * (1.0 - self.beta2)));
                 let denom = (&*v / bias2).sqrt() + self.eps;
                 let update = (&*m / bias1) / denom * self.lr;
                 let _ = p.g_sub_(&update);
@@ -78,12 +87,18 @@ impl Adam {
     }
 
     /// Restores moments saved by [`Adam::state`]; fails naming a missing tensor.
-    pub fn load_state(&mut self, prefix: &str, tensors: &std::collections::HashMap<String, Tensor>) -> Result<(), String> {
+    pub fn load_state(
+        &mut self,
+        prefix: &str,
+        tensors: &std::collections::HashMap<String, Tensor>,
+    ) -> Result<(), String> {
         tch::no_grad(|| {
             for (i, name) in self.names.iter().enumerate() {
                 for (kind, slot) in [("m", &mut self.m[i]), ("v", &mut self.v[i])] {
                     let key = format!("{prefix}.{kind}.{name}");
-                    let t = tensors.get(&key).ok_or_else(|| format!("checkpoint lacks {key}"))?;
+                    let t = tensors
+                        .get(&key)
+                        .ok_or_else(|| format!("checkpoint lacks {key}"))?;
                     slot.copy_(t);
                 }
             }

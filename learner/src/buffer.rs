@@ -50,7 +50,8 @@ impl Rollout {
         assert!(!self.is_full(), "rollout full");
         let (e, t) = (self.n_envs, self.len);
         self.inputs[t * e * self.input_dim..(t + 1) * e * self.input_dim].copy_from_slice(inputs);
-        self.actions[t * e * self.action_dim..(t + 1) * e * self.action_dim].copy_from_slice(actions);
+        self.actions[t * e * self.action_dim..(t + 1) * e * self.action_dim]
+            .copy_from_slice(actions);
         self.log_probs[t * e..(t + 1) * e].copy_from_slice(log_probs);
         self.values[t * e..(t + 1) * e].copy_from_slice(values);
         self.len += 1;
@@ -71,7 +72,14 @@ impl Rollout {
 
 /// GAE(γ, λ) over a full buffer. `last_values[e]` is V of the input after the last step.
 /// Returns `(advantages, returns)`, each `[T·E]`, with `returns = advantages + values`.
-pub fn gae(rewards: &[f32], values: &[f32], dones: &[bool], last_values: &[f32], gamma: f32, lambda: f32) -> (Vec<f32>, Vec<f32>) {
+pub fn gae(
+    rewards: &[f32],
+    values: &[f32],
+    dones: &[bool],
+    last_values: &[f32],
+    gamma: f32,
+    lambda: f32,
+) -> (Vec<f32>, Vec<f32>) {
     let e = last_values.len();
     let t_max = rewards.len() / e;
     let mut advantages = vec![0.0f32; rewards.len()];
@@ -80,7 +88,11 @@ pub fn gae(rewards: &[f32], values: &[f32], dones: &[bool], last_values: &[f32],
         for env in 0..e {
             let i = t * e + env;
             let next_non_terminal = if dones[i] { 0.0 } else { 1.0 };
-            let next_value = if t + 1 == t_max { last_values[env] } else { values[i + e] };
+            let next_value = if t + 1 == t_max {
+                last_values[env]
+            } else {
+                values[i + e]
+            };
             let delta = rewards[i] + gamma * next_value * next_non_terminal - values[i];
             last_gae_lam[env] = delta + gamma * lambda * next_non_terminal * last_gae_lam[env];
             advantages[i] = last_gae_lam[env];

@@ -47,7 +47,10 @@ impl Learner {
         };
         let meta = postcard::to_allocvec(&meta).map_err(|e| err(path, e))?;
         let mut named: Vec<(String, Tensor)> = Vec::new();
-        for (prefix, vs) in [("actor_vs", &self.net.actor_vs), ("critic_vs", &self.net.critic_vs)] {
+        for (prefix, vs) in [
+            ("actor_vs", &self.net.actor_vs),
+            ("critic_vs", &self.net.critic_vs),
+        ] {
             for (name, t) in vs.variables() {
                 named.push((format!("{prefix}/{name}"), t));
             }
@@ -58,7 +61,10 @@ impl Learner {
         let mut tensors = Vec::new();
         Tensor::save_multi_to_stream(&named, &mut tensors).map_err(|e| err(path, e))?;
         let mut bytes = Vec::with_capacity(16 + meta.len() + tensors.len());
-        bytes.write_all(MAGIC).and_then(|_| bytes.write_all(&(meta.len() as u64).to_le_bytes())).map_err(|e| err(path, e))?;
+        bytes
+            .write_all(MAGIC)
+            .and_then(|_| bytes.write_all(&(meta.len() as u64).to_le_bytes()))
+            .map_err(|e| err(path, e))?;
         bytes.extend_from_slice(&meta);
         bytes.extend_from_slice(&tensors);
         protocol::runtime::atomic_write(path, &bytes).map_err(|e| err(path, e))
@@ -72,9 +78,18 @@ impl Learner {
             return Err(err(path, "not a checkpoint of this project (bad magic)"));
         }
         let meta_len = u64::from_le_bytes(bytes[8..16].try_into().expect("8 bytes")) as usize;
-        let meta_end = 16usize.checked_add(meta_len).filter(|&end| end <= bytes.len()).ok_or_else(|| err(path, "truncated"))?;
+        let meta_end = 16usize
+            .checked_add(meta_len)
+            .filter(|&end| end <= bytes.len())
+            .ok_or_else(|| err(path, "truncated"))?;
         let meta: Meta = postcard::from_bytes(&bytes[16..meta_end]).map_err(|e| err(path, e))?;
-        if (meta.input_dim, meta.action_dim, meta.n_envs) != (self.shape.input_dim, self.shape.action_dim(), self.shape.n_envs) {
+        if (meta.input_dim, meta.action_dim, meta.n_envs)
+            != (
+                self.shape.input_dim,
+                self.shape.action_dim(),
+                self.shape.n_envs,
+            )
+        {
             return Err(err(
                 path,
                 format!(
@@ -88,22 +103,34 @@ impl Learner {
                 ),
             ));
         }
-        let tensors: HashMap<String, Tensor> = Tensor::load_multi_from_stream_with_device(Cursor::new(&bytes[meta_end..]), self.device)
-            .map_err(|e| err(path, e))?
-            .into_iter()
-            .collect();
+        let tensors: HashMap<String, Tensor> = Tensor::load_multi_from_stream_with_device(
+            Cursor::new(&bytes[meta_end..]),
+            self.device,
+        )
+        .map_err(|e| err(path, e))?
+        .into_iter()
+        .collect();
         tch::no_grad(|| -> Result<(), LearnError> {
-            for (prefix, vs) in [("actor_vs", &self.net.actor_vs), ("critic_vs", &self.net.critic_vs)] {
+            for (prefix, vs) in [
+                ("actor_vs", &self.net.actor_vs),
+                ("critic_vs", &self.net.critic_vs),
+            ] {
                 for (name, mut t) in vs.variables() {
                     let key = format!("{prefix}/{name}");
-                    let saved = tensors.get(&key).ok_or_else(|| err(path, format!("lacks {key}")))?;
+                    let saved = tensors
+                        .get(&key)
+                        .ok_or_else(|| err(path, format!("lacks {key}")))?;
                     t.copy_(saved);
                 }
             }
             Ok(())
         })?;
-        self.adam_actor.load_state("adam_actor", &tensors).map_err(|m| err(path, m))?;
-        self.adam_critic.load_state("adam_critic", &tensors).map_err(|m| err(path, m))?;
+        self.adam_actor
+            .load_state("adam_actor", &tensors)
+            .map_err(|m| err(path, m))?;
+        self.adam_critic
+            .load_state("adam_critic", &tensors)
+            .map_err(|m| err(path, m))?;
         self.adam_actor.step = meta.progress.adam_steps.0;
         self.adam_critic.step = meta.progress.adam_steps.1;
         self.progress = meta.progress;

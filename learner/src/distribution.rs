@@ -50,7 +50,10 @@ mod tests {
                     squashed_log_prob(a, mean, log_std).exp() / n as f64
                 })
                 .sum();
-            assert!((integral - 1.0).abs() < 1e-3, "{mean} {log_std}: {integral}");
+            assert!(
+                (integral - 1.0).abs() < 1e-3,
+                "{mean} {log_std}: {integral}"
+            );
             // Numerical derivative of the CDF P(a_p < a) = Φ((logit a − μ)/s).
             let cdf = |a: f64| {
                 let z = ((a / (1.0 - a)).ln() - mean) / log_std.exp();
@@ -63,7 +66,10 @@ mod tests {
                 if analytic < 1e-2 {
                     continue; // far in a tail the CDF difference is all rounding
                 }
-                assert!((numeric - analytic).abs() / analytic < 1e-4, "a = {a}: {numeric} vs {analytic}");
+                assert!(
+                    (numeric - analytic).abs() / analytic < 1e-4,
+                    "a = {a}: {numeric} vs {analytic}"
+                );
             }
         }
     }
@@ -74,7 +80,10 @@ mod tests {
         let m = Tensor::from_slice(&[0.0f32, 0.5]);
         let s = Tensor::from_slice(&[-0.5f32, 0.2]);
         let lp: Vec<f32> = Vec::try_from(gaussian_log_prob(&x, &m, &s)).unwrap();
-        for (i, (x, m, s)) in [(0.3f64, 0.0f64, -0.5f64), (-1.0, 0.5, 0.2)].into_iter().enumerate() {
+        for (i, (x, m, s)) in [(0.3f64, 0.0f64, -0.5f64), (-1.0, 0.5, 0.2)]
+            .into_iter()
+            .enumerate()
+        {
             let expected = -((x - m) / s.exp()).powi(2) / 2.0 - s - LOG_SQRT_2PI;
             assert!((lp[i] as f64 - expected).abs() < 1e-5);
         }

@@ -18,10 +18,20 @@ pub struct ActorCritic {
     pub action_dim: usize,
 }
 
-fn mlp(path: &nn::Path, input: usize, output: usize, out_gain: f64, cfg: &LearnConfig) -> nn::Sequential {
+fn mlp(
+    path: &nn::Path,
+    input: usize,
+    output: usize,
+    out_gain: f64,
+    cfg: &LearnConfig,
+) -> nn::Sequential {
     let mut seq = nn::seq();
     if cfg.input_layer_norm {
-        seq = seq.add(nn::layer_norm(path / "input_norm", vec![input as i64], Default::default()));
+        seq = seq.add(nn::layer_norm(
+            path / "input_norm",
+            vec![input as i64],
+            Default::default(),
+        ));
     }
     let mut width = input;
     for k in 0..cfg.layers {
@@ -57,11 +67,23 @@ fn mlp(path: &nn::Path, input: usize, output: usize, out_gain: f64, cfg: &LearnC
 impl ActorCritic {
     /// Networks for inputs of `input_dim` and `action_dim` Gaussian action dimensions.
     /// Initialisation draws from libtorch's generator, seeded here with `seed`.
-    pub fn new(input_dim: usize, action_dim: usize, cfg: &LearnConfig, device: Device, seed: u64) -> Self {
+    pub fn new(
+        input_dim: usize,
+        action_dim: usize,
+        cfg: &LearnConfig,
+        device: Device,
+        seed: u64,
+    ) -> Self {
         tch::manual_seed(seed as i64);
         let actor_vs = nn::VarStore::new(device);
         let critic_vs = nn::VarStore::new(device);
-        let actor = mlp(&(actor_vs.root() / "actor"), input_dim, action_dim, 0.01, cfg);
+        let actor = mlp(
+            &(actor_vs.root() / "actor"),
+            input_dim,
+            action_dim,
+            0.01,
+            cfg,
+        );
         let critic = mlp(&(critic_vs.root() / "critic"), input_dim, 1, 1.0, cfg);
         let log_std = actor_vs.root().var(
             "actor_log_std",

@@ -39,7 +39,9 @@ impl RunningMeanStd {
             let delta = batch_mean - self.mean[k];
             let total = self.count + rows as f64;
             self.mean[k] += delta * rows as f64 / total;
-            let m2 = self.var[k] * self.count + batch_var * rows as f64 + delta * delta * self.count * rows as f64 / total;
+            let m2 = self.var[k] * self.count
+                + batch_var * rows as f64
+                + delta * delta * self.count * rows as f64 / total;
             self.var[k] = m2 / total;
         }
         self.count += rows as f64;
@@ -97,7 +99,9 @@ mod tests {
 
     #[test]
     fn running_stats_match_the_batch_statistics() {
-        let data: Vec<f32> = (0..1000).map(|i| ((i * 37) % 101) as f32 * 0.1 - 3.0).collect();
+        let data: Vec<f32> = (0..1000)
+            .map(|i| ((i * 37) % 101) as f32 * 0.1 - 3.0)
+            .collect();
         let mut rms = RunningMeanStd::new(2);
         for chunk in data.chunks(10) {
             rms.update(chunk);
@@ -106,7 +110,12 @@ mod tests {
             let col: Vec<f64> = data.iter().skip(k).step_by(2).map(|&x| x as f64).collect();
             let mean = col.iter().sum::<f64>() / col.len() as f64;
             let var = col.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / col.len() as f64;
-            assert!((rms.mean[k] - mean).abs() < 1e-3, "{} {}", rms.mean[k], mean);
+            assert!(
+                (rms.mean[k] - mean).abs() < 1e-3,
+                "{} {}",
+                rms.mean[k],
+                mean
+            );
             assert!((rms.var[k] - var).abs() / var < 1e-3);
         }
         let mut x = vec![rms.mean[0] as f32, 1e9];

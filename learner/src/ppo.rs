@@ -135,7 +135,12 @@ pub struct Learner {
 impl Learner {
     /// A fresh learner. `total_steps` (steps of each instance) plans the learning-rate
     /// annealing; `seed` fixes initialisation, sampling and minibatch order.
-    pub fn new(cfg: &LearnConfig, shape: Shape, total_steps: u64, seed: u64) -> Result<Self, LearnError> {
+    pub fn new(
+        cfg: &LearnConfig,
+        shape: Shape,
+        total_steps: u64,
+        seed: u64,
+    ) -> Result<Self, LearnError> {
         let device = match cfg.device.as_str() {
             "cuda" if tch::Cuda::is_available() => Device::Cuda(0),
             "cuda" => return Err(LearnError::NoCuda),
@@ -191,8 +196,18 @@ impl Learner {
     /// (`[E, control_dim]`, clipped to [-1, 1]) and priorities (`[E]`, in (0, 1); 0.5
     /// for the baseline). When the rollout is full it first runs the update, whose
     /// statistics it returns.
-    pub fn act(&mut self, inputs: &[f32], controls: &mut [f32], priorities: &mut [f32]) -> Option<UpdateStats> {
-        let Shape { n_envs: e, input_dim: d, control_dim: c, with_priority } = self.shape;
+    pub fn act(
+        &mut self,
+        inputs: &[f32],
+        controls: &mut [f32],
+        priorities: &mut [f32],
+    ) -> Option<UpdateStats> {
+        let Shape {
+            n_envs: e,
+            input_dim: d,
+            control_dim: c,
+            with_priority,
+        } = self.shape;
         let a = self.shape.action_dim();
         assert_eq!(inputs.len(), e * d);
         self.normalized.copy_from_slice(inputs);
@@ -200,13 +215,21 @@ impl Learner {
             self.progress.obs_rms.update(&self.normalized);
             self.progress.obs_rms.normalize(&mut self.normalized);
         }
-        let x = Tensor::from_slice(&self.normalized).view([e as i64, d as i64]).to_device(self.device);
-        let stats = if self.rollout.is_full() { Some(self.update(&x)) } else { None };
+        let x = Tensor::from_slice(&self.normalized)
+            .view([e as i64, d as i64])
+            .to_device(self.device);
+        let stats = if self.rollout.is_full() {
+            Some(self.update(&x))
+        } else {
+            None
+        };
 
         let (mean, value) = tch::no_grad(|| (self.net.mean(&x), self.net.value(&x)));
-        let mean: Vec<f32> = Vec::try_from(mean.to_device(Device::Cpu).reshape([-1])).expect("f32 means");
+        let mean: Vec<f32> =
+            Vec::try_from(mean.to_device(Device::Cpu).reshape([-1])).expect("f32 means");
         let value: Vec<f32> = Vec::try_from(value.to_device(Device::Cpu)).expect("f32 values");
-        let log_std: Vec<f32> = Vec::try_from(self.net.log_std.detach().to_device(Device::Cpu)).expect("f32 log-std");
+        let log_std: Vec<f32> =
+            Vec::try_from(self.net.log_std.detach().to_device(Device::Cpu)).expect("f32 log-std");
         let mut raw = vec![0.0f32; e * a];
         let mut log_probs = vec![0.0f32; e];
         for env in 0..e {
@@ -218,12 +241,17 @@ impl Learner {
             for k in 0..c {
                 controls[env * c + k] = raw[env * a + k].clamp(-1.0, 1.0);
             }
-            priorities[env] = if with_priority { squash(raw[env * a + c]) } else { 0.5 };
+            priorities[env] = if with_priority {
+                squash(raw[env * a + c])
+            } else {
+                0.5
+            };
             self.progress.last_priority[env] = priorities[env];
             self.progress.priority_sum += priorities[env] as f64;
             self.progress.levels[protocol::priority::quantise3(priorities[env]) as usize] += 1;
         }
-        self.rollout.push(&self.normalized, &raw, &log_probs, &value);
+        self.rollout
+            .push(&self.normalized, &raw, &log_probs, &value);
         stats
     }
 
@@ -233,7 +261,11 @@ impl Learner {
             return;
         }
         self.progress.steps += 1;
-        let xi = if self.shape.with_priority { self.cfg.xi as f32 } else { 0.0 };
+        let xi = if self.shape.with_priority {
+            self.cfg.xi as f32
+        } else {
+            0.0
+        };
         let mut learned = vec![0.0f32; rewards.len()];
         let mut done = vec![false; rewards.len()];
         for env in 0..rewards.len() {
@@ -242,7 +274,10 @@ impl Learner {
             self.progress.episode_return[env] += learned[env] as f64;
             self.progress.episode_return_control[env] += rewards[env] as f64;
             if done[env] {
-                let finished = (self.progress.episode_return[env], self.progress.episode_return_control[env]);
+                let finished = (
+                    self.progress.episode_return[env],
+                    self.progress.episode_return_control[env],
+                );
                 self.progress.finished.push(finished);
                 self.progress.episode_return[env] = 0.0;
                 self.progress.episode_return_control[env] = 0.0;
@@ -259,11 +294,24 @@ impl Learner {
         let rollout_s = self.rollout_started.elapsed().as_secs_f64();
         let started = Instant::now();
         let cfg = self.cfg.clone();
-        let Shape { n_envs: e, input_dim: d, .. } = self.shape;
+        let Shape {
+            n_envs: e,
+            input_dim: d,
+            ..
+        } = self.shape;
         let a = self.shape.action_dim();
         let r = &self.rollout;
-        let last_values: Vec<f32> = Vec::try_from(tch::no_grad(|| self.net.value(next_x)).to_device(Device::Cpu)).expect("f32");
-        let (advantages, returns) = gae(&r.rewards, &r.values, &r.dones, &last_values, cfg.gamma as f32, cfg.gae_lambda as f32);
+        let last_values: Vec<f32> =
+            Vec::try_from(tch::no_grad(|| self.net.value(next_x)).to_device(Device::Cpu))
+                .expect("f32");
+        let (advantages, returns) = gae(
+            &r.rewards,
+            &r.values,
+            &r.dones,
+            &last_values,
+            cfg.gamma as f32,
+            cfg.gae_lambda as f32,
+        );
 
         if cfg.anneal_lr {
             let frac = 1.0 - self.progress.updates as f64 / self.progress.planned_updates as f64;
@@ -272,8 +320,12 @@ impl Learner {
         }
         let n = r.len * e;
         let dev = self.device;
-        let b_inputs = Tensor::from_slice(&r.inputs[..n * d]).view([n as i64, d as i64]).to_device(dev);
-        let b_actions = Tensor::from_slice(&r.actions[..n * a]).view([n as i64, a as i64]).to_device(dev);
+        let b_inputs = Tensor::from_slice(&r.inputs[..n * d])
+            .view([n as i64, d as i64])
+            .to_device(dev);
+        let b_actions = Tensor::from_slice(&r.actions[..n * a])
+            .view([n as i64, a as i64])
+            .to_device(dev);
         let b_log_probs = Tensor::from_slice(&r.log_probs[..n]).to_device(dev);
         let b_values = Tensor::from_slice(&r.values[..n]).to_device(dev);
         let b_advantages = Tensor::from_slice(&advantages).to_device(dev);
@@ -281,11 +333,13 @@ impl Learner {
 
         let minibatch = n / cfg.minibatches;
         let mut order: Vec<i64> = (0..n as i64).collect();
-        let (mut pg_sum, mut v_sum, mut ent_sum, mut kl_sum, mut clip_sum, mut count) = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0);
+        let (mut pg_sum, mut v_sum, mut ent_sum, mut kl_sum, mut clip_sum, mut count) =
+            (0.0, 0.0, 0.0, 0.0, 0.0, 0.0);
         for _epoch in 0..cfg.epochs {
             order.shuffle(&mut self.progress.rng);
             for mb in 0..cfg.minibatches {
-                let idx = Tensor::from_slice(&order[mb * minibatch..(mb + 1) * minibatch]).to_device(dev);
+                let idx =
+                    Tensor::from_slice(&order[mb * minibatch..(mb + 1) * minibatch]).to_device(dev);
                 let mb_inputs = b_inputs.index_select(0, &idx);
                 let mb_actions = b_actions.index_select(0, &idx);
                 let mb_old_log_probs = b_log_probs.index_select(0, &idx);
@@ -295,19 +349,32 @@ impl Learner {
                 let mb_adv = (&mb_adv - mb_adv.mean(Kind::Float)) / (mb_adv.std(true) + 1e-8);
 
                 let mean = self.net.mean(&mb_inputs);
-                let new_log_probs = gaussian_log_prob(&mb_actions, &mean, &self.net.log_std).sum_dim_intlist(-1, false, Kind::Float);
+                let new_log_probs = gaussian_log_prob(&mb_actions, &mean, &self.net.log_std)
+                    .sum_dim_intlist(-1, false, Kind::Float);
                 let log_ratio = &new_log_probs - &mb_old_log_probs;
                 let ratio = log_ratio.exp();
                 let pg_loss = policy_loss(&ratio, &mb_adv, cfg.clip);
                 let values = self.net.value(&mb_inputs);
-                let v_loss = value_loss(&values, &mb_old_values, &mb_returns, cfg.value_clip, cfg.huber_value_loss);
+                let v_loss = value_loss(
+                    &values,
+                    &mb_old_values,
+                    &mb_returns,
+                    cfg.value_clip,
+                    cfg.huber_value_loss,
+                );
                 let entropy = gaussian_entropy(&self.net.log_std);
                 let loss = &pg_loss - &entropy * cfg.entropy_coef + &v_loss * cfg.value_coef;
 
                 self.adam_actor.zero_grad();
                 self.adam_critic.zero_grad();
                 loss.backward();
-                clip_grad_norm(self.adam_actor.params().iter().chain(self.adam_critic.params()), cfg.max_grad_norm);
+                clip_grad_norm(
+                    self.adam_actor
+                        .params()
+                        .iter()
+                        .chain(self.adam_critic.params()),
+                    cfg.max_grad_norm,
+                );
                 self.adam_actor.step();
                 self.adam_critic.step();
 
@@ -315,8 +382,15 @@ impl Learner {
                     pg_sum += pg_loss.double_value(&[]);
                     v_sum += v_loss.double_value(&[]);
                     ent_sum += entropy.double_value(&[]);
-                    kl_sum += ((&ratio - 1.0) - &log_ratio).mean(Kind::Float).double_value(&[]);
-                    clip_sum += (&ratio - 1.0).abs().gt(cfg.clip).to_kind(Kind::Float).mean(Kind::Float).double_value(&[]);
+                    kl_sum += ((&ratio - 1.0) - &log_ratio)
+                        .mean(Kind::Float)
+                        .double_value(&[]);
+                    clip_sum += (&ratio - 1.0)
+                        .abs()
+                        .gt(cfg.clip)
+                        .to_kind(Kind::Float)
+                        .mean(Kind::Float)
+                        .double_value(&[]);
                 });
                 count += 1.0;
             }
@@ -343,7 +417,11 @@ impl Learner {
             entropy: ent_sum / count,
             approx_kl: kl_sum / count,
             clip_frac: clip_sum / count,
-            mean_priority: if self.shape.with_priority { self.progress.priority_sum / n as f64 } else { f64::NAN },
+            mean_priority: if self.shape.with_priority {
+                self.progress.priority_sum / n as f64
+            } else {
+                f64::NAN
+            },
             levels: std::mem::take(&mut self.progress.levels),
             rollout_s,
             update_s: started.elapsed().as_secs_f64(),
@@ -357,12 +435,18 @@ impl Learner {
     /// The deterministic action means for E inputs (no sampling, statistics unchanged):
     /// `[E, action_dim]`, raw (before clipping and squashing).
     pub fn mean_action(&self, inputs: &[f32]) -> Vec<f32> {
-        let Shape { n_envs: e, input_dim: d, .. } = self.shape;
+        let Shape {
+            n_envs: e,
+            input_dim: d,
+            ..
+        } = self.shape;
         let mut x = inputs.to_vec();
         if self.cfg.normalize_obs {
             self.progress.obs_rms.normalize(&mut x);
         }
-        let x = Tensor::from_slice(&x).view([e as i64, d as i64]).to_device(self.device);
+        let x = Tensor::from_slice(&x)
+            .view([e as i64, d as i64])
+            .to_device(self.device);
         let mean = tch::no_grad(|| self.net.mean(&x));
         Vec::try_from(mean.to_device(Device::Cpu).reshape([-1])).expect("f32")
     }
@@ -373,11 +457,16 @@ impl Learner {
         let Shape { input_dim: d, .. } = self.shape;
         let a = self.shape.action_dim();
         let n = self.rollout.len * self.shape.n_envs;
-        let x = Tensor::from_slice(&self.rollout.inputs[..n * d]).view([n as i64, d as i64]).to_device(self.device);
-        let actions = Tensor::from_slice(&self.rollout.actions[..n * a]).view([n as i64, a as i64]).to_device(self.device);
+        let x = Tensor::from_slice(&self.rollout.inputs[..n * d])
+            .view([n as i64, d as i64])
+            .to_device(self.device);
+        let actions = Tensor::from_slice(&self.rollout.actions[..n * a])
+            .view([n as i64, a as i64])
+            .to_device(self.device);
         let old = Tensor::from_slice(&self.rollout.log_probs[..n]).to_device(self.device);
         let ratio = tch::no_grad(|| {
-            let lp = gaussian_log_prob(&actions, &self.net.mean(&x), &self.net.log_std).sum_dim_intlist(-1, false, Kind::Float);
+            let lp = gaussian_log_prob(&actions, &self.net.mean(&x), &self.net.log_std)
+                .sum_dim_intlist(-1, false, Kind::Float);
             (lp - old).exp()
         });
         Vec::try_from(ratio.to_device(Device::Cpu)).expect("f32")
@@ -398,7 +487,13 @@ pub fn policy_loss(ratio: &Tensor, advantages: &Tensor, clip: f64) -> Tensor {
 
 /// Value loss, clipped around the rollout's values when `clip > 0`: ½·mean of
 /// max(ℓ(v − R), ℓ(v_clipped − R)) with ℓ squared error or Huber (δ = 1).
-pub fn value_loss(values: &Tensor, old_values: &Tensor, returns: &Tensor, clip: f64, huber: bool) -> Tensor {
+pub fn value_loss(
+    values: &Tensor,
+    old_values: &Tensor,
+    returns: &Tensor,
+    clip: f64,
+    huber: bool,
+) -> Tensor {
     let loss = |v: &Tensor| {
         let err = v - returns;
         if huber {
@@ -421,7 +516,11 @@ pub fn value_loss(values: &Tensor, old_values: &Tensor, returns: &Tensor, clip: 
 pub fn clip_grad_norm<'a>(params: impl Iterator<Item = &'a Tensor>, max_norm: f64) -> f64 {
     let grads: Vec<Tensor> = params.map(|p| p.grad()).filter(|g| g.defined()).collect();
     tch::no_grad(|| {
-        let total: f64 = grads.iter().map(|g| g.square().sum(Kind::Float).double_value(&[])).sum::<f64>().sqrt();
+        let total: f64 = grads
+            .iter()
+            .map(|g| g.square().sum(Kind::Float).double_value(&[]))
+            .sum::<f64>()
+            .sqrt();
         if total > max_norm {
             let scale = max_norm / (total + 1e-6);
             for g in &grads {

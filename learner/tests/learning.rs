@@ -27,7 +27,10 @@ struct Target {
 
 impl Target {
     fn new(n: usize, seed: u64) -> Self {
-        let mut t = Self { rng: ChaCha8Rng::seed_from_u64(seed), x: vec![0.0; n] };
+        let mut t = Self {
+            rng: ChaCha8Rng::seed_from_u64(seed),
+            x: vec![0.0; n],
+        };
         t.draw();
         t
     }
@@ -37,7 +40,11 @@ impl Target {
         }
     }
     fn reward(&mut self, u: &[f32]) -> Vec<f32> {
-        let r = u.iter().zip(&self.x).map(|(u, x)| -(u - x).abs() + self.rng.random_range(-0.1..0.1)).collect();
+        let r = u
+            .iter()
+            .zip(&self.x)
+            .map(|(u, x)| -(u - x).abs() + self.rng.random_range(-0.1..0.1))
+            .collect();
         self.draw();
         r
     }
@@ -46,7 +53,12 @@ impl Target {
 #[test]
 fn first_epoch_probability_ratio_is_one() {
     tch::set_num_threads(1);
-    let shape = Shape { n_envs: 4, input_dim: 3, control_dim: 2, with_priority: true };
+    let shape = Shape {
+        n_envs: 4,
+        input_dim: 3,
+        control_dim: 2,
+        with_priority: true,
+    };
     let mut l = Learner::new(&small_config(), shape, 1000, 1).unwrap();
     let (mut c, mut p) = (vec![0.0; 8], vec![0.0; 4]);
     for t in 0..16 {
@@ -85,13 +97,30 @@ fn clipped_losses_match_hand_computation() {
 fn learner_solves_a_noisy_one_dimensional_target() {
     tch::set_num_threads(1);
     let e = 16;
-    let cfg = LearnConfig { lr_actor: 3e-3, ..small_config() };
-    let shape = Shape { n_envs: e, input_dim: 1, control_dim: 1, with_priority: false };
+    let cfg = LearnConfig {
+        lr_actor: 3e-3,
+        ..small_config()
+    };
+    let shape = Shape {
+        n_envs: e,
+        input_dim: 1,
+        control_dim: 1,
+        with_priority: false,
+    };
     let mut l = Learner::new(&cfg, shape, 100_000, 3).unwrap();
     let mut task = Target::new(e, 9);
     let (mut c, mut p) = (vec![0.0; e], vec![0.0; e]);
-    let grid: Vec<f32> = (0..e).map(|i| -0.75 + 1.5 * i as f32 / (e - 1) as f32).collect();
-    let error = |l: &Learner| l.mean_action(&grid).iter().zip(&grid).map(|(u, x)| (u - x).abs()).sum::<f32>() / e as f32;
+    let grid: Vec<f32> = (0..e)
+        .map(|i| -0.75 + 1.5 * i as f32 / (e - 1) as f32)
+        .collect();
+    let error = |l: &Learner| {
+        l.mean_action(&grid)
+            .iter()
+            .zip(&grid)
+            .map(|(u, x)| (u - x).abs())
+            .sum::<f32>()
+            / e as f32
+    };
     let before = error(&l);
     // At most 150 updates of 16 × 16 samples; stop once the mean action is on target.
     let mut after = before;
@@ -106,22 +135,36 @@ fn learner_solves_a_noisy_one_dimensional_target() {
         let r = task.reward(&c);
         l.observe(&r, &[true; 16], &[false; 16]);
     }
-    assert!(after < 0.05, "after {} updates the mean action is {after:.3} off target (before: {before:.3})", l.updates());
+    assert!(
+        after < 0.05,
+        "after {} updates the mean action is {after:.3} off target (before: {before:.3})",
+        l.updates()
+    );
 }
 
 #[test]
 fn checkpoint_round_trip_gives_bit_identical_actions() {
     tch::set_num_threads(1);
-    let shape = Shape { n_envs: 4, input_dim: 3, control_dim: 2, with_priority: true };
+    let shape = Shape {
+        n_envs: 4,
+        input_dim: 3,
+        control_dim: 2,
+        with_priority: true,
+    };
     let cfg = small_config();
     let mut a = Learner::new(&cfg, shape, 1000, 5).unwrap();
     let (mut c, mut p) = (vec![0.0; 8], vec![0.0; 4]);
-    let inputs = |t: usize| -> Vec<f32> { (0..12).map(|i| ((i * 7 + t) as f32 * 0.11).cos()).collect() };
+    let inputs =
+        |t: usize| -> Vec<f32> { (0..12).map(|i| ((i * 7 + t) as f32 * 0.11).cos()).collect() };
     // Run past two updates so that networks, Adam and normalisers all moved.
     let mut t = 0;
     while a.updates() < 2 || a.update_due() {
         a.act(&inputs(t), &mut c, &mut p);
-        a.observe(&[0.3, -0.1, 0.0, 0.2], &[false, t % 5 == 0, false, false], &[false; 4]);
+        a.observe(
+            &[0.3, -0.1, 0.0, 0.2],
+            &[false, t % 5 == 0, false, false],
+            &[false; 4],
+        );
         t += 1;
     }
     // Save at an update boundary: right after an update, before the next act.
@@ -145,7 +188,8 @@ fn checkpoint_round_trip_gives_bit_identical_actions() {
     // From here both continue identically, bit for bit, through further updates.
     for k in 0..40 {
         let x = inputs(t + k);
-        let (mut ca, mut pa, mut cb, mut pb) = (vec![0.0; 8], vec![0.0; 4], vec![0.0; 8], vec![0.0; 4]);
+        let (mut ca, mut pa, mut cb, mut pb) =
+            (vec![0.0; 8], vec![0.0; 4], vec![0.0; 8], vec![0.0; 4]);
         let sa = a.act(&x, &mut ca, &mut pa);
         let sb = b.act(&x, &mut cb, &mut pb);
         assert_eq!(ca, cb, "controls differ at step {k}");
@@ -159,7 +203,12 @@ fn checkpoint_round_trip_gives_bit_identical_actions() {
 
 #[test]
 fn a_corrupt_checkpoint_is_a_clear_error() {
-    let shape = Shape { n_envs: 2, input_dim: 3, control_dim: 2, with_priority: false };
+    let shape = Shape {
+        n_envs: 2,
+        input_dim: 3,
+        control_dim: 2,
+        with_priority: false,
+    };
     let mut l = Learner::new(&small_config(), shape, 100, 1).unwrap();
     let path = std::env::temp_dir().join(format!("pdc-bad-{}.ckpt", std::process::id()));
     std::fs::write(&path, b"not a checkpoint").unwrap();

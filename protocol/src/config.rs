@@ -521,37 +521,70 @@ impl Config {
     fn check_learn(&self) -> Result<(), ConfigError> {
         let l = &self.learn;
         let bad = |m: String| Err(ConfigError::Invalid(m));
-        for (name, v) in [("hidden", l.hidden), ("layers", l.layers), ("rollout_steps", l.rollout_steps), ("epochs", l.epochs), ("minibatches", l.minibatches), ("checkpoint_every", l.checkpoint_every)] {
+        for (name, v) in [
+            ("hidden", l.hidden),
+            ("layers", l.layers),
+            ("rollout_steps", l.rollout_steps),
+            ("epochs", l.epochs),
+            ("minibatches", l.minibatches),
+            ("checkpoint_every", l.checkpoint_every),
+        ] {
             if v == 0 {
                 return bad(format!("learn.{name} = 0: must be at least 1"));
             }
         }
         if l.hidden > 4096 || l.layers > 8 {
-            return bad(format!("learn.hidden = {} / learn.layers = {}: at most 4096 wide and 8 deep", l.hidden, l.layers));
+            return bad(format!(
+                "learn.hidden = {} / learn.layers = {}: at most 4096 wide and 8 deep",
+                l.hidden, l.layers
+            ));
         }
         if l.minibatches > l.rollout_steps * self.n_envs {
-            return bad(format!("learn.minibatches = {}: more than the {} samples of a rollout", l.minibatches, l.rollout_steps * self.n_envs));
+            return bad(format!(
+                "learn.minibatches = {}: more than the {} samples of a rollout",
+                l.minibatches,
+                l.rollout_steps * self.n_envs
+            ));
         }
-        for (name, v) in [("lr_actor", l.lr_actor), ("lr_critic", l.lr_critic), ("max_grad_norm", l.max_grad_norm)] {
+        for (name, v) in [
+            ("lr_actor", l.lr_actor),
+            ("lr_critic", l.lr_critic),
+            ("max_grad_norm", l.max_grad_norm),
+        ] {
             if !(v.is_finite() && v > 0.0) {
                 return bad(format!("learn.{name} = {v}: must be positive"));
             }
         }
-        for (name, v) in [("gamma", l.gamma), ("gae_lambda", l.gae_lambda), ("clip", l.clip)] {
+        for (name, v) in [
+            ("gamma", l.gamma),
+            ("gae_lambda", l.gae_lambda),
+            ("clip", l.clip),
+        ] {
             if !(v > 0.0 && v <= 1.0) {
                 return bad(format!("learn.{name} = {v}: must be in (0, 1]"));
             }
         }
-        for (name, v) in [("value_clip", l.value_clip), ("entropy_coef", l.entropy_coef), ("value_coef", l.value_coef), ("xi", l.xi)] {
+        for (name, v) in [
+            ("value_clip", l.value_clip),
+            ("entropy_coef", l.entropy_coef),
+            ("value_coef", l.value_coef),
+            ("xi", l.xi),
+        ] {
             if !(v.is_finite() && v >= 0.0) {
                 return bad(format!("learn.{name} = {v}: must be a non-negative number"));
             }
         }
         if !(l.log_std_init.is_finite() && (-5.0..=2.0).contains(&l.log_std_init)) {
-            return bad(format!("learn.log_std_init = {}: must be in [-5, 2]", l.log_std_init));
+            return bad(format!(
+                "learn.log_std_init = {}: must be in [-5, 2]",
+                l.log_std_init
+            ));
         }
         if l.device != "cpu" && l.device != "cuda" {
-            return bad(format!("learn.device = {:?}: must be \"cpu\" or \"cuda\"", l.device));
+            return bad(format!(
+                "learn.device = {:?}: must be \"cpu\" or \"cuda\"",
+                l.device
+            ));
         }
         if self.policy.kind == PolicyKind::Learned && self.env == EnvKind::Multiwalker {
             return bad("policy.kind = \"learned\" with env = \"multiwalker\": multiwalker is not available yet".into());
@@ -655,13 +688,14 @@ impl Config {
     /// Steps between checkpoints (learned policies only): every `learn.checkpoint_every`
     /// updates of `learn.rollout_steps` steps. All processes checkpoint at these steps.
     pub fn checkpoint_period(&self) -> Option<u64> {
-        (self.policy.kind == PolicyKind::Learned).then(|| (self.learn.rollout_steps * self.learn.checkpoint_every) as u64)
+        (self.policy.kind == PolicyKind::Learned)
+            .then(|| (self.learn.rollout_steps * self.learn.checkpoint_every) as u64)
     }
 
     /// Whether the processes checkpoint at step `t` (a period boundary, or the end).
     pub fn checkpoint_at(&self, t: u64) -> bool {
         match self.checkpoint_period() {
-            Some(period) => t > 0 && (t % period == 0 || t == self.steps),
+            Some(period) => t > 0 && (t.is_multiple_of(period) || t == self.steps),
             None => false,
         }
     }

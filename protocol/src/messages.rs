@@ -101,7 +101,9 @@ impl ActionRecord {
 
 /// What one sender's observation frame carried to the others in one instance, as
 /// delivered at step `t` (transmitted at round `t - d`).
-#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, serde::Serialize, serde::Deserialize)]
+#[derive(
+    Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, serde::Serialize, serde::Deserialize,
+)]
 #[repr(C)]
 pub struct DeliveryRecord {
     /// The sender's absolute x, y, vx, vy at transmission.

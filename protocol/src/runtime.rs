@@ -16,7 +16,9 @@ pub const CHECKPOINT_DIR: &str = "checkpoints";
 
 /// The checkpoint file of `role` (`world`, `arbiter`, `agent-3`) at step `step`.
 pub fn checkpoint_path(run_dir: &Path, role: &str, step: u64) -> PathBuf {
-    run_dir.join(CHECKPOINT_DIR).join(format!("{role}-{step:012}.ckpt"))
+    run_dir
+        .join(CHECKPOINT_DIR)
+        .join(format!("{role}-{step:012}.ckpt"))
 }
 
 /// Steps at which `role` has a checkpoint, ascending.
@@ -28,7 +30,10 @@ pub fn checkpoint_steps(run_dir: &Path, role: &str) -> Vec<u64> {
         .filter_map(|e| e.ok())
         .filter_map(|e| {
             let name = e.file_name().to_string_lossy().to_string();
-            name.strip_prefix(&prefix)?.strip_suffix(".ckpt")?.parse().ok()
+            name.strip_prefix(&prefix)?
+                .strip_suffix(".ckpt")?
+                .parse()
+                .ok()
         })
         .collect();
     steps.sort_unstable();
@@ -44,7 +49,12 @@ pub fn prune_checkpoints(run_dir: &Path, role: &str, keep: usize) {
 }
 
 /// Writes a checkpoint atomically into the run folder and prunes old ones.
-pub fn write_checkpoint(run_dir: &Path, role: &str, step: u64, bytes: &[u8]) -> Result<(), ProcessError> {
+pub fn write_checkpoint(
+    run_dir: &Path,
+    role: &str,
+    step: u64,
+    bytes: &[u8],
+) -> Result<(), ProcessError> {
     let dir = run_dir.join(CHECKPOINT_DIR);
     fs::create_dir_all(&dir).map_err(|e| ProcessError::io(&dir, e))?;
     atomic_write(&checkpoint_path(run_dir, role, step), bytes)?;
@@ -172,11 +182,21 @@ impl CsvWriter {
 
     /// Continues a CSV of an interrupted run: keeps the existing rows (from `NAME` or
     /// `NAME.partial`) for which `keep(row)` holds and appends after them.
-    pub fn resume(path: PathBuf, header: &str, keep: impl Fn(&str) -> bool) -> Result<Self, ProcessError> {
+    pub fn resume(
+        path: PathBuf,
+        header: &str,
+        keep: impl Fn(&str) -> bool,
+    ) -> Result<Self, ProcessError> {
         let tmp = tmp_path(&path);
-        let existing = fs::read_to_string(&path).or_else(|_| fs::read_to_string(&tmp)).unwrap_or_default();
+        let existing = fs::read_to_string(&path)
+            .or_else(|_| fs::read_to_string(&tmp))
+            .unwrap_or_default();
         let mut w = Self::create(path, header)?;
-        for line in existing.lines().skip(1).filter(|l| !l.is_empty() && keep(l)) {
+        for line in existing
+            .lines()
+            .skip(1)
+            .filter(|l| !l.is_empty() && keep(l))
+        {
             w.row(line)?;
         }
         Ok(w)

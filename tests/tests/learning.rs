@@ -25,40 +25,79 @@ fn tiny(extra: &[&'static str]) -> Vec<&'static str> {
 #[test]
 fn tiny_learning_deployment_writes_a_metrics_row_per_agent_per_update() {
     let out = run_dir("learn-tiny");
-    let o = deploy(&smoke_config(), &out, &tiny(&["steps=200"]), Duration::from_secs(120));
+    let o = deploy(
+        &smoke_config(),
+        &out,
+        &tiny(&["steps=200"]),
+        Duration::from_secs(120),
+    );
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     for agent in 0..3 {
         let (header, rows) = read_csv(&out.join(format!("metrics-agent-{agent}.csv")));
         // Updates at steps 50, 100 and 150 (step 200 is the end).
-        assert_eq!(column(&header, &rows, "update"), vec![1.0, 2.0, 3.0], "agent {agent}");
-        assert_eq!(column(&header, &rows, "env_steps"), vec![200.0, 400.0, 600.0]);
-        for name in ["policy_loss", "value_loss", "entropy", "approx_kl", "mean_priority"] {
-            assert!(column(&header, &rows, name).iter().all(|v| v.is_finite()), "{name}");
+        assert_eq!(
+            column(&header, &rows, "update"),
+            vec![1.0, 2.0, 3.0],
+            "agent {agent}"
+        );
+        assert_eq!(
+            column(&header, &rows, "env_steps"),
+            vec![200.0, 400.0, 600.0]
+        );
+        for name in [
+            "policy_loss",
+            "value_loss",
+            "entropy",
+            "approx_kl",
+            "mean_priority",
+        ] {
+            assert!(
+                column(&header, &rows, name).iter().all(|v| v.is_finite()),
+                "{name}"
+            );
         }
-        let levels: f64 = (0..8).map(|l| column(&header, &rows, &format!("level{l}"))[0]).sum();
+        let levels: f64 = (0..8)
+            .map(|l| column(&header, &rows, &format!("level{l}"))[0])
+            .sum();
         assert_eq!(levels, 50.0 * 4.0, "one 3-bit level per instance and step");
     }
     // Checkpoints of every process at steps 100 and 200 (the end).
     for role in ["world", "arbiter", "agent-0", "agent-1", "agent-2"] {
-        assert_eq!(protocol::runtime::checkpoint_steps(&out, role), vec![100, 200], "{role}");
+        assert_eq!(
+            protocol::runtime::checkpoint_steps(&out, role),
+            vec![100, 200],
+            "{role}"
+        );
     }
 }
 
 #[test]
 fn round_robin_baseline_learns_without_a_priority_dimension() {
     let out = run_dir("learn-rr");
-    let o = deploy(&smoke_config(), &out, &tiny(&["steps=120", "method=\"round_robin\""]), Duration::from_secs(120));
+    let o = deploy(
+        &smoke_config(),
+        &out,
+        &tiny(&["steps=120", "method=\"round_robin\""]),
+        Duration::from_secs(120),
+    );
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let (header, rows) = read_csv(&out.join("metrics-agent-0.csv"));
     assert_eq!(rows.len(), 2);
-    assert!(column(&header, &rows, "mean_priority").iter().all(|v| v.is_nan()));
+    assert!(column(&header, &rows, "mean_priority")
+        .iter()
+        .all(|v| v.is_nan()));
     // No penalty: the learned return is the control return.
-    let (a, b) = (column(&header, &rows, "mean_return"), column(&header, &rows, "mean_return_control"));
+    let (a, b) = (
+        column(&header, &rows, "mean_return"),
+        column(&header, &rows, "mean_return_control"),
+    );
     assert_eq!(a, b);
 }
 
 fn without_timing(rows: Vec<Vec<String>>) -> Vec<Vec<String>> {
-    rows.into_iter().map(|r| r[..r.len() - 2].to_vec()).collect()
+    rows.into_iter()
+        .map(|r| r[..r.len() - 2].to_vec())
+        .collect()
 }
 
 #[test]
@@ -70,19 +109,47 @@ fn killed_and_resumed_run_ends_exactly_like_the_uninterrupted_one() {
 
     // The same run, killed (agent-1, SIGKILL) once every process has checkpointed step 200.
     let cut = run_dir("resume-cut");
-    let mut child = deploy_command(&smoke_config(), &cut, &sets).stdout(Stdio::null()).stderr(Stdio::piped()).spawn().unwrap();
+    let mut child = deploy_command(&smoke_config(), &cut, &sets)
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
     let start = Instant::now();
     let roles = ["world", "arbiter", "agent-0", "agent-1", "agent-2"];
-    while !roles.iter().all(|r| protocol::runtime::checkpoint_steps(&cut, r).contains(&200)) {
-        assert!(start.elapsed() < Duration::from_secs(120), "no checkpoint at step 200");
-        assert!(child.try_wait().unwrap().is_none(), "run ended before it could be cut");
+    while !roles
+        .iter()
+        .all(|r| protocol::runtime::checkpoint_steps(&cut, r).contains(&200))
+    {
+        assert!(
+            start.elapsed() < Duration::from_secs(120),
+            "no checkpoint at step 200"
+        );
+        assert!(
+            child.try_wait().unwrap().is_none(),
+            "run ended before it could be cut"
+        );
         std::thread::sleep(Duration::from_millis(5));
     }
-    let victim = pids(&cut).into_iter().find(|(n, _)| n == "agent-1").unwrap().1;
-    std::process::Command::new("kill").args(["-KILL", &victim.to_string()]).status().unwrap();
+    let victim = pids(&cut)
+        .into_iter()
+        .find(|(n, _)| n == "agent-1")
+        .unwrap()
+        .1;
+    std::process::Command::new("kill")
+        .args(["-KILL", &victim.to_string()])
+        .status()
+        .unwrap();
     let o = child.wait_with_output().unwrap();
-    assert_eq!(o.status.code(), Some(1), "{}", String::from_utf8_lossy(&o.stderr));
-    assert!(!cut.join("episodes.csv").exists(), "the cut run did not finish");
+    assert_eq!(
+        o.status.code(),
+        Some(1),
+        "{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    assert!(
+        !cut.join("episodes.csv").exists(),
+        "the cut run did not finish"
+    );
 
     let resumed = std::process::Command::new(root().join("launch/deploy.sh"))
         .arg("--resume")
@@ -95,8 +162,14 @@ fn killed_and_resumed_run_ends_exactly_like_the_uninterrupted_one() {
     assert!(stderr.contains("resuming"), "{stderr}");
 
     // Same episodes, same radio, same learning: bit for bit.
-    assert_eq!(read_csv(&whole.join("episodes.csv")), read_csv(&cut.join("episodes.csv")));
-    assert_eq!(read_csv(&whole.join("arbiter.csv")), read_csv(&cut.join("arbiter.csv")));
+    assert_eq!(
+        read_csv(&whole.join("episodes.csv")),
+        read_csv(&cut.join("episodes.csv"))
+    );
+    assert_eq!(
+        read_csv(&whole.join("arbiter.csv")),
+        read_csv(&cut.join("arbiter.csv"))
+    );
     for agent in 0..3 {
         let file = format!("metrics-agent-{agent}.csv");
         let (ha, ra) = read_csv(&whole.join(&file));
@@ -105,7 +178,10 @@ fn killed_and_resumed_run_ends_exactly_like_the_uninterrupted_one() {
         assert_eq!(ra.len(), 1500 / 50 - 1);
         assert_eq!(without_timing(ra), without_timing(rb), "agent {agent}");
         let summary = format!("agent-{agent}_summary.toml");
-        assert_eq!(read_toml(&whole.join(&summary)), read_toml(&cut.join(&summary)));
+        assert_eq!(
+            read_toml(&whole.join(&summary)),
+            read_toml(&cut.join(&summary))
+        );
     }
     assert!(leftovers(&cut).is_empty());
 }
@@ -113,7 +189,12 @@ fn killed_and_resumed_run_ends_exactly_like_the_uninterrupted_one() {
 #[test]
 fn resume_without_checkpoints_is_a_clear_error() {
     let out = run_dir("resume-none");
-    let o = deploy(&smoke_config(), &out, &["steps=50"], Duration::from_secs(60));
+    let o = deploy(
+        &smoke_config(),
+        &out,
+        &["steps=50"],
+        Duration::from_secs(60),
+    );
     assert!(o.status.success());
     let resumed = std::process::Command::new(root().join("launch/deploy.sh"))
         .arg("--resume")
@@ -122,5 +203,6 @@ fn resume_without_checkpoints_is_a_clear_error() {
         .output()
         .unwrap();
     assert_eq!(resumed.status.code(), Some(2));
-    assert!(String::from_utf8_lossy(&resumed.stderr).contains("no step at which all 5 processes have a checkpoint"));
+    assert!(String::from_utf8_lossy(&resumed.stderr)
+        .contains("no step at which all 5 processes have a checkpoint"));
 }

@@ -9,7 +9,9 @@ use std::time::{Duration, Instant};
 use clap::Parser;
 use protocol::messages::{ActionRecord, ObsRecord, StepHeader};
 use protocol::peers::{Role, Waiter};
-use protocol::runtime::{atomic_write, checkpoint_path, init_tracing, write_checkpoint, CsvWriter, ProcessError, RunDir};
+use protocol::runtime::{
+    atomic_write, checkpoint_path, init_tracing, write_checkpoint, CsvWriter, ProcessError, RunDir,
+};
 use protocol::services::{create_node, ServiceError, Services};
 use tracing::info;
 use world::VecEnv;
@@ -112,14 +114,22 @@ fn run(args: Args) -> Result<(), ProcessError> {
     if let Some(step) = args.resume_step {
         let path = checkpoint_path(&run.path, "world", step);
         let bytes = std::fs::read(&path).map_err(|err| ProcessError::io(&path, err))?;
-        let ckpt: Checkpoint = postcard::from_bytes(&bytes).map_err(|err| ProcessError::Protocol(format!("{}: {err}", path.display())))?;
+        let ckpt: Checkpoint = postcard::from_bytes(&bytes)
+            .map_err(|err| ProcessError::Protocol(format!("{}: {err}", path.display())))?;
         envs.restore(&ckpt.envs).map_err(ProcessError::Protocol)?;
         (n_episodes, return_sum) = (ckpt.n_episodes, ckpt.return_sum);
         info!(step, "world resumed from {}", path.display());
     }
-    let mut episodes = CsvWriter::resume(run.file("episodes.csv"), "env,episode,end_step,length,return,terminated", |row| {
-        row.split(',').nth(2).and_then(|s| s.parse::<u64>().ok()).is_some_and(|s| s <= first_step)
-    })?;
+    let mut episodes = CsvWriter::resume(
+        run.file("episodes.csv"),
+        "env,episode,end_step,length,return,terminated",
+        |row| {
+            row.split(',')
+                .nth(2)
+                .and_then(|s| s.parse::<u64>().ok())
+                .is_some_and(|s| s <= first_step)
+        },
+    )?;
     let mut controls = vec![0.0f32; e * n * ctrl_dim];
     let all_agents = (1u32 << n) - 1;
     let started = Instant::now();
@@ -133,7 +143,12 @@ fn run(args: Args) -> Result<(), ProcessError> {
                 n_episodes,
                 return_sum,
             };
-            write_checkpoint(&run.path, "world", t, &postcard::to_allocvec(&ckpt).expect("checkpoint serialises"))?;
+            write_checkpoint(
+                &run.path,
+                "world",
+                t,
+                &postcard::to_allocvec(&ckpt).expect("checkpoint serialises"),
+            )?;
         }
         // Obs(t): local observations, r(t-1), episode ends, own payloads.
         let mut sample = publisher

@@ -90,9 +90,14 @@ impl VecEnv {
 
     /// Restores a state taken by [`VecEnv::snapshot`] of the same configuration.
     pub fn restore(&mut self, bytes: &[u8]) -> Result<(), String> {
-        let state: VecEnvState = postcard::from_bytes(bytes).map_err(|e| format!("world state: {e}"))?;
+        let state: VecEnvState =
+            postcard::from_bytes(bytes).map_err(|e| format!("world state: {e}"))?;
         if state.envs.len() != self.envs.len() {
-            return Err(format!("world state has {} instances, this run {}", state.envs.len(), self.envs.len()));
+            return Err(format!(
+                "world state has {} instances, this run {}",
+                state.envs.len(),
+                self.envs.len()
+            ));
         }
         for (env, bytes) in self.envs.iter_mut().zip(&state.envs) {
             env.restore(bytes)?;
@@ -187,7 +192,10 @@ mod tests {
             step(&mut a, t);
         }
         let snap = a.snapshot();
-        let mut b = VecEnv::new(&Config { seed: 99, ..config() });
+        let mut b = VecEnv::new(&Config {
+            seed: 99,
+            ..config()
+        });
         b.restore(&snap).unwrap();
         let (mut oa, mut ob) = (vec![0.0; 10], vec![0.0; 10]);
         for t in 37..80 {

@@ -1,0 +1,59 @@
+//! `pdc-curves RUN_DIR... [--bins B]`: learning curves from runs' agent metrics: the mean
+//! episode return (penalty included, as the paper plots it) per tenth of the run, and the
+//! final return (mean over the last tenth of updates), one line per run.
+
+use std::path::PathBuf;
+
+use clap::Parser;
+
+#[derive(Parser)]
+struct Args {
+    runs: Vec<PathBuf>,
+    #[arg(long, default_value_t = 10)]
+    bins: usize,
+}
+
+fn main() {
+    let args = Args::parse();
+    for run in &args.runs {
+        let path = run.join("metrics-agent-0.csv");
+        let Ok(text) = std::fs::read_to_string(&path)
+            .or_else(|_| std::fs::read_to_string(run.join("metrics-agent-0.csv.partial")))
+        else {
+            eprintln!("{}: no metrics", run.display());
+            continue;
+        };
+        let mut lines = text.lines();
+        let header: Vec<&str> = lines.next().unwrap_or_default().split(',').collect();
+        let col = |name: &str| {
+            header
+                .iter()
+                .position(|h| *h == name)
+                .expect("metrics column")
+        };
+        let (steps_i, ret_i) = (col("env_steps"), col("mean_return"));
+        let rows: Vec<(f64, f64)> = lines
+            .filter_map(|l| {
+                let v: Vec<&str> = l.split(',').collect();
+                Some((v.get(steps_i)?.parse().ok()?, v.get(ret_i)?.parse().ok()?))
+            })
+            .filter(|(_, r): &(f64, f64)| r.is_finite())
+            .collect();
+        if rows.is_empty() {
+            continue;
+        }
+        let chunk = rows.len().div_ceil(args.bins);
+        let curve: Vec<String> = rows
+            .chunks(chunk)
+            .map(|c| format!("{:.2}", c.iter().map(|r| r.1).sum::<f64>() / c.len() as f64))
+            .collect();
+        let last = &rows[rows.len() - chunk..];
+        let final_return = last.iter().map(|r| r.1).sum::<f64>() / last.len() as f64;
+        println!(
+            "{}: {:.2}M env steps, final return {final_return:.2}; curve: {}",
+            run.file_name().unwrap_or_default().to_string_lossy(),
+            rows.last().unwrap().0 / 1e6,
+            curve.join(" ")
+        );
+    }
+}
