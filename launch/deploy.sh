@@ -86,8 +86,16 @@ for ((i = 0; i < N; i++)); do
     start "agent-$i" "$BIN/agent" --run-dir "$OUT" --id "$i" "${RESUME_ARGS[@]}"
 done
 echo "deploy: $((N + 2)) processes started, outputs in $OUT" >&2
-# Progress of a learning run: agent 0 logs a line per update.
-tail -n 0 -F "$OUT/logs/agent-0.log" 2>/dev/null > >(grep --line-buffered -o "progress: .*" | sed -u 's/^/deploy: /' >&2) &
+# Progress of a learning run: agent 0 logs a line per update; show the newest every 5 s.
+show_progress() {
+    local last="" line
+    while sleep 5; do
+        line=$(grep -a -o "progress: .*" "$OUT/logs/agent-0.log" 2>/dev/null | tail -n 1)
+        [ -n "$line" ] && [ "$line" != "$last" ] && echo "deploy: $line" >&2
+        last=$line
+    done
+}
+show_progress &
 PROGRESS=$!
 
 # Stops every process still running: TERM, then KILL after 5 s.
