@@ -498,7 +498,8 @@ pub fn value_loss(
         let err = v - returns;
         if huber {
             let abs = err.abs();
-            abs.le(1.0).where_self(&(err.square() * 0.5), &(&abs - 0.5)) * 2.0
+            // tch: a.where_self(cond, b) = where(cond, a, b).
+            (err.square() * 0.5).where_self(&abs.le(1.0), &(&abs - 0.5)) * 2.0
         } else {
             err.square()
         }

@@ -340,6 +340,10 @@ pub struct Config {
     /// Coverage only: number of landmarks M; default N.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub landmarks: Option<usize>,
+    /// Multiwalker only: weight of the package's forward progress. Default 5 (the
+    /// paper's; PettingZoo's default is 1).
+    #[serde(default = "default_forward_reward")]
+    pub forward_reward: f64,
     #[serde(default)]
     pub policy: PolicyConfig,
     #[serde(default)]
@@ -356,6 +360,10 @@ pub struct Config {
 
 fn default_n_envs() -> usize {
     4
+}
+
+fn default_forward_reward() -> f64 {
+    5.0
 }
 
 /// A config that cannot run, with what is wrong and where.
@@ -452,8 +460,14 @@ impl Config {
                 u32::MAX
             ));
         }
-        if self.env == EnvKind::Multiwalker {
-            return bad("env = \"multiwalker\": not available in this build yet (coverage and formation are)".into());
+        if self.env == EnvKind::Multiwalker && self.policy.kind == PolicyKind::Heuristic {
+            return bad("policy.kind = \"heuristic\" with env = \"multiwalker\": there is no scripted multiwalker heuristic; use \"random\" or \"learned\"".into());
+        }
+        if !(self.forward_reward.is_finite() && self.forward_reward >= 0.0) {
+            return bad(format!(
+                "forward_reward = {}: must be a non-negative number",
+                self.forward_reward
+            ));
         }
         if let Some(0) = self.episode_steps {
             return bad("episode_steps = 0: an episode needs at least one step".into());
@@ -585,9 +599,6 @@ impl Config {
                 "learn.device = {:?}: must be \"cpu\" or \"cuda\"",
                 l.device
             ));
-        }
-        if self.policy.kind == PolicyKind::Learned && self.env == EnvKind::Multiwalker {
-            return bad("policy.kind = \"learned\" with env = \"multiwalker\": multiwalker is not available yet".into());
         }
         Ok(())
     }

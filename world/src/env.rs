@@ -49,6 +49,11 @@ pub fn make_env(config: &Config) -> Box<dyn Environment> {
     match config.env {
         EnvKind::Coverage => Box::new(Coverage::new(config.n_agents, config.n_landmarks())),
         EnvKind::Formation => Box::new(Formation::new(config.n_agents)),
-        EnvKind::Multiwalker => unreachable!("rejected by Config::validate"),
+        EnvKind::Multiwalker => Box::new(crate::multiwalker::Multiwalker::new(
+            crate::multiwalker::MultiwalkerParams {
+                forward_reward: config.forward_reward as f32,
+                ..crate::multiwalker::MultiwalkerParams::paper(config.n_agents)
+            },
+        )),
     }
 }

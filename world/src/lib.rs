@@ -4,14 +4,18 @@
 //! - [`particle`]: the double-integrator particle world shared by the particle tasks.
 //! - [`coverage`]: Coverage Control.
 //! - [`formation`]: Formation Control.
+//! - [`multiwalker`]: Multiwalker on rapier2d (PettingZoo multiwalker_v9, the paper's variant).
 //! - [`vec_env`]: E instances with auto-reset, episode bookkeeping and the shared reward.
 //!
 //! The `world` binary (src/main.rs) serves a [`vec_env::VecEnv`] to the deployment.
 
+pub mod controllers;
 pub mod coverage;
 pub mod env;
 pub mod formation;
+pub mod multiwalker;
 pub mod particle;
+pub mod render;
 pub mod vec_env;
 
 pub use env::{make_env, Environment};

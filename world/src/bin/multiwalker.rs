@@ -1,0 +1,252 @@
+//! `multiwalker`: benchmarks, episode statistics, controller checks and pictures of the
+//! rapier2d Multiwalker.
+//!
+//! - `multiwalker bench [--walkers 3] [--steps 200000]`: env steps/s on one core,
+//!   random actions, resets included.
+//! - `multiwalker lengths [--episodes 1000]`: random-action episode lengths.
+//! - `multiwalker control hold|gait [--steps 500]`: run a scripted controller; prints
+//!   how far the package got and whether anyone fell.
+//! - `multiwalker render --out DIR [--policy gait|hold|random] [--every 10]`: SVG frames.
+
+use std::path::PathBuf;
+use std::time::Instant;
+
+use clap::{Parser, Subcommand};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use world::controllers::{hold, pd, Gait, SPAWN_POSE};
+use world::multiwalker::{Multiwalker, MultiwalkerParams};
+use world::Environment;
+
+#[derive(Parser)]
+struct Args {
+    #[command(subcommand)]
+    command: Cmd,
+    #[arg(long, default_value_t = 3, global = true)]
+    walkers: usize,
+    #[arg(long, default_value_t = 1, global = true)]
+    seed: u64,
+    /// Solver iterations per step.
+    #[arg(long, global = true)]
+    iterations: Option<usize>,
+}
+
+#[derive(Subcommand)]
+enum Cmd {
+    Bench {
+        #[arg(long, default_value_t = 200_000)]
+        steps: u64,
+    },
+    Lengths {
+        #[arg(long, default_value_t = 1000)]
+        episodes: usize,
+    },
+    Control {
+        policy: String,
+        #[arg(long, default_value_t = 500)]
+        steps: u32,
+    },
+    Render {
+        #[arg(long)]
+        out: PathBuf,
+        #[arg(long, default_value = "gait")]
+        policy: String,
+        #[arg(long, default_value_t = 300)]
+        steps: u32,
+        #[arg(long, default_value_t = 10)]
+        every: u32,
+    },
+}
+
+/// Actions for all walkers at step t under a named policy.
+fn act(env: &Multiwalker, policy: &str, t: u32, rng: &mut ChaCha8Rng, out: &mut [f32]) {
+    let mut obs = [0.0f32; 17];
+    for w in 0..env.n_agents() {
+        let a = match policy {
+            "random" => [(); 4].map(|_| rng.random_range(-1.0f32..1.0)),
+            "hold" => {
+                env.observe(w, &mut obs);
+                hold(&obs)
+            }
+            "stiff" => {
+                env.observe(w, &mut obs);
+                pd(&obs, SPAWN_POSE)
+            }
+            "gait" => {
+                env.observe(w, &mut obs);
+                // Stand for a second, then walk.
+                if t < 50 {
+                    hold(&obs)
+                } else {
+                    pd(&obs, gait().targets(t - 50))
+                }
+            }
+            other => panic!("unknown policy {other:?}: random, hold or gait"),
+        };
+        out[4 * w..4 * w + 4].copy_from_slice(&a);
+    }
+}
+
+/// The gait the tool runs (overridable for tuning: MW_GAIT="period,amplitude,bend,lean").
+fn gait() -> Gait {
+    let mut g = Gait {
+        period: 40,
+        hip_amplitude: 0.3,
+        knee_bend: -0.6,
+        lean: 0.0,
+    };
+    if let Ok(v) = std::env::var("MW_GAIT") {
+        let p: Vec<f32> = v
+            .split(',')
+            .map(|x| x.parse().expect("MW_GAIT: numbers"))
+            .collect();
+        g = Gait {
+            period: p[0] as u32,
+            hip_amplitude: p[1],
+            knee_bend: p[2],
+            lean: p[3],
+        };
+    }
+    g
+}
+
+fn main() {
+    let args = Args::parse();
+    let mut params = MultiwalkerParams::paper(args.walkers);
+    if let Some(i) = args.iterations {
+        params.solver_iterations = i;
+    }
+    let mut rng = ChaCha8Rng::seed_from_u64(args.seed);
+    let mut env = Multiwalker::new(params);
+    env.reset(&mut rng);
+    let mut actions = vec![0.0f32; 4 * args.walkers];
+    match args.command {
+        Cmd::Bench { steps } => {
+            let mut obs = [0.0f32; 17];
+            let (mut episodes, mut len) = (0u64, 0u32);
+            let start = Instant::now();
+            for _ in 0..steps {
+                act(&env, "random", 0, &mut rng, &mut actions);
+                let (_, done) = env.step(&actions, &mut rng);
+                for w in 0..args.walkers {
+                    env.observe(w, &mut obs);
+                }
+                len += 1;
+                if done || len >= 500 {
+                    env.reset(&mut rng);
+                    episodes += 1;
+                    len = 0;
+                }
+            }
+            let s = start.elapsed().as_secs_f64();
+            println!("{} walkers, random actions, resets included: {steps} steps in {s:.2} s = {:.0} env-steps/s ({episodes} episodes)", args.walkers, steps as f64 / s);
+        }
+        Cmd::Lengths { episodes } => {
+            let mut lengths = Vec::with_capacity(episodes);
+            let (mut falls, mut drops) = (0, 0);
+            for _ in 0..episodes {
+                env.reset(&mut rng);
+                let mut t = 0u32;
+                loop {
+                    act(&env, "random", t, &mut rng, &mut actions);
+                    let (_, done) = env.step(&actions, &mut rng);
+                    t += 1;
+                    if done || t >= 500 {
+                        if (0..args.walkers).any(|w| env.walker_fallen(w)) {
+                            falls += 1;
+                        } else if done {
+                            drops += 1;
+                        }
+                        break;
+                    }
+                }
+                lengths.push(t as f64);
+            }
+            lengths.sort_by(f64::total_cmp);
+            let mean = lengths.iter().sum::<f64>() / lengths.len() as f64;
+            let sd = (lengths.iter().map(|l| (l - mean).powi(2)).sum::<f64>()
+                / lengths.len() as f64)
+                .sqrt();
+            let q = |p: f64| lengths[((lengths.len() - 1) as f64 * p) as usize];
+            println!(
+                "{episodes} random-action episodes of {} walkers: mean length {mean:.1}, sd {sd:.1}, min {}, p25 {}, median {}, p75 {}, max {}; ended by a fall {falls}, by the package {drops}",
+                args.walkers, lengths[0], q(0.25), q(0.5), q(0.75), lengths[lengths.len() - 1]
+            );
+        }
+        Cmd::Control { policy, steps } => {
+            let x0 = env.package_position().0;
+            let mut ended = None;
+            for t in 0..steps {
+                if std::env::var_os("MW_TRACE").is_some() && t % 10 == 0 {
+                    debug_trace(&env, t);
+                }
+                act(&env, &policy, t, &mut rng, &mut actions);
+                let (_, done) = env.step(&actions, &mut rng);
+                if done {
+                    ended = Some(t + 1);
+                    break;
+                }
+            }
+            let (x, y, _) = env.package_position();
+            println!(
+                "{policy}: package moved {:.2} m (to x = {x:.2}, y = {y:.2}); {}",
+                x - x0,
+                match ended {
+                    Some(t) => format!(
+                        "episode ended at step {t}{}",
+                        if (0..args.walkers).any(|w| env.walker_fallen(w)) {
+                            " (a walker fell)"
+                        } else {
+                            ""
+                        }
+                    ),
+                    None => format!("all walkers standing after {steps} steps"),
+                }
+            );
+        }
+        Cmd::Render {
+            out,
+            policy,
+            steps,
+            every,
+        } => {
+            std::fs::create_dir_all(&out).expect("output folder");
+            let mut frames = 0;
+            for t in 0..=steps {
+                if t % every == 0 {
+                    let path = out.join(format!("frame-{t:04}.svg"));
+                    std::fs::write(
+                        &path,
+                        world::render::svg(&env, &format!("{policy}, step {t}")),
+                    )
+                    .expect("write frame");
+                    frames += 1;
+                }
+                if t == steps {
+                    break;
+                }
+                act(&env, &policy, t, &mut rng, &mut actions);
+                if env.step(&actions, &mut rng).1 {
+                    std::fs::write(
+                        out.join(format!("frame-{:04}.svg", t + 1)),
+                        world::render::svg(&env, &format!("{policy}, step {} (end)", t + 1)),
+                    )
+                    .unwrap();
+                    frames += 1;
+                    break;
+                }
+            }
+            println!("{frames} SVG frames in {}", out.display());
+        }
+    }
+}
+
+#[allow(dead_code)]
+fn debug_trace(env: &Multiwalker, t: u32) {
+    let mut obs = [0.0f32; 17];
+    for w in 0..env.n_agents() {
+        env.observe(w, &mut obs);
+        let (x, y, a) = env.hull_position(w);
+        eprintln!("t={t} w={w} hull=({x:.2},{y:.2},{a:.2}) hipL={:.2} kneeL={:.2} hipR={:.2} kneeR={:.2} contact={}{} fallen={}", obs[4], obs[6]-1.0, obs[9], obs[11]-1.0, obs[8], obs[13], env.walker_fallen(w));
+    }
+}
