@@ -38,6 +38,8 @@ pub struct Gait {
     pub hip_amplitude: f32,
     pub knee_bend: f32,
     pub lean: f32,
+    /// Bend each knee while its hip swings backward instead of forward.
+    pub bend_on_backswing: bool,
 }
 
 impl Gait {
@@ -46,7 +48,7 @@ impl Gait {
     pub fn targets(&self, t: u32) -> [f32; 4] {
         let phase = std::f32::consts::TAU * t as f32 / self.period as f32;
         let (s, c) = phase.sin_cos();
-        let swing = |forward: bool| if forward { self.knee_bend } else { -0.1 };
+        let swing = |forward: bool| if forward != self.bend_on_backswing { self.knee_bend } else { -0.1 };
         [
             STAND_POSE[0] + self.lean + self.hip_amplitude * s,
             swing(c > 0.0),

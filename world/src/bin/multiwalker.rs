@@ -87,13 +87,14 @@ fn act(env: &Multiwalker, policy: &str, t: u32, rng: &mut ChaCha8Rng, out: &mut 
     }
 }
 
-/// The gait the tool runs (overridable for tuning: MW_GAIT="period,amplitude,bend,lean").
+/// The gait the tool runs (overridable for tuning: MW_GAIT="period,amplitude,bend,lean[,backswing]").
 fn gait() -> Gait {
     let mut g = Gait {
         period: 40,
         hip_amplitude: 0.3,
         knee_bend: -0.6,
         lean: 0.0,
+        bend_on_backswing: false,
     };
     if let Ok(v) = std::env::var("MW_GAIT") {
         let p: Vec<f32> = v
@@ -105,6 +106,7 @@ fn gait() -> Gait {
             hip_amplitude: p[1],
             knee_bend: p[2],
             lean: p[3],
+            bend_on_backswing: p.get(4).is_some_and(|&f| f != 0.0),
         };
     }
     g
