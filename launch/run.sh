@@ -18,4 +18,8 @@ PDC_BIN_DIR=target/release launch/deploy.sh "$CONFIG" --out "$OUT" "$@"
 echo
 echo "== world";   cat "$OUT/world_summary.toml"
 echo "== arbiter"; cat "$OUT/arbiter_summary.toml"
-echo "== outputs in $OUT: config.toml, episodes.csv, arbiter.csv, *_summary.toml, logs/"
+if [ -f "$OUT/metrics-agent-0.csv" ]; then
+    echo "== learning (agent 0: mean episode return per tenth of the run)"
+    target/release/pdc-curves "$OUT"
+fi
+echo "== outputs in $OUT: config.toml, episodes.csv, arbiter.csv, metrics-agent-*.csv, checkpoints/, *_summary.toml, logs/"

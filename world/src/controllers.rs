@@ -48,7 +48,13 @@ impl Gait {
     pub fn targets(&self, t: u32) -> [f32; 4] {
         let phase = std::f32::consts::TAU * t as f32 / self.period as f32;
         let (s, c) = phase.sin_cos();
-        let swing = |forward: bool| if forward != self.bend_on_backswing { self.knee_bend } else { -0.1 };
+        let swing = |forward: bool| {
+            if forward != self.bend_on_backswing {
+                self.knee_bend
+            } else {
+                -0.1
+            }
+        };
         [
             STAND_POSE[0] + self.lean + self.hip_amplitude * s,
             swing(c > 0.0),

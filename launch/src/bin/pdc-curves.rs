@@ -1,6 +1,7 @@
 //! `pdc-curves RUN_DIR... [--bins B]`: learning curves from runs' agent metrics: the mean
 //! episode return (penalty included, as the paper plots it) per tenth of the run, and the
-//! final return (mean over the last tenth of updates), one line per run.
+//! final return (mean over the last tenth of updates; also without the priority
+//! penalty), one line per run.
 
 use std::path::PathBuf;
 
@@ -25,21 +26,28 @@ fn main() {
         };
         let mut lines = text.lines();
         let header: Vec<&str> = lines.next().unwrap_or_default().split(',').collect();
-        let col = |name: &str| {
-            header
-                .iter()
-                .position(|h| *h == name)
-                .expect("metrics column")
+        let col = |name: &str| header.iter().position(|h| *h == name);
+        let (Some(steps_i), Some(ret_i), Some(ctl_i)) = (
+            col("env_steps"),
+            col("mean_return"),
+            col("mean_return_control"),
+        ) else {
+            eprintln!("{}: no metrics rows yet", run.display());
+            continue;
         };
-        let (steps_i, ret_i) = (col("env_steps"), col("mean_return"));
-        let rows: Vec<(f64, f64)> = lines
+        let rows: Vec<(f64, f64, f64)> = lines
             .filter_map(|l| {
                 let v: Vec<&str> = l.split(',').collect();
-                Some((v.get(steps_i)?.parse().ok()?, v.get(ret_i)?.parse().ok()?))
+                Some((
+                    v.get(steps_i)?.parse().ok()?,
+                    v.get(ret_i)?.parse().ok()?,
+                    v.get(ctl_i)?.parse().ok()?,
+                ))
             })
-            .filter(|(_, r): &(f64, f64)| r.is_finite())
+            .filter(|r: &(f64, f64, f64)| r.1.is_finite())
             .collect();
         if rows.is_empty() {
+            eprintln!("{}: no metrics rows yet", run.display());
             continue;
         }
         let chunk = rows.len().div_ceil(args.bins);
@@ -49,8 +57,9 @@ fn main() {
             .collect();
         let last = &rows[rows.len() - chunk..];
         let final_return = last.iter().map(|r| r.1).sum::<f64>() / last.len() as f64;
+        let final_control = last.iter().map(|r| r.2).sum::<f64>() / last.len() as f64;
         println!(
-            "{}: {:.2}M env steps, final return {final_return:.2}; curve: {}",
+            "{}: {:.2}M env steps, final return {final_return:.2} (control reward alone {final_control:.2}); curve: {}",
             run.file_name().unwrap_or_default().to_string_lossy(),
             rows.last().unwrap().0 / 1e6,
             curve.join(" ")
