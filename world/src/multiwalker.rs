@@ -406,7 +406,7 @@ impl Multiwalker {
     /// Joint `j` of walker `w`: angle (rad, relative to its reference) and speed (rad/s).
     pub fn joint_state(&self, w: usize, j: usize) -> (f32, f32) {
         let walker = &self.walkers[w];
-        let parent = if j % 2 == 0 {
+        let parent = if j.is_multiple_of(2) {
             walker.hull
         } else {
             walker.legs[j - 1]
@@ -424,7 +424,11 @@ impl Multiwalker {
         for (w, walker) in self.walkers.iter().enumerate() {
             for (j, &handle) in walker.joints.iter().enumerate() {
                 let a = actions[4 * w + j].clamp(-1.0, 1.0);
-                let speed = if j % 2 == 0 { SPEED_HIP } else { SPEED_KNEE };
+                let speed = if j.is_multiple_of(2) {
+                    SPEED_HIP
+                } else {
+                    SPEED_KNEE
+                };
                 let joint = self
                     .world
                     .impulse_joints
@@ -693,7 +697,11 @@ mod tests {
                         (angle - rapier_angle(&m, w, j)).abs() < 1e-4,
                         "angle readings disagree"
                     );
-                    let [lo, hi] = if j % 2 == 0 { HIP_LIMITS } else { KNEE_LIMITS };
+                    let [lo, hi] = if j.is_multiple_of(2) {
+                        HIP_LIMITS
+                    } else {
+                        KNEE_LIMITS
+                    };
                     let past = (lo - angle).max(angle - hi);
                     worst = worst.max(past);
                     beyond += (past > 0.05) as usize;
