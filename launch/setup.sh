@@ -14,5 +14,5 @@ echo "setup: creating $VENV with torch==$TORCH_VERSION (a few GB, a few minutes)
 "$PY" -m venv "$VENV"
 "$VENV/bin/pip" install --quiet --upgrade pip >&2
 "$VENV/bin/pip" install --quiet "torch==$TORCH_VERSION" >&2
-"$VENV/bin/python" -c "import torch; print('setup: torch', torch.__version__, 'cuda' if torch.cuda.is_available() else 'cpu', file=__import__('sys').stderr)"
+"$VENV/bin/python" -W ignore -c "import torch; print('setup: torch', torch.__version__, 'cuda' if torch.cuda.is_available() else 'cpu', file=__import__('sys').stderr)"
 echo "$VENV"

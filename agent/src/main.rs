@@ -60,15 +60,7 @@ enum Brain {
 
 fn main() -> ExitCode {
     init_tracing();
-    let args = Args::parse();
-    let id = args.id;
-    match run(args) {
-        Ok(()) => ExitCode::SUCCESS,
-        Err(e) => {
-            tracing::error!(agent = id, "{e}");
-            ExitCode::from(e.exit_code())
-        }
-    }
+    protocol::runtime::exit_with(run(Args::parse()))
 }
 
 /// What the agent saw, written to `agent-I_summary.toml`.

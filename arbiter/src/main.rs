@@ -14,7 +14,8 @@ use protocol::limits::MAX_AGENTS;
 use protocol::messages::StepHeader;
 use protocol::peers::{Role, Waiter};
 use protocol::runtime::{
-    atomic_write, checkpoint_path, init_tracing, write_checkpoint, CsvWriter, ProcessError, RunDir,
+    atomic_write, exit_with, init_tracing, read_checkpoint, write_checkpoint, CsvWriter,
+    ProcessError, RunDir,
 };
 use protocol::services::{create_node, ServiceError, Services};
 use tracing::info;
@@ -41,13 +42,7 @@ struct Checkpoint {
 
 fn main() -> ExitCode {
     init_tracing();
-    match run(Args::parse()) {
-        Ok(()) => ExitCode::SUCCESS,
-        Err(e) => {
-            tracing::error!("{e}");
-            ExitCode::from(e.exit_code())
-        }
-    }
+    exit_with(run(Args::parse()))
 }
 
 /// Totals of the run, written to `arbiter_summary.toml`.
@@ -123,13 +118,10 @@ fn run(args: Args) -> Result<(), ProcessError> {
     let mut window_start = 0u64;
     let first_step = args.resume_step.unwrap_or(0);
     if let Some(step) = args.resume_step {
-        let path = checkpoint_path(&run.path, "arbiter", step);
-        let bytes = std::fs::read(&path).map_err(|err| ProcessError::io(&path, err))?;
-        let ckpt: Checkpoint = postcard::from_bytes(&bytes)
-            .map_err(|err| ProcessError::Protocol(format!("{}: {err}", path.display())))?;
+        let ckpt: Checkpoint = read_checkpoint(&run.path, "arbiter", step)?;
         model.restore(&ckpt.model).map_err(ProcessError::Protocol)?;
         (window, total, window_start) = (ckpt.window, ckpt.total, ckpt.window_start);
-        info!(step, "arbiter resumed from {}", path.display());
+        info!(step, "arbiter resumed from its checkpoint");
     }
     let mut csv = CsvWriter::resume(run.file("arbiter.csv"), CSV_HEADER, |row| {
         row.split(',')

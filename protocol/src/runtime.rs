@@ -48,6 +48,29 @@ pub fn prune_checkpoints(run_dir: &Path, role: &str, keep: usize) {
     }
 }
 
+/// Reads the postcard checkpoint of `role` at `step` written by [`write_checkpoint`].
+pub fn read_checkpoint<T: serde::de::DeserializeOwned>(
+    run_dir: &Path,
+    role: &str,
+    step: u64,
+) -> Result<T, ProcessError> {
+    let path = checkpoint_path(run_dir, role, step);
+    let bytes = fs::read(&path).map_err(|e| ProcessError::io(&path, e))?;
+    postcard::from_bytes(&bytes)
+        .map_err(|e| ProcessError::Protocol(format!("{}: {e}", path.display())))
+}
+
+/// The `main` of every binary: logs the error and exits with its documented code.
+pub fn exit_with(result: Result<(), ProcessError>) -> std::process::ExitCode {
+    match result {
+        Ok(()) => std::process::ExitCode::SUCCESS,
+        Err(e) => {
+            tracing::error!("{e}");
+            std::process::ExitCode::from(e.exit_code())
+        }
+    }
+}
+
 /// Writes a checkpoint atomically into the run folder and prunes old ones.
 pub fn write_checkpoint(
     run_dir: &Path,

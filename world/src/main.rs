@@ -10,7 +10,8 @@ use clap::Parser;
 use protocol::messages::{ActionRecord, ObsRecord, StepHeader};
 use protocol::peers::{Role, Waiter};
 use protocol::runtime::{
-    atomic_write, checkpoint_path, init_tracing, write_checkpoint, CsvWriter, ProcessError, RunDir,
+    atomic_write, exit_with, init_tracing, read_checkpoint, write_checkpoint, CsvWriter,
+    ProcessError, RunDir,
 };
 use protocol::services::{create_node, ServiceError, Services};
 use tracing::info;
@@ -37,13 +38,7 @@ struct Checkpoint {
 
 fn main() -> ExitCode {
     init_tracing();
-    match run(Args::parse()) {
-        Ok(()) => ExitCode::SUCCESS,
-        Err(e) => {
-            tracing::error!("{e}");
-            ExitCode::from(e.exit_code())
-        }
-    }
+    exit_with(run(Args::parse()))
 }
 
 /// Timing of the run, written to `world_summary.toml`.
@@ -112,13 +107,10 @@ fn run(args: Args) -> Result<(), ProcessError> {
     let (mut n_episodes, mut return_sum) = (0u64, 0.0f64);
     let first_step = args.resume_step.unwrap_or(0);
     if let Some(step) = args.resume_step {
-        let path = checkpoint_path(&run.path, "world", step);
-        let bytes = std::fs::read(&path).map_err(|err| ProcessError::io(&path, err))?;
-        let ckpt: Checkpoint = postcard::from_bytes(&bytes)
-            .map_err(|err| ProcessError::Protocol(format!("{}: {err}", path.display())))?;
+        let ckpt: Checkpoint = read_checkpoint(&run.path, "world", step)?;
         envs.restore(&ckpt.envs).map_err(ProcessError::Protocol)?;
         (n_episodes, return_sum) = (ckpt.n_episodes, ckpt.return_sum);
-        info!(step, "world resumed from {}", path.display());
+        info!(step, "world resumed from its checkpoint");
     }
     let mut episodes = CsvWriter::resume(
         run.file("episodes.csv"),
