@@ -49,9 +49,24 @@ fn main() {
     let gflops = matmul_gflops();
     println!("single-thread f32 matmul (5250x256 @ 256x256): {gflops:.1} GFLOP/s");
     let cases: [(&str, &str, &[&str], &[&str]); 9] = [
-        ("multiwalker N=3 paper h256", "multiwalker-3-priority.toml", PAPER, &[]),
-        ("multiwalker N=3 paper h64", "multiwalker-3-priority.toml", PAPER, &["learn.hidden=64"]),
-        ("multiwalker N=3 defaults", "multiwalker-3-priority.toml", DEFAULTS, &[]),
+        (
+            "multiwalker N=3 paper h256",
+            "multiwalker-3-priority.toml",
+            PAPER,
+            &[],
+        ),
+        (
+            "multiwalker N=3 paper h64",
+            "multiwalker-3-priority.toml",
+            PAPER,
+            &["learn.hidden=64"],
+        ),
+        (
+            "multiwalker N=3 defaults",
+            "multiwalker-3-priority.toml",
+            DEFAULTS,
+            &[],
+        ),
         (
             "formation N=8 paper h256",
             "formation-8-priority.toml",
