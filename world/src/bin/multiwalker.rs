@@ -7,6 +7,10 @@
 //! - `multiwalker control hold|gait [--steps 500]`: run a scripted controller; prints
 //!   how far the package got and whether anyone fell.
 //! - `multiwalker render --out DIR [--policy gait|hold|random] [--every 10]`: SVG frames.
+//!
+//! Tuning aids: `MW_GAIT="period,amplitude,bend,lean[,backswing]"` overrides the gait;
+//! `MW_TRACE=1` prints every walker's hull pose and joint angles every 10 steps of
+//! `control`.
 
 use std::path::PathBuf;
 use std::time::Instant;
@@ -243,7 +247,7 @@ fn main() {
     }
 }
 
-#[allow(dead_code)]
+/// One line per walker: hull pose, joint angles, contacts (for `MW_TRACE`).
 fn debug_trace(env: &Multiwalker, t: u32) {
     let mut obs = [0.0f32; 17];
     for w in 0..env.n_agents() {
