@@ -5,7 +5,6 @@
 use std::cell::Cell;
 use std::path::PathBuf;
 use std::process::ExitCode;
-use std::time::Duration;
 
 use agent::input::assemble;
 use agent::policy::make_policy;
@@ -118,21 +117,10 @@ fn run(args: Args) -> Result<(), ProcessError> {
         .notifier_builder()
         .create()
         .map_err(|err| ServiceError::iox("arbiter notifier", err))?;
-    let waiter = Waiter {
-        node: &node,
-        listener: &listener,
-        peers: Role::all(n)
-            .into_iter()
-            .filter(|&r| r != Role::Agent(me))
-            .collect(),
-        liveness_poll: Duration::from_millis(cfg.timeouts.liveness_poll_ms),
-        peer_silence: Duration::from_secs_f64(cfg.timeouts.peer_silence_s),
-    };
-    waiter.wait_for_startup(
-        &format!("agent-{me} starting"),
-        Duration::from_secs_f64(cfg.timeouts.startup_s),
-        || services.all_ports_connected(),
-    )?;
+    let waiter = Waiter::new(&node, &listener, Role::Agent(me), cfg);
+    waiter.wait_for_deployment(&format!("agent-{me} starting"), cfg, || {
+        services.all_ports_connected()
+    })?;
 
     let role = Role::Agent(me).node_name();
     let mut brain = match cfg.policy.kind {

@@ -5,7 +5,6 @@
 use std::cell::{Cell, RefCell};
 use std::path::PathBuf;
 use std::process::ExitCode;
-use std::time::Duration;
 
 use arbiter::stats::CSV_HEADER;
 use arbiter::{NetworkModel, RadioStats, RoundInput};
@@ -89,21 +88,8 @@ fn run(args: Args) -> Result<(), ProcessError> {
         .notifier_builder()
         .create()
         .map_err(|err| ServiceError::iox("agent notifier", err))?;
-    let waiter = Waiter {
-        node: &node,
-        listener: &listener,
-        peers: Role::all(n)
-            .into_iter()
-            .filter(|&r| r != Role::Arbiter)
-            .collect(),
-        liveness_poll: Duration::from_millis(cfg.timeouts.liveness_poll_ms),
-        peer_silence: Duration::from_secs_f64(cfg.timeouts.peer_silence_s),
-    };
-    waiter.wait_for_startup(
-        "arbiter starting",
-        Duration::from_secs_f64(cfg.timeouts.startup_s),
-        || services.all_ports_connected(),
-    )?;
+    let waiter = Waiter::new(&node, &listener, Role::Arbiter, cfg);
+    waiter.wait_for_deployment("arbiter starting", cfg, || services.all_ports_connected())?;
 
     let mut model = NetworkModel::new(
         n,

@@ -177,7 +177,41 @@ pub struct Waiter<'a> {
     pub peer_silence: Duration,
 }
 
-impl Waiter<'_> {
+impl<'a> Waiter<'a> {
+    /// The waiter of process `me`: every other process of the deployment is a peer, the
+    /// bounds come from `[timeouts]`.
+    pub fn new(
+        node: &'a Node<Ipc>,
+        listener: &'a Listener<Ipc>,
+        me: Role,
+        config: &crate::Config,
+    ) -> Self {
+        Self {
+            node,
+            listener,
+            peers: Role::all(config.n_agents)
+                .into_iter()
+                .filter(|&r| r != me)
+                .collect(),
+            liveness_poll: Duration::from_millis(config.timeouts.liveness_poll_ms),
+            peer_silence: Duration::from_secs_f64(config.timeouts.peer_silence_s),
+        }
+    }
+
+    /// Waits for every port of the deployment (bounded by `timeouts.startup_s`).
+    pub fn wait_for_deployment(
+        &self,
+        waiting: &str,
+        config: &crate::Config,
+        connected: impl Fn() -> bool,
+    ) -> Result<(), PeerError> {
+        self.wait_for_startup(
+            waiting,
+            Duration::from_secs_f64(config.timeouts.startup_s),
+            connected,
+        )
+    }
+
     /// Waits until `ready()` returns `Ok(true)`. `silent()` names the peers still awaited
     /// (used when the silence timeout expires). With `allow_exited`, peers that left
     /// cleanly are not an error (the end of a run): the wait then returns `Ok(false)`.

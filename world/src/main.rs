@@ -80,21 +80,8 @@ fn run(args: Args) -> Result<(), ProcessError> {
         .notifier_builder()
         .create()
         .map_err(|err| ServiceError::iox("agent notifier", err))?;
-    let waiter = Waiter {
-        node: &node,
-        listener: &listener,
-        peers: Role::all(n)
-            .into_iter()
-            .filter(|&r| r != Role::World)
-            .collect(),
-        liveness_poll: Duration::from_millis(cfg.timeouts.liveness_poll_ms),
-        peer_silence: Duration::from_secs_f64(cfg.timeouts.peer_silence_s),
-    };
-    waiter.wait_for_startup(
-        "world starting",
-        Duration::from_secs_f64(cfg.timeouts.startup_s),
-        || services.all_ports_connected(),
-    )?;
+    let waiter = Waiter::new(&node, &listener, Role::World, cfg);
+    waiter.wait_for_deployment("world starting", cfg, || services.all_ports_connected())?;
     info!(
         env = cfg.env.name(),
         n,
