@@ -135,6 +135,12 @@ fn run(args: Args) -> Result<(), ProcessError> {
             let seed = cfg.seed.wrapping_mul(1_000_003).wrapping_add(me as u64);
             let l = learner::Learner::new(&cfg.learn, shape, cfg.steps, seed)
                 .map_err(|err| ConfigError::Invalid(err.to_string()))?;
+            match l.cpu_fallback() {
+                Some(why) => {
+                    tracing::warn!("{role}: learn.device = \"cuda\" runs on the CPU: {why}")
+                }
+                None => info!("{role}: networks on {:?}", l.device()),
+            }
             Brain::Learned(Box::new(l))
         }
         _ => Brain::Scripted(make_policy(cfg, me)),

@@ -52,7 +52,8 @@ impl Learner {
             ("critic_vs", &self.net.critic_vs),
         ] {
             for (name, t) in vs.variables() {
-                named.push((format!("{prefix}/{name}"), t));
+                // A copy: each parameter is a view into its optimiser's flat buffer.
+                named.push((format!("{prefix}/{name}"), t.detach().copy()));
             }
         }
         named.extend(self.adam_actor.state("adam_actor"));

@@ -1,6 +1,7 @@
 //! One agent's learning, with no IPC: Control-Priority IPPO and the round-robin IPPO
 //! baseline share this code (the baseline has no priority dimension).
 //!
+//! - [`device`]: CPU or CUDA (loading libtorch's CUDA backend when asked for).
 //! - [`nets`]: actor and critic MLPs (tch), orthogonal init, state-independent log-std.
 //! - [`distribution`]: Gaussian control, logistic-squashed Gaussian priority.
 //! - [`normalize`]: running input normalisation, reward scaling.
@@ -12,6 +13,7 @@
 pub mod adam;
 pub mod buffer;
 pub mod checkpoint;
+pub mod device;
 pub mod distribution;
 pub mod nets;
 pub mod normalize;

@@ -24,8 +24,6 @@ use crate::normalize::{RewardScaler, RunningMeanStd};
 /// Errors of building or restoring a learner.
 #[derive(Debug, thiserror::Error)]
 pub enum LearnError {
-    #[error("learn.device = \"cuda\" but libtorch sees no CUDA device")]
-    NoCuda,
     #[error("checkpoint {path}: {message}")]
     Checkpoint { path: String, message: String },
 }
@@ -130,6 +128,8 @@ pub struct Learner {
     pub(crate) progress: Progress,
     rollout_started: Instant,
     normalized: Vec<f32>,
+    /// Why `device = "cuda"` runs on the CPU, where it does.
+    cpu_fallback: Option<String>,
 }
 
 impl Learner {
@@ -141,11 +141,7 @@ impl Learner {
         total_steps: u64,
         seed: u64,
     ) -> Result<Self, LearnError> {
-        let device = match cfg.device.as_str() {
-            "cuda" if tch::Cuda::is_available() => Device::Cuda(0),
-            "cuda" => return Err(LearnError::NoCuda),
-            _ => Device::Cpu,
-        };
+        let (device, cpu_fallback) = crate::device::select(&cfg.device);
         let a = shape.action_dim();
         let net = ActorCritic::new(shape.input_dim, a, cfg, device, seed);
         let adam_actor = Adam::new(&net.actor_vs, cfg.lr_actor);
@@ -175,7 +171,18 @@ impl Learner {
             adam_critic,
             rollout_started: Instant::now(),
             normalized: vec![0.0; shape.n_envs * shape.input_dim],
+            cpu_fallback,
         })
+    }
+
+    /// The device the networks run on.
+    pub fn device(&self) -> Device {
+        self.device
+    }
+
+    /// Why a `device = "cuda"` learner runs on the CPU (None where it runs as asked).
+    pub fn cpu_fallback(&self) -> Option<&str> {
+        self.cpu_fallback.as_deref()
     }
 
     pub fn shape(&self) -> Shape {
@@ -320,32 +327,40 @@ impl Learner {
         }
         let n = r.len * e;
         let dev = self.device;
-        let b_inputs = Tensor::from_slice(&r.inputs[..n * d])
-            .view([n as i64, d as i64])
-            .to_device(dev);
-        let b_actions = Tensor::from_slice(&r.actions[..n * a])
-            .view([n as i64, a as i64])
-            .to_device(dev);
-        let b_log_probs = Tensor::from_slice(&r.log_probs[..n]).to_device(dev);
-        let b_values = Tensor::from_slice(&r.values[..n]).to_device(dev);
-        let b_advantages = Tensor::from_slice(&advantages).to_device(dev);
-        let b_returns = Tensor::from_slice(&returns).to_device(dev);
+        // Every per-sample quantity in one [n, d + a + 4] tensor, so that a minibatch is
+        // one gather (the update is bound by per-call overhead, not arithmetic).
+        let column = |v: &[f32]| Tensor::from_slice(v).view([n as i64, 1]);
+        let b_all = Tensor::cat(
+            &[
+                Tensor::from_slice(&r.inputs[..n * d]).view([n as i64, d as i64]),
+                Tensor::from_slice(&r.actions[..n * a]).view([n as i64, a as i64]),
+                column(&r.log_probs[..n]),
+                column(&r.values[..n]),
+                column(&advantages),
+                column(&returns),
+            ],
+            1,
+        )
+        .to_device(dev);
+        let (d, a) = (d as i64, a as i64);
 
         let minibatch = n / cfg.minibatches;
         let mut order: Vec<i64> = (0..n as i64).collect();
         let (mut pg_sum, mut v_sum, mut ent_sum, mut kl_sum, mut clip_sum, mut count) =
             (0.0, 0.0, 0.0, 0.0, 0.0, 0.0);
-        for _epoch in 0..cfg.epochs {
+        for epoch in 0..cfg.epochs {
             order.shuffle(&mut self.progress.rng);
+            let last_epoch = epoch + 1 == cfg.epochs;
             for mb in 0..cfg.minibatches {
                 let idx =
                     Tensor::from_slice(&order[mb * minibatch..(mb + 1) * minibatch]).to_device(dev);
-                let mb_inputs = b_inputs.index_select(0, &idx);
-                let mb_actions = b_actions.index_select(0, &idx);
-                let mb_old_log_probs = b_log_probs.index_select(0, &idx);
-                let mb_old_values = b_values.index_select(0, &idx);
-                let mb_returns = b_returns.index_select(0, &idx);
-                let mb_adv = b_advantages.index_select(0, &idx);
+                let batch = b_all.index_select(0, &idx);
+                let mb_inputs = batch.narrow(1, 0, d);
+                let mb_actions = batch.narrow(1, d, a);
+                let mb_old_log_probs = batch.select(1, d + a);
+                let mb_old_values = batch.select(1, d + a + 1);
+                let mb_adv = batch.select(1, d + a + 2);
+                let mb_returns = batch.select(1, d + a + 3);
                 let mb_adv = (&mb_adv - mb_adv.mean(Kind::Float)) / (mb_adv.std(true) + 1e-8);
 
                 let mean = self.net.mean(&mb_inputs);
@@ -368,31 +383,32 @@ impl Learner {
                 self.adam_actor.zero_grad();
                 self.adam_critic.zero_grad();
                 loss.backward();
-                clip_grad_norm(
-                    self.adam_actor
-                        .params()
-                        .iter()
-                        .chain(self.adam_critic.params()),
+                let scale = clip_scale(
+                    &[self.adam_actor.gradient(), self.adam_critic.gradient()],
                     cfg.max_grad_norm,
                 );
-                self.adam_actor.step();
-                self.adam_critic.step();
+                self.adam_actor.step(scale);
+                self.adam_critic.step(scale);
 
-                tch::no_grad(|| {
-                    pg_sum += pg_loss.double_value(&[]);
-                    v_sum += v_loss.double_value(&[]);
-                    ent_sum += entropy.double_value(&[]);
-                    kl_sum += ((&ratio - 1.0) - &log_ratio)
-                        .mean(Kind::Float)
-                        .double_value(&[]);
-                    clip_sum += (&ratio - 1.0)
-                        .abs()
-                        .gt(cfg.clip)
-                        .to_kind(Kind::Float)
-                        .mean(Kind::Float)
-                        .double_value(&[]);
-                });
-                count += 1.0;
+                // Diagnostics over the last epoch's minibatches only: how far the whole
+                // update moved the policy, at a tenth of the cost of every minibatch.
+                if last_epoch {
+                    tch::no_grad(|| {
+                        pg_sum += pg_loss.double_value(&[]);
+                        v_sum += v_loss.double_value(&[]);
+                        ent_sum += entropy.double_value(&[]);
+                        kl_sum += ((&ratio - 1.0) - &log_ratio)
+                            .mean(Kind::Float)
+                            .double_value(&[]);
+                        clip_sum += (&ratio - 1.0)
+                            .abs()
+                            .gt(cfg.clip)
+                            .to_kind(Kind::Float)
+                            .mean(Kind::Float)
+                            .double_value(&[]);
+                    });
+                    count += 1.0;
+                }
             }
         }
         self.progress.updates += 1;
@@ -513,22 +529,19 @@ pub fn value_loss(
     }
 }
 
-/// Scales all gradients so their global L2 norm is at most `max_norm`; returns the norm.
-pub fn clip_grad_norm<'a>(params: impl Iterator<Item = &'a Tensor>, max_norm: f64) -> f64 {
-    let grads: Vec<Tensor> = params.map(|p| p.grad()).filter(|g| g.defined()).collect();
-    tch::no_grad(|| {
-        let total: f64 = grads
+/// The factor that brings the global L2 norm of the flat gradients `grads` down to
+/// `max_norm` (1 where it is already within it).
+pub fn clip_scale(grads: &[&Tensor], max_norm: f64) -> f64 {
+    let total = tch::no_grad(|| {
+        grads
             .iter()
-            .map(|g| g.square().sum(Kind::Float).double_value(&[]))
-            .sum::<f64>()
-            .sqrt();
-        if total > max_norm {
-            let scale = max_norm / (total + 1e-6);
-            for g in &grads {
-                let mut g = g.shallow_clone();
-                let _ = g.g_mul_scalar_(scale);
-            }
-        }
-        total
-    })
+            .map(|g| g.square().sum(Kind::Float))
+            .reduce(|a, b| a + b)
+            .map_or(0.0, |sq| sq.double_value(&[]).sqrt())
+    });
+    if total > max_norm {
+        max_norm / (total + 1e-6)
+    } else {
+        1.0
+    }
 }

@@ -135,7 +135,7 @@ pub struct LearnConfig {
     pub scale_rewards: bool,
     /// Checkpoint every this many updates (and at the end). Default 10.
     pub checkpoint_every: usize,
-    /// `cpu` or `cuda`. Default cpu.
+    /// `cpu`, or `cuda`: GPU 0 where libtorch sees one, the CPU otherwise. Default cpu.
     pub device: String,
 }
 

@@ -77,10 +77,20 @@ fn round_robin_baseline_learns_without_a_priority_dimension() {
     let o = deploy(
         &smoke_config(),
         &out,
-        &tiny(&["steps=120", "method=\"round_robin\""]),
+        // `cuda` runs on GPU 0 where libtorch sees one and on the CPU otherwise.
+        &tiny(&[
+            "steps=120",
+            "method=\"round_robin\"",
+            "learn.device=\"cuda\"",
+        ]),
         Duration::from_secs(120),
     );
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let log = std::fs::read_to_string(out.join("logs/agent-0.log")).unwrap();
+    assert!(
+        log.contains("networks on Cuda(0)") || log.contains("runs on the CPU: libtorch's CUDA"),
+        "the agent's log says where its networks run: {log}"
+    );
     let (header, rows) = read_csv(&out.join("metrics-agent-0.csv"));
     assert_eq!(rows.len(), 2);
     assert!(column(&header, &rows, "mean_priority")
