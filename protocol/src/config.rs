@@ -344,6 +344,12 @@ pub struct Config {
     /// paper's; PettingZoo's default is 1).
     #[serde(default = "default_forward_reward")]
     pub forward_reward: f64,
+    /// Threads the world steps its E instances on; 0 (default) picks: Multiwalker uses
+    /// the machine's cores (its physics is the critical path while agents wait), the
+    /// particle environments 1 (a step is too short to share). Results do not depend on
+    /// it.
+    #[serde(default)]
+    pub world_threads: usize,
     #[serde(default)]
     pub policy: PolicyConfig,
     #[serde(default)]
@@ -439,6 +445,12 @@ impl Config {
         if !(2..=MAX_AGENTS).contains(&n) {
             return bad(format!(
                 "n_agents = {n}: must be in 2..={MAX_AGENTS} (the supported maximum)"
+            ));
+        }
+        if self.world_threads > 64 {
+            return bad(format!(
+                "world_threads = {}: at most 64 (0 picks one per core for Multiwalker)",
+                self.world_threads
             ));
         }
         if !(1..=MAX_ENVS).contains(&self.n_envs) {
@@ -694,6 +706,17 @@ impl Config {
             EnvKind::Coverage | EnvKind::Formation => 25,
             EnvKind::Multiwalker => 500,
         })
+    }
+
+    /// Threads for the world's instances: `world_threads`, or the default it describes.
+    pub fn world_threads(&self) -> usize {
+        match (self.world_threads, self.env) {
+            (0, EnvKind::Multiwalker) => {
+                std::thread::available_parallelism().map_or(1, |n| n.get())
+            }
+            (0, _) => 1,
+            (n, _) => n,
+        }
     }
 
     /// Steps between checkpoints (learned policies only): every `learn.checkpoint_every`

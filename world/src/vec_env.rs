@@ -1,5 +1,10 @@
 //! E instances of one environment, stepped together, with auto-reset and the
 //! bookkeeping of finished episodes.
+//!
+//! Instances are independent (each has its own state and random stream), so they can be
+//! stepped on several threads with results identical to one thread. That pays for
+//! Multiwalker, whose rapier2d physics is the deployment's critical path while the
+//! agents wait for observations; a particle step is too short to be worth a hand-off.
 
 use protocol::config::Config;
 use rand::SeedableRng;
@@ -51,11 +56,21 @@ pub struct VecEnv {
     episodes: Vec<u64>,
     results: Vec<StepResult>,
     step: u64,
+    /// Threads stepping the instances; None steps them on the caller's thread.
+    pool: Option<rayon::ThreadPool>,
 }
 
 impl VecEnv {
     pub fn new(config: &Config) -> Self {
         let e = config.n_envs;
+        let threads = config.world_threads().min(e);
+        let pool = (threads > 1).then(|| {
+            rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .thread_name(|i| format!("world-step-{i}"))
+                .build()
+                .expect("the world's step threads start")
+        });
         let mut v = Self {
             envs: (0..e).map(|_| make_env(config)).collect(),
             rngs: (0..e)
@@ -67,6 +82,7 @@ impl VecEnv {
             episodes: vec![0; e],
             results: vec![StepResult::default(); e],
             step: 0,
+            pool,
         };
         for (env, rng) in v.envs.iter_mut().zip(v.rngs.iter_mut()) {
             env.reset(rng);
@@ -124,22 +140,63 @@ impl VecEnv {
         &self.results
     }
 
+    /// Threads that step the instances (1: the caller's own).
+    pub fn threads(&self) -> usize {
+        self.pool.as_ref().map_or(1, |p| p.current_num_threads())
+    }
+
     /// Steps every instance with `controls` (E × N × control_dim). Instances whose episode
-    /// ended are reset at once; their finished episodes are passed to `finished`.
+    /// ended are reset at once; their finished episodes are passed to `finished`, in
+    /// instance order.
     pub fn step(&mut self, controls: &[f32], mut finished: impl FnMut(EpisodeRecord)) {
+        use rayon::prelude::*;
         self.step += 1;
         let per_env = controls.len() / self.envs.len();
-        for (e, env) in self.envs.iter_mut().enumerate() {
-            let (reward, terminated) =
-                env.step(&controls[e * per_env..(e + 1) * per_env], &mut self.rngs[e]);
-            self.elapsed[e] += 1;
-            self.returns[e] += reward as f64;
-            let truncated = !terminated && self.elapsed[e] >= self.episode_steps;
-            self.results[e] = StepResult {
+        let episode_steps = self.episode_steps;
+        // Physics and resets, per instance: touches only that instance's own state.
+        let step_one =
+            |e: usize, env: &mut Box<dyn Environment>, rng: &mut ChaCha8Rng, elapsed: u32| {
+                let (reward, terminated) = env.step(&controls[e * per_env..(e + 1) * per_env], rng);
+                let truncated = !terminated && elapsed + 1 >= episode_steps;
+                if terminated || truncated {
+                    env.reset(rng);
+                }
+                StepResult {
+                    reward,
+                    terminated,
+                    truncated,
+                }
+            };
+        let envs = self.envs.iter_mut().zip(self.rngs.iter_mut());
+        match &self.pool {
+            None => {
+                for (e, ((env, rng), result)) in envs.zip(self.results.iter_mut()).enumerate() {
+                    *result = step_one(e, env, rng, self.elapsed[e]);
+                }
+            }
+            Some(pool) => {
+                let elapsed = &self.elapsed;
+                let results = &mut self.results;
+                let envs: Vec<_> = envs.collect();
+                pool.install(|| {
+                    envs.into_par_iter()
+                        .zip(results.par_iter_mut())
+                        .enumerate()
+                        .for_each(|(e, ((env, rng), result))| {
+                            *result = step_one(e, env, rng, elapsed[e]);
+                        })
+                });
+            }
+        }
+        // Episode bookkeeping, in instance order.
+        for e in 0..self.envs.len() {
+            let StepResult {
                 reward,
                 terminated,
                 truncated,
-            };
+            } = self.results[e];
+            self.elapsed[e] += 1;
+            self.returns[e] += reward as f64;
             if terminated || truncated {
                 finished(EpisodeRecord {
                     env: e,
@@ -152,7 +209,6 @@ impl VecEnv {
                 self.episodes[e] += 1;
                 self.elapsed[e] = 0;
                 self.returns[e] = 0.0;
-                env.reset(&mut self.rngs[e]);
             }
         }
     }
@@ -220,5 +276,42 @@ mod tests {
             obs
         };
         assert_eq!(run(), run());
+    }
+
+    /// Multiwalker on 3 threads gives exactly the one-thread run: same step results,
+    /// same finished episodes in the same order, same observations.
+    #[test]
+    fn threads_do_not_change_the_rollout() {
+        let run = |threads: usize| {
+            let cfg = Config::from_toml(
+                &format!(
+                    "env = \"multiwalker\"\nn_agents = 3\nn_envs = 5\nsteps = 100\n\
+                     method = \"priority\"\nslots = 1\nworld_threads = {threads}\n\
+                     [policy]\nkind = \"random\"\n"
+                ),
+                "t",
+                &[],
+            )
+            .unwrap();
+            let mut v = VecEnv::new(&cfg);
+            assert_eq!(v.threads(), threads);
+            let mut rng = ChaCha8Rng::seed_from_u64(5);
+            let (mut results, mut ended, mut obs) = (Vec::new(), Vec::new(), vec![0.0; 17]);
+            for _ in 0..150 {
+                let controls: Vec<f32> = (0..5 * 3 * 4)
+                    .map(|_| rand::Rng::random_range(&mut rng, -1.0..1.0))
+                    .collect();
+                v.step(&controls, |r| ended.push(r));
+                results.extend_from_slice(v.results());
+                v.instance(4).observe(1, &mut obs);
+                results.push(StepResult {
+                    reward: obs.iter().sum(),
+                    ..Default::default()
+                });
+            }
+            assert!(!ended.is_empty(), "random walkers fall within 150 steps");
+            (results, ended)
+        };
+        assert_eq!(run(1), run(3));
     }
 }
