@@ -126,6 +126,7 @@ fn run(args: Args) -> Result<(), ProcessError> {
     let mut brain = match cfg.policy.kind {
         PolicyKind::Learned => {
             tch::set_num_threads(1); // N agents share the machine's cores
+            let _ = learner::alloc::keep_freed_memory();
             let shape = learner::Shape {
                 n_envs: e,
                 input_dim: in_dim,

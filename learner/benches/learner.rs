@@ -31,8 +31,9 @@ const PAPER: &[&str] = &[
 
 fn main() {
     tch::set_num_threads(1);
-    // `cargo bench` passes `--bench`; a bare word filters cases, `--updates U` sets how
-    // many updates are timed (default 3).
+    let _ = learner::alloc::keep_freed_memory(); // as an agent process does
+                                                 // `cargo bench` passes `--bench`; a bare word filters cases, `--updates U` sets how
+                                                 // many updates are timed (default 3).
     let args: Vec<String> = std::env::args().skip(1).collect();
     let mut filter = String::new();
     let mut updates = 3;

@@ -6,11 +6,13 @@
 //! - [`distribution`]: Gaussian control, logistic-squashed Gaussian priority.
 //! - [`normalize`]: running input normalisation, reward scaling.
 //! - [`buffer`]: the E × T rollout buffer and GAE(γ, λ).
+//! - [`alloc`]: keeps libtorch's freed blocks in the heap (no page faults per update).
 //! - [`adam`]: Adam on plain tensors (its state is checkpointed).
 //! - [`ppo`]: the [`Learner`]: acting, rollouts, the clipped PPO update, metrics.
 //! - [`checkpoint`]: atomic save and exact restore of a learner.
 
 pub mod adam;
+pub mod alloc;
 pub mod buffer;
 pub mod checkpoint;
 pub mod device;
