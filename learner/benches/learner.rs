@@ -11,23 +11,9 @@ use std::path::PathBuf;
 use std::time::Instant;
 
 use learner::{Learner, Shape};
-use protocol::config::Config;
+use protocol::config::{Config, PAPER_LEARN_OVERRIDES};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
-
-/// The paper's learning settings (as in launch/configs/*.toml and pdc-train-bench).
-const PAPER: &[&str] = &[
-    "learn.hidden=256",
-    "learn.activation=\"relu\"",
-    "learn.input_layer_norm=true",
-    "learn.lr_actor=7e-4",
-    "learn.lr_critic=7e-4",
-    "learn.rollout_steps=375",
-    "learn.epochs=15",
-    "learn.minibatches=1",
-    "learn.entropy_coef=0.015",
-    "learn.huber_value_loss=true",
-];
 
 fn main() {
     tch::set_num_threads(1);
@@ -60,7 +46,7 @@ fn main() {
         ("formation N=8", "formation-8-priority.toml"),
         ("multiwalker N=3", "multiwalker-3-priority.toml"),
     ] {
-        for (label, sets) in [("defaults", &[][..]), ("paper h256", PAPER)] {
+        for (label, sets) in [("defaults", &[][..]), ("paper h256", PAPER_LEARN_OVERRIDES)] {
             let name = format!("{env} {label}");
             if !name.contains(&filter) {
                 continue;

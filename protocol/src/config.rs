@@ -139,6 +139,23 @@ pub struct LearnConfig {
     pub device: String,
 }
 
+/// The paper's learning configuration (EXPERIMENTS.md) as `--set` overrides of this
+/// project's defaults: what the paper-setting configs (`launch/configs/*-{priority,
+/// roundrobin}.toml`) carry in `[learn]`, except its GRU layer (not implemented). The
+/// benchmarks apply it to any config.
+pub const PAPER_LEARN_OVERRIDES: &[&str] = &[
+    "learn.hidden=256",
+    "learn.activation=\"relu\"",
+    "learn.input_layer_norm=true",
+    "learn.lr_actor=7e-4",
+    "learn.lr_critic=7e-4",
+    "learn.rollout_steps=375",
+    "learn.epochs=15",
+    "learn.minibatches=1",
+    "learn.entropy_coef=0.015",
+    "learn.huber_value_loss=true",
+];
+
 impl Default for LearnConfig {
     fn default() -> Self {
         Self {
@@ -932,5 +949,31 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(e.contains("faults[1].from_step"), "{e}");
+    }
+
+    /// The overrides the benchmarks use are exactly what every paper-setting config says.
+    #[test]
+    fn paper_overrides_match_the_paper_setting_configs() {
+        let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../launch/configs");
+        for name in [
+            "coverage-3-priority",
+            "coverage-3-roundrobin",
+            "formation-8-priority",
+            "formation-8-roundrobin",
+            "multiwalker-3-priority",
+            "multiwalker-3-roundrobin",
+            "multiwalker-6-priority",
+            "multiwalker-6-roundrobin",
+        ] {
+            let file = Config::load(&dir.join(format!("{name}.toml")), &[]).unwrap();
+            let mut defaults = file.clone();
+            defaults.learn = LearnConfig::default();
+            let sets: Vec<String> = PAPER_LEARN_OVERRIDES
+                .iter()
+                .map(|s| s.to_string())
+                .collect();
+            let paper = Config::from_toml(&defaults.to_toml(), name, &sets).unwrap();
+            assert_eq!(paper.learn, file.learn, "{name}");
+        }
     }
 }

@@ -8,7 +8,7 @@ use std::process::Command;
 use std::time::Instant;
 
 use clap::Parser;
-use protocol::config::Config;
+use protocol::config::{Config, PAPER_LEARN_OVERRIDES};
 use tch::{Device, Kind, Tensor};
 
 #[derive(Parser)]
@@ -24,19 +24,6 @@ struct Args {
     only: Option<String>,
 }
 
-/// The paper's learning settings (see launch/configs/*.toml), as overrides.
-const PAPER: &[&str] = &[
-    "learn.hidden=256",
-    "learn.activation=\"relu\"",
-    "learn.input_layer_norm=true",
-    "learn.lr_actor=7e-4",
-    "learn.lr_critic=7e-4",
-    "learn.rollout_steps=375",
-    "learn.epochs=15",
-    "learn.minibatches=1",
-    "learn.entropy_coef=0.015",
-    "learn.huber_value_loss=true",
-];
 const DEFAULTS: &[&str] = &[];
 
 fn main() {
@@ -52,13 +39,13 @@ fn main() {
         (
             "multiwalker N=3 paper h256",
             "multiwalker-3-priority.toml",
-            PAPER,
+            PAPER_LEARN_OVERRIDES,
             &[],
         ),
         (
             "multiwalker N=3 paper h64",
             "multiwalker-3-priority.toml",
-            PAPER,
+            PAPER_LEARN_OVERRIDES,
             &["learn.hidden=64"],
         ),
         (
@@ -70,13 +57,13 @@ fn main() {
         (
             "formation N=8 paper h256",
             "formation-8-priority.toml",
-            PAPER,
+            PAPER_LEARN_OVERRIDES,
             &[],
         ),
         (
             "formation N=8 paper h64",
             "formation-8-priority.toml",
-            PAPER,
+            PAPER_LEARN_OVERRIDES,
             &["learn.hidden=64"],
         ),
         (
@@ -88,13 +75,13 @@ fn main() {
         (
             "coverage N=3 paper h256",
             "coverage-3-priority.toml",
-            PAPER,
+            PAPER_LEARN_OVERRIDES,
             &[],
         ),
         (
             "coverage N=3 paper h64",
             "coverage-3-priority.toml",
-            PAPER,
+            PAPER_LEARN_OVERRIDES,
             &["learn.hidden=64"],
         ),
         (
