@@ -21,6 +21,8 @@ pub struct Adam {
     params: Vec<Tensor>,
     /// (offset, length) of each parameter in the flat buffers.
     spans: Vec<(i64, i64)>,
+    /// Where each parameter's gradient lives when it is a view of `flat_grads`.
+    grad_addresses: Vec<usize>,
     flat_params: Tensor,
     flat_grads: Tensor,
     m: Tensor,
@@ -48,10 +50,8 @@ impl Adam {
             for (p, &(off, len)) in params.iter_mut().zip(&spans) {
                 p.set_data(&flat.narrow(0, off, len).view(p.size().as_slice()));
             }
-            (
-                flat,
-                Tensor::zeros([offset], (Kind::Float, flat_params_device(&params))),
-            )
+            let grads = Tensor::zeros([offset], (Kind::Float, flat.device()));
+            (flat, grads)
         });
         // Gradients exist only after a backward pass: run one that gives every parameter
         // a (zero) gradient, then point those into the flat gradient buffer.
@@ -71,6 +71,7 @@ impl Adam {
             eps: 1e-5,
             step: 0,
             names,
+            grad_addresses: Vec::new(),
             params,
             spans,
             flat_params,
@@ -84,35 +85,43 @@ impl Adam {
     }
 
     /// Makes every parameter's gradient a view of `flat_grads` again where autograd gave
-    /// it its own storage (it accumulates in place into an existing gradient, so after
-    /// the first pass this finds nothing to do).
+    /// it its own storage. Autograd accumulates in place into an existing gradient, so
+    /// after the first pass this only compares addresses (no libtorch op on the hot path).
     fn bind_grads(&mut self) {
+        if self.grad_addresses.is_empty() {
+            self.grad_addresses = self
+                .spans
+                .iter()
+                .map(|&(off, len)| self.flat_grads.narrow(0, off, len).data_ptr() as usize)
+                .collect();
+        }
         tch::no_grad(|| {
-            for (p, &(off, len)) in self.params.iter().zip(&self.spans) {
-                let mut slot = self.flat_grads.narrow(0, off, len);
+            for (i, p) in self.params.iter().enumerate() {
                 let mut g = p.grad();
-                if !g.defined() {
-                    let _ = slot.zero_();
+                if g.defined() && g.data_ptr() as usize == self.grad_addresses[i] {
                     continue;
                 }
-                if g.data_ptr() != slot.data_ptr() {
-                    let mut slot = slot.view(p.size().as_slice());
+                let (off, len) = self.spans[i];
+                let mut slot = self
+                    .flat_grads
+                    .narrow(0, off, len)
+                    .view(p.size().as_slice());
+                if g.defined() {
                     slot.copy_(&g);
                     g.set_data(&slot);
+                } else {
+                    let _ = slot.zero_();
                 }
             }
         });
-    }
-
-    pub fn params(&self) -> &[Tensor] {
-        &self.params
     }
 
     pub fn zero_grad(&mut self) {
         let _ = self.flat_grads.zero_();
     }
 
-    /// All gradients, flat, in name order (after [`Adam::step`]'s binding check).
+    /// All gradients, flat, in name order (call after the backward pass; [`Adam::step`]
+    /// uses the same buffer).
     pub fn gradient(&mut self) -> &Tensor {
         self.bind_grads();
         &self.flat_grads
@@ -183,10 +192,6 @@ impl Adam {
             Ok(())
         })
     }
-}
-
-fn flat_params_device(params: &[Tensor]) -> tch::Device {
-    params.first().map_or(tch::Device::Cpu, |p| p.device())
 }
 
 #[cfg(test)]

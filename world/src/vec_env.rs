@@ -167,26 +167,28 @@ impl VecEnv {
                     truncated,
                 }
             };
-        let envs = self.envs.iter_mut().zip(self.rngs.iter_mut());
+        let (envs, rngs, results, elapsed) = (
+            &mut self.envs,
+            &mut self.rngs,
+            &mut self.results,
+            &self.elapsed,
+        );
         match &self.pool {
             None => {
-                for (e, ((env, rng), result)) in envs.zip(self.results.iter_mut()).enumerate() {
-                    *result = step_one(e, env, rng, self.elapsed[e]);
+                let all = envs.iter_mut().zip(rngs.iter_mut()).zip(results.iter_mut());
+                for (e, ((env, rng), result)) in all.enumerate() {
+                    *result = step_one(e, env, rng, elapsed[e]);
                 }
             }
-            Some(pool) => {
-                let elapsed = &self.elapsed;
-                let results = &mut self.results;
-                let envs: Vec<_> = envs.collect();
-                pool.install(|| {
-                    envs.into_par_iter()
-                        .zip(results.par_iter_mut())
-                        .enumerate()
-                        .for_each(|(e, ((env, rng), result))| {
-                            *result = step_one(e, env, rng, elapsed[e]);
-                        })
-                });
-            }
+            Some(pool) => pool.install(|| {
+                let all = envs
+                    .par_iter_mut()
+                    .zip(rngs.par_iter_mut())
+                    .zip(results.par_iter_mut());
+                all.enumerate().for_each(|(e, ((env, rng), result))| {
+                    *result = step_one(e, env, rng, elapsed[e]);
+                })
+            }),
         }
         // Episode bookkeeping, in instance order.
         for e in 0..self.envs.len() {
