@@ -120,7 +120,8 @@ while [ ${#NAME_OF[@]} -gt 0 ]; do
     pid=""
     wait -n -p pid "${!NAME_OF[@]}"
     rc=$?
-    if [ -z "$pid" ]; then
+    # A trapped signal interrupts wait and leaves pid unset (set -u: use a default).
+    if [ -z "${pid:-}" ]; then
         if [ $interrupted -eq 1 ]; then
             echo "deploy: interrupted, stopping all processes" >&2
             stop_all

@@ -133,8 +133,7 @@ fn run(args: Args) -> Result<(), ProcessError> {
                 control_dim: ctrl_dim,
                 with_priority: cfg.method == Method::Priority,
             };
-            let seed = cfg.seed.wrapping_mul(1_000_003).wrapping_add(me as u64);
-            let l = learner::Learner::new(&cfg.learn, shape, cfg.steps, seed)
+            let l = learner::Learner::new(&cfg.learn, shape, cfg.steps, cfg.seed, me)
                 .map_err(|err| ConfigError::Invalid(err.to_string()))?;
             match l.cpu_fallback() {
                 Some(why) => {
@@ -311,7 +310,7 @@ fn run(args: Args) -> Result<(), ProcessError> {
                             m.row(&stats.csv_row())?;
                         }
                         if me == 0 {
-                            report_progress(&stats, t, cfg.steps, first_step, started);
+                            report_progress(&stats, &cfg.learn, t, cfg.steps, first_step, started);
                         }
                     }
                 }
@@ -365,16 +364,31 @@ fn run(args: Args) -> Result<(), ProcessError> {
 }
 
 /// One progress line per update (agent 0 only): where the run is and when it ends.
-fn report_progress(stats: &UpdateStats, t: u64, steps: u64, first_step: u64, started: Instant) {
+/// A warning instead when the update left a healthy range (approximate KL, clip
+/// fraction, critic).
+fn report_progress(
+    stats: &UpdateStats,
+    learn: &protocol::config::LearnConfig,
+    t: u64,
+    steps: u64,
+    first_step: u64,
+    started: Instant,
+) {
     let elapsed = started.elapsed().as_secs_f64();
     let rate = (t - first_step) as f64 / elapsed.max(1e-9);
     let left = (steps - t) as f64 / rate.max(1e-9);
     info!(
-        "progress: step {t}/{steps} ({:.1} %), {rate:.0} steps/s, update {}, mean return {:.3} (control {:.3}), about {:.0} s left",
+        "progress: step {t}/{steps} ({:.1} %), {rate:.0} steps/s, update {}, mean return {:.3} (control {:.3}), 375 x step reward {:.1}, KL {:.4}, clip {:.2}, about {:.0} s left",
         100.0 * t as f64 / steps as f64,
         stats.update,
         stats.mean_return,
         stats.mean_return_control,
+        375.0 * stats.step_reward,
+        stats.approx_kl,
+        stats.clip_frac,
         left
     );
+    if let Some(why) = stats.health_warning(learn) {
+        tracing::warn!("update {} unhealthy: {why}", stats.update);
+    }
 }

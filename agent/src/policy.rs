@@ -44,7 +44,11 @@ impl Layout {
 /// is the `learner` crate's, built by the agent binary).
 pub fn make_policy(config: &Config, agent: usize) -> Box<dyn Policy> {
     let layout = Layout::of(config);
-    let seed = config.seed ^ 0x4147_454e_5400_0000 ^ (agent as u64) << 8;
+    let seed = protocol::seeds::derive(
+        config.seed,
+        protocol::seeds::Stream::ScriptedPolicy,
+        agent as u64,
+    );
     match config.policy.kind {
         PolicyKind::Random => Box::new(RandomPolicy::new(layout, seed)),
         PolicyKind::Heuristic => Box::new(Heuristic::new(layout)),

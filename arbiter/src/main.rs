@@ -97,7 +97,7 @@ fn run(args: Args) -> Result<(), ProcessError> {
         cfg.method,
         cfg.slots,
         cfg.network_schedule(),
-        cfg.seed ^ 0x4152_4249_5445_5200,
+        protocol::seeds::derive(cfg.seed, protocol::seeds::Stream::Arbiter, 0),
     );
     let full_bits = model.full_communication_bits();
     let (mut window, mut total) = (RadioStats::default(), RadioStats::default());

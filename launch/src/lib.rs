@@ -2,6 +2,8 @@
 //!
 //! - [`prepare`]: validate a config (with `--set` overrides) and write the run folder.
 //! - [`clean`]: remove what a deployment left in shared memory.
+//! - [`experiment`]: experiment files (configs × seeds), run states, Slurm scripts.
 
 pub mod clean;
+pub mod experiment;
 pub mod prepare;

@@ -75,7 +75,7 @@ fn bench_case(name: &str, cfg: &Config, updates: usize) {
         with_priority: true,
     };
     let t = cfg.learn.rollout_steps;
-    let mut learner = Learner::new(&cfg.learn, shape, (t * (updates + 1)) as u64, 7).unwrap();
+    let mut learner = Learner::new(&cfg.learn, shape, (t * (updates + 1)) as u64, 7, 0).unwrap();
     let mut rng = ChaCha8Rng::seed_from_u64(1);
     let e = shape.n_envs;
     let mut inputs = vec![0.0f32; e * shape.input_dim];

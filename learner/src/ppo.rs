@@ -6,9 +6,11 @@
 //! continuous priority (priority method), or the shared reward alone (round-robin
 //! baseline, no priority dimension).
 
-use std::time::{Duration, Instant};
+use std::time::Instant;
 
 use protocol::config::LearnConfig;
+use protocol::limits::MAX_CONTROL_DIM;
+use protocol::seeds::{self, Stream};
 use rand::seq::SliceRandom;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
@@ -53,16 +55,36 @@ pub struct UpdateStats {
     pub levels: [u64; 8],
     pub rollout_s: f64,
     pub update_s: f64,
+    /// Mean reward per step over the whole rollout (all instances and steps, resets
+    /// included), penalty included: the paper's plotted quantity divided by its rollout
+    /// length (it plots 375 × this).
+    pub step_reward: f64,
+    /// The same for the shared control reward alone.
+    pub step_reward_control: f64,
+    /// Log-std of each control dimension after the update (NaN past the action's).
+    pub log_std_control: [f64; MAX_CONTROL_DIM],
+    /// Log-std of the priority dimension (z-space; NaN for the baseline).
+    pub log_std_priority: f64,
+    /// Mean and max of the probability ratio over the reported minibatches.
+    pub ratio_mean: f64,
+    pub ratio_max: f64,
+    /// Epochs run: minibatch steps taken / minibatches (below `epochs` when the KL
+    /// limit stopped the update).
+    pub epochs_run: f64,
+    /// 1 − Var(returns − values) / Var(returns) over the rollout (values as collected).
+    pub explained_variance: f64,
+    /// The actor's learning rate this update (annealed or not).
+    pub lr_actor: f64,
 }
 
 /// Column names of [`UpdateStats::csv_row`].
-pub const METRICS_HEADER: &str = "update,steps,env_steps,episodes,mean_return,mean_return_control,policy_loss,value_loss,entropy,approx_kl,clip_frac,mean_priority,level0,level1,level2,level3,level4,level5,level6,level7,rollout_s,update_s";
+pub const METRICS_HEADER: &str = "update,steps,env_steps,episodes,mean_return,mean_return_control,policy_loss,value_loss,entropy,approx_kl,clip_frac,mean_priority,level0,level1,level2,level3,level4,level5,level6,level7,rollout_s,update_s,step_reward,step_reward_control,log_std_c0,log_std_c1,log_std_c2,log_std_c3,log_std_priority,ratio_mean,ratio_max,epochs_run,explained_variance,lr_actor";
 
 impl UpdateStats {
     pub fn csv_row(&self) -> String {
         let levels: Vec<String> = self.levels.iter().map(|l| l.to_string()).collect();
         format!(
-            "{},{},{},{},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{},{:.4},{:.4}",
+            "{},{},{},{},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{},{:.4},{:.4},{:.6},{:.6},{},{:.4},{:.5},{:.5},{:.3},{:.4},{:.3e}",
             self.update,
             self.steps,
             self.env_steps,
@@ -77,8 +99,45 @@ impl UpdateStats {
             self.mean_priority,
             levels.join(","),
             self.rollout_s,
-            self.update_s
+            self.update_s,
+            self.step_reward,
+            self.step_reward_control,
+            self.log_std_control
+                .iter()
+                .map(|v| format!("{v:.4}"))
+                .collect::<Vec<_>>()
+                .join(","),
+            self.log_std_priority,
+            self.ratio_mean,
+            self.ratio_max,
+            self.epochs_run,
+            self.explained_variance,
+            self.lr_actor,
         )
+    }
+
+    /// Why this update looks unhealthy, if it does: an approximate KL or clip fraction
+    /// outside the range of a small PPO step, or a log-std pinned at its bound.
+    pub fn health_warning(&self, cfg: &LearnConfig) -> Option<String> {
+        let kl_limit = if cfg.target_kl > 0.0 {
+            1.5 * cfg.target_kl
+        } else {
+            0.05
+        };
+        let mut why = Vec::new();
+        if self.approx_kl > kl_limit {
+            why.push(format!("approx KL {:.3} > {kl_limit:.3}", self.approx_kl));
+        }
+        if self.clip_frac > 0.3 {
+            why.push(format!("clip fraction {:.2} > 0.30", self.clip_frac));
+        }
+        if self.explained_variance < -1.0 {
+            why.push(format!(
+                "explained variance {:.2}: the critic predicts worse than a constant",
+                self.explained_variance
+            ));
+        }
+        (!why.is_empty()).then(|| why.join(", "))
     }
 }
 
@@ -114,6 +173,9 @@ pub(crate) struct Progress {
     pub last_priority: Vec<f32>,
     pub priority_sum: f64,
     pub levels: [u64; 8],
+    /// Sums over the current rollout of the learned and the control reward (unscaled).
+    pub step_reward_sum: f64,
+    pub step_reward_control_sum: f64,
 }
 
 /// One agent's actor-critic and its PPO.
@@ -133,17 +195,21 @@ pub struct Learner {
 }
 
 impl Learner {
-    /// A fresh learner. `total_steps` (steps of each instance) plans the learning-rate
-    /// annealing; `seed` fixes initialisation, sampling and minibatch order.
+    /// A fresh learner for agent `agent` of a deployment with master seed `seed`.
+    /// `total_steps` (steps of each instance) plans the learning-rate annealing; the
+    /// seed fixes initialisation, sampling and minibatch order (two streams of
+    /// [`protocol::seeds`]).
     pub fn new(
         cfg: &LearnConfig,
         shape: Shape,
         total_steps: u64,
         seed: u64,
+        agent: usize,
     ) -> Result<Self, LearnError> {
         let (device, cpu_fallback) = crate::device::select(&cfg.device);
         let a = shape.action_dim();
-        let net = ActorCritic::new(shape.input_dim, a, cfg, device, seed);
+        let init_seed = seeds::derive(seed, Stream::LearnerInit, agent as u64);
+        let net = ActorCritic::new(shape.input_dim, a, cfg, device, init_seed);
         let adam_actor = Adam::new(&net.actor_vs, cfg.lr_actor);
         let adam_critic = Adam::new(&net.critic_vs, cfg.lr_critic);
         Ok(Self {
@@ -157,7 +223,11 @@ impl Learner {
                 planned_updates: (total_steps / cfg.rollout_steps as u64).max(1),
                 obs_rms: RunningMeanStd::new(shape.input_dim),
                 reward_scaler: RewardScaler::new(shape.n_envs, cfg.gamma),
-                rng: ChaCha8Rng::seed_from_u64(seed ^ 0x5050_4f00),
+                rng: ChaCha8Rng::seed_from_u64(seeds::derive(
+                    seed,
+                    Stream::LearnerSampling,
+                    agent as u64,
+                )),
                 adam_steps: (0, 0),
                 episode_return: vec![0.0; shape.n_envs],
                 episode_return_control: vec![0.0; shape.n_envs],
@@ -165,6 +235,8 @@ impl Learner {
                 last_priority: vec![0.5; shape.n_envs],
                 priority_sum: 0.0,
                 levels: [0; 8],
+                step_reward_sum: 0.0,
+                step_reward_control_sum: 0.0,
             },
             net,
             adam_actor,
@@ -280,6 +352,8 @@ impl Learner {
             done[env] = terminated[env] || truncated[env];
             self.progress.episode_return[env] += learned[env] as f64;
             self.progress.episode_return_control[env] += rewards[env] as f64;
+            self.progress.step_reward_sum += learned[env] as f64;
+            self.progress.step_reward_control_sum += rewards[env] as f64;
             if done[env] {
                 let finished = (
                     self.progress.episode_return[env],
@@ -320,6 +394,7 @@ impl Learner {
             cfg.gae_lambda as f32,
         );
 
+        let explained_variance = explained_variance(&r.values[..r.len * e], &returns);
         if cfg.anneal_lr {
             let frac = 1.0 - self.progress.updates as f64 / self.progress.planned_updates as f64;
             self.adam_actor.lr = cfg.lr_actor * frac.max(0.0);
@@ -346,11 +421,13 @@ impl Learner {
 
         let minibatch = n / cfg.minibatches;
         let mut order: Vec<i64> = (0..n as i64).collect();
-        let (mut pg_sum, mut v_sum, mut ent_sum, mut kl_sum, mut clip_sum, mut count) =
-            (0.0, 0.0, 0.0, 0.0, 0.0, 0.0);
-        for epoch in 0..cfg.epochs {
+        // Diagnostics of each minibatch of the epoch in progress, measured before its
+        // step (CleanRL's): what is reported is the last epoch that ran.
+        let mut epoch_diag: Vec<Diagnostics> = Vec::with_capacity(cfg.minibatches);
+        let mut steps_taken = 0usize;
+        'epochs: for _ in 0..cfg.epochs {
             order.shuffle(&mut self.progress.rng);
-            let last_epoch = epoch + 1 == cfg.epochs;
+            epoch_diag.clear();
             for mb in 0..cfg.minibatches {
                 let idx =
                     Tensor::from_slice(&order[mb * minibatch..(mb + 1) * minibatch]).to_device(dev);
@@ -361,7 +438,7 @@ impl Learner {
                 let mb_old_values = batch.select(1, d + a + 1);
                 let mb_adv = batch.select(1, d + a + 2);
                 let mb_returns = batch.select(1, d + a + 3);
-                let mb_adv = (&mb_adv - mb_adv.mean(Kind::Float)) / (mb_adv.std(true) + 1e-8);
+                let mb_adv = normalize_advantages(&mb_adv);
 
                 let mean = self.net.mean(&mb_inputs);
                 let new_log_probs = gaussian_log_prob(&mb_actions, &mean, &self.net.log_std)
@@ -380,6 +457,15 @@ impl Learner {
                 let entropy = gaussian_entropy(&self.net.log_std);
                 let loss = &pg_loss - &entropy * cfg.entropy_coef + &v_loss * cfg.value_coef;
 
+                let diag = Diagnostics::measure(&pg_loss, &v_loss, &entropy, &log_ratio, cfg.clip);
+                epoch_diag.push(diag);
+                // The trust region: once this minibatch shows the policy has moved
+                // further than target_kl from the one that collected the rollout, no
+                // more steps (Stable-Baselines3's early stop, without its 1.5 factor).
+                if cfg.target_kl > 0.0 && diag.approx_kl > cfg.target_kl {
+                    break 'epochs;
+                }
+
                 self.adam_actor.zero_grad();
                 self.adam_critic.zero_grad();
                 loss.backward();
@@ -389,27 +475,17 @@ impl Learner {
                 );
                 self.adam_actor.step(scale);
                 self.adam_critic.step(scale);
-
-                // Diagnostics over the last epoch's minibatches only: how far the whole
-                // update moved the policy, at a tenth of the cost of every minibatch.
-                if last_epoch {
-                    tch::no_grad(|| {
-                        pg_sum += pg_loss.double_value(&[]);
-                        v_sum += v_loss.double_value(&[]);
-                        ent_sum += entropy.double_value(&[]);
-                        kl_sum += ((&ratio - 1.0) - &log_ratio)
-                            .mean(Kind::Float)
-                            .double_value(&[]);
-                        clip_sum += (&ratio - 1.0)
-                            .abs()
-                            .gt(cfg.clip)
-                            .to_kind(Kind::Float)
-                            .mean(Kind::Float)
-                            .double_value(&[]);
-                    });
-                    count += 1.0;
-                }
+                self.project_log_std();
+                steps_taken += 1;
             }
+        }
+        let reported = Diagnostics::mean(&epoch_diag);
+        let log_std: Vec<f32> =
+            Vec::try_from(self.net.log_std.detach().to_device(Device::Cpu)).expect("f32 log-std");
+        let c = self.shape.control_dim;
+        let mut log_std_control = [f64::NAN; MAX_CONTROL_DIM];
+        for (k, v) in log_std[..c].iter().enumerate() {
+            log_std_control[k] = *v as f64;
         }
         self.progress.updates += 1;
         self.progress.adam_steps = (self.adam_actor.step, self.adam_critic.step);
@@ -428,11 +504,11 @@ impl Learner {
             episodes: finished.len() as u64,
             mean_return: mean_of(|f| f.0),
             mean_return_control: mean_of(|f| f.1),
-            policy_loss: pg_sum / count,
-            value_loss: v_sum / count,
-            entropy: ent_sum / count,
-            approx_kl: kl_sum / count,
-            clip_frac: clip_sum / count,
+            policy_loss: reported.policy_loss,
+            value_loss: reported.value_loss,
+            entropy: reported.entropy,
+            approx_kl: reported.approx_kl,
+            clip_frac: reported.clip_frac,
             mean_priority: if self.shape.with_priority {
                 self.progress.priority_sum / n as f64
             } else {
@@ -441,11 +517,53 @@ impl Learner {
             levels: std::mem::take(&mut self.progress.levels),
             rollout_s,
             update_s: started.elapsed().as_secs_f64(),
+            step_reward: self.progress.step_reward_sum / n as f64,
+            step_reward_control: self.progress.step_reward_control_sum / n as f64,
+            log_std_control,
+            log_std_priority: if self.shape.with_priority {
+                log_std[c] as f64
+            } else {
+                f64::NAN
+            },
+            ratio_mean: reported.ratio_mean,
+            ratio_max: reported.ratio_max,
+            epochs_run: steps_taken as f64 / cfg.minibatches as f64,
+            explained_variance,
+            lr_actor: self.adam_actor.lr,
         };
         self.progress.priority_sum = 0.0;
+        self.progress.step_reward_sum = 0.0;
+        self.progress.step_reward_control_sum = 0.0;
         self.rollout.clear();
         self.rollout_started = Instant::now();
         stats
+    }
+
+    /// Keeps every log-std within its configured bounds (projected gradient descent:
+    /// the parameter stays live, unlike a clamp in the forward pass, whose gradient is
+    /// zero beyond the bound so that the log-std could never come back).
+    fn project_log_std(&mut self) {
+        let c = self.shape.control_dim as i64;
+        let cfg = &self.cfg;
+        tch::no_grad(|| {
+            let _ = self
+                .net
+                .log_std
+                .narrow(0, 0, c)
+                .clamp_(cfg.log_std_min, cfg.log_std_max);
+            if self.shape.with_priority {
+                let _ = self
+                    .net
+                    .log_std
+                    .narrow(0, c, 1)
+                    .clamp_(cfg.priority_log_std_min, cfg.priority_log_std_max);
+            }
+        });
+    }
+
+    /// The current log-std of every action dimension (control first, then priority).
+    pub fn log_std(&self) -> Vec<f32> {
+        Vec::try_from(self.net.log_std.detach().to_device(Device::Cpu)).expect("f32 log-std")
     }
 
     /// The deterministic action means for E inputs (no sampling, statistics unchanged):
@@ -487,11 +605,110 @@ impl Learner {
         });
         Vec::try_from(ratio.to_device(Device::Cpu)).expect("f32")
     }
+}
 
-    /// Time since the current rollout began (for progress reports).
-    pub fn rollout_elapsed(&self) -> Duration {
-        self.rollout_started.elapsed()
+/// What one minibatch's update looked like, measured before its step.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct Diagnostics {
+    pub policy_loss: f64,
+    pub value_loss: f64,
+    pub entropy: f64,
+    /// CleanRL's estimator: mean of (r − 1) − log r, ≥ 0 and unbiased for KL(old‖new).
+    pub approx_kl: f64,
+    /// Fraction of samples whose ratio left [1 − ε, 1 + ε].
+    pub clip_frac: f64,
+    pub ratio_mean: f64,
+    pub ratio_max: f64,
+}
+
+impl Diagnostics {
+    /// One conversion to the host for all seven (the update is bound by per-call cost).
+    pub fn measure(
+        pg_loss: &Tensor,
+        v_loss: &Tensor,
+        entropy: &Tensor,
+        log_ratio: &Tensor,
+        clip: f64,
+    ) -> Self {
+        let v: Vec<f64> = tch::no_grad(|| {
+            let ratio = &log_ratio.exp();
+            let kl = ((ratio - 1.0) - log_ratio).mean(Kind::Float);
+            let clipped = (ratio - 1.0)
+                .abs()
+                .gt(clip)
+                .to_kind(Kind::Float)
+                .mean(Kind::Float);
+            let all = Tensor::stack(
+                &[
+                    pg_loss.detach(),
+                    v_loss.detach(),
+                    entropy.detach(),
+                    kl,
+                    clipped,
+                    ratio.mean(Kind::Float),
+                    ratio.max(),
+                ],
+                0,
+            );
+            Vec::try_from(all.to_kind(Kind::Double).to_device(Device::Cpu)).expect("f64")
+        });
+        Self {
+            policy_loss: v[0],
+            value_loss: v[1],
+            entropy: v[2],
+            approx_kl: v[3],
+            clip_frac: v[4],
+            ratio_mean: v[5],
+            ratio_max: v[6],
+        }
     }
+
+    /// Means over minibatches (the max of the maxima); NaN for none.
+    pub fn mean(all: &[Diagnostics]) -> Self {
+        if all.is_empty() {
+            return Self {
+                policy_loss: f64::NAN,
+                value_loss: f64::NAN,
+                entropy: f64::NAN,
+                approx_kl: f64::NAN,
+                clip_frac: f64::NAN,
+                ratio_mean: f64::NAN,
+                ratio_max: f64::NAN,
+            };
+        }
+        let n = all.len() as f64;
+        let mean = |f: fn(&Diagnostics) -> f64| all.iter().map(f).sum::<f64>() / n;
+        Self {
+            policy_loss: mean(|d| d.policy_loss),
+            value_loss: mean(|d| d.value_loss),
+            entropy: mean(|d| d.entropy),
+            approx_kl: mean(|d| d.approx_kl),
+            clip_frac: mean(|d| d.clip_frac),
+            ratio_mean: mean(|d| d.ratio_mean),
+            ratio_max: all.iter().map(|d| d.ratio_max).fold(f64::MIN, f64::max),
+        }
+    }
+}
+
+/// Advantages normalised to mean 0 and (sample) std 1 within the minibatch.
+pub fn normalize_advantages(adv: &Tensor) -> Tensor {
+    (adv - adv.mean(Kind::Float)) / (adv.std(true) + 1e-8)
+}
+
+/// 1 − Var(returns − values) / Var(returns): 1 for a perfect critic, 0 for one that
+/// predicts the mean, negative for worse; NaN when the returns do not vary.
+pub fn explained_variance(values: &[f32], returns: &[f32]) -> f64 {
+    let var = |x: &mut dyn Iterator<Item = f64>| {
+        let v: Vec<f64> = x.collect();
+        let m = v.iter().sum::<f64>() / v.len() as f64;
+        v.iter().map(|x| (x - m).powi(2)).sum::<f64>() / v.len() as f64
+    };
+    let var_returns = var(&mut returns.iter().map(|&r| r as f64));
+    if var_returns == 0.0 || returns.is_empty() {
+        return f64::NAN;
+    }
+    let var_residual = var(&mut returns.iter().zip(values).map(|(&r, &v)| (r - v) as f64));
+    1.0 - var_residual / var_returns
 }
 
 /// Clipped surrogate: mean of max(−A·r, −A·clip(r, 1−ε, 1+ε)).

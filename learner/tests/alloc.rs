@@ -32,7 +32,7 @@ fn main() {
         control_dim: 2,
         with_priority: true,
     };
-    let mut l = Learner::new(&cfg, shape, 375 * 4, 3).unwrap();
+    let mut l = Learner::new(&cfg, shape, 375 * 4, 3, 0).unwrap();
     let inputs: Vec<f32> = (0..14 * 46).map(|i| (i as f32 * 0.37).sin()).collect();
     let (mut controls, mut priorities) = (vec![0.0; 28], vec![0.0; 14]);
     let (rewards, ends) = (vec![-1.0; 14], vec![false; 14]);

@@ -59,7 +59,7 @@ fn first_epoch_probability_ratio_is_one() {
         control_dim: 2,
         with_priority: true,
     };
-    let mut l = Learner::new(&small_config(), shape, 1000, 1).unwrap();
+    let mut l = Learner::new(&small_config(), shape, 1000, 1, 0).unwrap();
     let (mut c, mut p) = (vec![0.0; 8], vec![0.0; 4]);
     for t in 0..16 {
         let x: Vec<f32> = (0..12).map(|i| ((i + t) as f32 * 0.37).sin()).collect();
@@ -111,7 +111,7 @@ fn learner_solves_a_noisy_one_dimensional_target() {
         control_dim: 1,
         with_priority: false,
     };
-    let mut l = Learner::new(&cfg, shape, 100_000, 3).unwrap();
+    let mut l = Learner::new(&cfg, shape, 100_000, 3, 0).unwrap();
     let mut task = Target::new(e, 9);
     let (mut c, mut p) = (vec![0.0; e], vec![0.0; e]);
     let grid: Vec<f32> = (0..e)
@@ -156,7 +156,7 @@ fn checkpoint_round_trip_gives_bit_identical_actions() {
         with_priority: true,
     };
     let cfg = small_config();
-    let mut a = Learner::new(&cfg, shape, 1000, 5).unwrap();
+    let mut a = Learner::new(&cfg, shape, 1000, 5, 0).unwrap();
     let (mut c, mut p) = (vec![0.0; 8], vec![0.0; 4]);
     let inputs =
         |t: usize| -> Vec<f32> { (0..12).map(|i| ((i * 7 + t) as f32 * 0.11).cos()).collect() };
@@ -187,7 +187,7 @@ fn checkpoint_round_trip_gives_bit_identical_actions() {
     a.observe(&[0.0; 4], &[false; 4], &[false; 4]);
     t += 1;
     a.save(&path, b"extra").unwrap();
-    let mut b = Learner::new(&cfg, shape, 1000, 99).unwrap();
+    let mut b = Learner::new(&cfg, shape, 1000, 99, 0).unwrap();
     assert_eq!(b.load(&path).unwrap(), b"extra");
     // From here both continue identically, bit for bit, through further updates.
     for k in 0..40 {
@@ -213,7 +213,7 @@ fn a_corrupt_checkpoint_is_a_clear_error() {
         control_dim: 2,
         with_priority: false,
     };
-    let mut l = Learner::new(&small_config(), shape, 100, 1).unwrap();
+    let mut l = Learner::new(&small_config(), shape, 100, 1, 0).unwrap();
     let path = std::env::temp_dir().join(format!("pdc-bad-{}.ckpt", std::process::id()));
     std::fs::write(&path, b"not a checkpoint").unwrap();
     let e = l.load(&path).unwrap_err().to_string();

@@ -85,7 +85,7 @@ pub enum Activation {
 }
 
 /// `[learn]`: each agent's PPO learner (used when `policy.kind = "learned"`). Defaults
-/// are this project's; the paper's configuration is in `launch/configs/*-paper.toml`.
+/// are this project's; the paper's configuration is [`PAPER_LEARN_OVERRIDES`].
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct LearnConfig {
@@ -101,7 +101,9 @@ pub struct LearnConfig {
     pub lr_actor: f64,
     /// Critic learning rate (Adam). Default 1e-3 (paper: 7e-4).
     pub lr_critic: f64,
-    /// Anneal both learning rates linearly to 0 over the run. Default false.
+    /// Anneal both learning rates linearly to 0 over the run. Default true (paper:
+    /// false): without it the late updates of a 10 M-step Multiwalker run stop being
+    /// small steps (README, Learning health).
     pub anneal_lr: bool,
     /// Discount γ. Default 0.99.
     pub gamma: f64,
@@ -117,8 +119,11 @@ pub struct LearnConfig {
     pub clip: f64,
     /// Value clip ε; 0 disables value clipping. Default 0.2.
     pub value_clip: f64,
-    /// Entropy bonus coefficient. Default 0.0 (paper: 0.015).
+    /// Entropy bonus coefficient. Default 0.005 (paper: 0.015).
     pub entropy_coef: f64,
+    /// Stop the update's epochs at the first minibatch whose approximate KL (measured
+    /// before its step) exceeds this; 0 disables the limit. Default 0.03 (paper: none).
+    pub target_kl: f64,
     /// Value-loss coefficient. Default 0.5.
     pub value_coef: f64,
     /// Huber instead of squared value loss. Default false (paper: true).
@@ -127,6 +132,16 @@ pub struct LearnConfig {
     pub max_grad_norm: f64,
     /// Initial log standard deviation of every action dimension. Default -0.5.
     pub log_std_init: f64,
+    /// Bounds of the control dimensions' log-std, enforced after every Adam step.
+    /// Default [-2.5, 0]: the world clips controls to [-1, 1], so a spread above 1 only
+    /// saturates them, and below e^-2.5 the ratio of a tiny step explodes.
+    pub log_std_min: f64,
+    pub log_std_max: f64,
+    /// Bounds of the priority dimension's log-std (in z-space, before the logistic
+    /// squash). Default [-2.5, 0.5]: with a wider z the 3-bit levels pile up at 0 and 7
+    /// while the z-space entropy bonus keeps rewarding the spread.
+    pub priority_log_std_min: f64,
+    pub priority_log_std_max: f64,
     /// ξ, the penalty per unit of continuous priority a_p. Default 0.05.
     pub xi: f64,
     /// Running normalisation of the policy input. Default true.
@@ -140,9 +155,9 @@ pub struct LearnConfig {
 }
 
 /// The paper's learning configuration (EXPERIMENTS.md) as `--set` overrides of this
-/// project's defaults: what the paper-setting configs (`launch/configs/*-{priority,
-/// roundrobin}.toml`) carry in `[learn]`, except its GRU layer (not implemented). The
-/// benchmarks apply it to any config.
+/// project's defaults, except its GRU layer (not implemented): what an experiment file
+/// with `learning = "paper"` applies to each of its runs, and what the benchmarks apply
+/// to any config. The paper's code has no annealing, KL limit or log-std bounds.
 pub const PAPER_LEARN_OVERRIDES: &[&str] = &[
     "learn.hidden=256",
     "learn.activation=\"relu\"",
@@ -154,6 +169,12 @@ pub const PAPER_LEARN_OVERRIDES: &[&str] = &[
     "learn.minibatches=1",
     "learn.entropy_coef=0.015",
     "learn.huber_value_loss=true",
+    "learn.anneal_lr=false",
+    "learn.target_kl=0",
+    "learn.log_std_min=-20",
+    "learn.log_std_max=2",
+    "learn.priority_log_std_min=-20",
+    "learn.priority_log_std_max=2",
 ];
 
 impl Default for LearnConfig {
@@ -165,7 +186,7 @@ impl Default for LearnConfig {
             input_layer_norm: false,
             lr_actor: 3e-4,
             lr_critic: 1e-3,
-            anneal_lr: false,
+            anneal_lr: true,
             gamma: 0.99,
             gae_lambda: 0.95,
             rollout_steps: 100,
@@ -173,11 +194,16 @@ impl Default for LearnConfig {
             minibatches: 4,
             clip: 0.2,
             value_clip: 0.2,
-            entropy_coef: 0.0,
+            entropy_coef: 0.005,
+            target_kl: 0.03,
             value_coef: 0.5,
             huber_value_loss: false,
             max_grad_norm: 0.5,
             log_std_init: -0.5,
+            log_std_min: -2.5,
+            log_std_max: 0.0,
+            priority_log_std_min: -2.5,
+            priority_log_std_max: 0.5,
             xi: 0.05,
             normalize_obs: true,
             scale_rewards: true,
@@ -582,9 +608,10 @@ impl Config {
                 l.hidden, l.layers
             ));
         }
-        if l.minibatches > l.rollout_steps * self.n_envs {
+        // Advantages are normalised per minibatch: one sample has no spread (NaN).
+        if 2 * l.minibatches > l.rollout_steps * self.n_envs {
             return bad(format!(
-                "learn.minibatches = {}: more than the {} samples of a rollout",
+                "learn.minibatches = {}: each minibatch needs at least 2 of the {} samples of a rollout",
                 l.minibatches,
                 l.rollout_steps * self.n_envs
             ));
@@ -611,6 +638,7 @@ impl Config {
             ("value_clip", l.value_clip),
             ("entropy_coef", l.entropy_coef),
             ("value_coef", l.value_coef),
+            ("target_kl", l.target_kl),
             ("xi", l.xi),
         ] {
             if !(v.is_finite() && v >= 0.0) {
@@ -622,6 +650,23 @@ impl Config {
                 "learn.log_std_init = {}: must be in [-5, 2]",
                 l.log_std_init
             ));
+        }
+        for (name, lo, hi) in [
+            ("", l.log_std_min, l.log_std_max),
+            ("priority_", l.priority_log_std_min, l.priority_log_std_max),
+        ] {
+            let range = -20.0..=2.0;
+            if !(range.contains(&lo) && range.contains(&hi) && lo < hi) {
+                return bad(format!(
+                    "learn.{name}log_std_min = {lo} / learn.{name}log_std_max = {hi}: need -20 <= min < max <= 2"
+                ));
+            }
+            if !(lo..=hi).contains(&l.log_std_init) {
+                return bad(format!(
+                    "learn.log_std_init = {}: outside learn.{name}log_std_min..max = [{lo}, {hi}]",
+                    l.log_std_init
+                ));
+            }
         }
         if l.device != "cpu" && l.device != "cuda" {
             return bad(format!(
@@ -951,10 +996,16 @@ mod tests {
         assert!(e.contains("faults[1].from_step"), "{e}");
     }
 
-    /// The overrides the benchmarks use are exactly what every paper-setting config says.
+    /// The paper-setting configs carry the setting only: their learning is this
+    /// project's defaults (ξ aside), and the paper's learning configuration applies to
+    /// each of them as a valid set of overrides.
     #[test]
-    fn paper_overrides_match_the_paper_setting_configs() {
+    fn paper_setting_configs_use_the_default_learning_and_take_the_paper_overrides() {
         let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../launch/configs");
+        let sets: Vec<String> = PAPER_LEARN_OVERRIDES
+            .iter()
+            .map(|s| s.to_string())
+            .collect();
         for name in [
             "coverage-3-priority",
             "coverage-3-roundrobin",
@@ -965,15 +1016,20 @@ mod tests {
             "multiwalker-6-priority",
             "multiwalker-6-roundrobin",
         ] {
-            let file = Config::load(&dir.join(format!("{name}.toml")), &[]).unwrap();
-            let mut defaults = file.clone();
-            defaults.learn = LearnConfig::default();
-            let sets: Vec<String> = PAPER_LEARN_OVERRIDES
-                .iter()
-                .map(|s| s.to_string())
-                .collect();
-            let paper = Config::from_toml(&defaults.to_toml(), name, &sets).unwrap();
-            assert_eq!(paper.learn, file.learn, "{name}");
+            let path = dir.join(format!("{name}.toml"));
+            let file = Config::load(&path, &[]).unwrap();
+            let defaults = LearnConfig {
+                xi: file.learn.xi,
+                ..LearnConfig::default()
+            };
+            assert_eq!(file.learn, defaults, "{name}");
+            let paper = Config::load(&path, &sets).unwrap();
+            assert_eq!(
+                (paper.learn.hidden, paper.learn.epochs),
+                (256, 15),
+                "{name}"
+            );
+            assert_eq!(paper.learn.target_kl, 0.0, "{name}");
         }
     }
 }

@@ -9,6 +9,7 @@
 //! - [`radio`]: the frames that would go on air, encoded with postcard, and their sizes.
 //! - [`peers`]: bounded, event-driven waiting that names a dead or silent peer.
 //! - [`runtime`]: run folder, logging, atomic result files, exit codes.
+//! - [`seeds`]: every random stream's seed, from (master seed, stream, index).
 
 pub mod config;
 pub mod limits;
@@ -17,6 +18,7 @@ pub mod peers;
 pub mod priority;
 pub mod radio;
 pub mod runtime;
+pub mod seeds;
 pub mod services;
 
 pub use config::{Config, ConfigError, EnvKind, Method, PolicyKind};

@@ -7,6 +7,7 @@
 //! agents wait for observations; a particle step is too short to be worth a hand-off.
 
 use protocol::config::Config;
+use protocol::seeds::{derive, Stream};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
@@ -74,7 +75,9 @@ impl VecEnv {
         let mut v = Self {
             envs: (0..e).map(|_| make_env(config)).collect(),
             rngs: (0..e)
-                .map(|i| ChaCha8Rng::seed_from_u64(config.seed ^ 0x5752_4c44_0000_0000 ^ i as u64))
+                .map(|i| {
+                    ChaCha8Rng::seed_from_u64(derive(config.seed, Stream::WorldInstance, i as u64))
+                })
                 .collect(),
             episode_steps: config.episode_steps(),
             elapsed: vec![0; e],
@@ -278,6 +281,31 @@ mod tests {
             obs
         };
         assert_eq!(run(), run());
+    }
+
+    /// Every instance of every master seed starts from its own state: with `seed ^ C ^ i`
+    /// master seeds 0 and 1 had the same 14 instances in another order, which this
+    /// catches (it compares every instance with every other, across seeds too).
+    #[test]
+    fn master_seeds_give_distinct_instances() {
+        let mut firsts: Vec<(u64, usize, Vec<u32>)> = Vec::new();
+        for seed in 0..8u64 {
+            let cfg = Config {
+                seed,
+                n_envs: 14,
+                ..config()
+            };
+            let v = VecEnv::new(&cfg);
+            for e in 0..14 {
+                let mut obs = vec![0.0f32; 10];
+                v.instance(e).observe(0, &mut obs);
+                let bits: Vec<u32> = obs.iter().map(|x| x.to_bits()).collect();
+                if let Some((s, i, _)) = firsts.iter().find(|(_, _, b)| *b == bits) {
+                    panic!("seed {seed} instance {e} starts as seed {s} instance {i}");
+                }
+                firsts.push((seed, e, bits));
+            }
+        }
     }
 
     /// Multiwalker on 3 threads gives exactly the one-thread run: same step results,

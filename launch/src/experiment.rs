@@ -1,0 +1,516 @@
+//! Experiments: a grid of runs (configs × seeds, with overrides) that the runner executes
+//! a few deployments at a time, skipping finished runs and resuming interrupted ones.
+//!
+//! An experiment file (TOML), paths relative to it:
+//!
+//! ```toml
+//! name = "figure4"                      # runs go to runs/figure4/CONFIG-sSEED/
+//! configs = ["../configs/coverage-3-priority.toml", "../configs/coverage-3-roundrobin.toml"]
+//! seeds = [1, 2, 3]
+//! learning = "defaults"                 # or "paper": PAPER_LEARN_OVERRIDES on every run
+//! set = ["steps=100000"]                # overrides for every run (after `learning`)
+//! ```
+//!
+//! A run's state is read from its folder alone, so the runner can be killed at any time
+//! and started again: a folder with every process's summary is finished; one with a
+//! step at which every process checkpointed resumes from it; anything else starts anew.
+
+use std::path::{Path, PathBuf};
+
+use protocol::config::PAPER_LEARN_OVERRIDES;
+use protocol::peers::Role;
+use protocol::runtime::{ProcessError, CONFIG_FILE};
+use protocol::{Config, ConfigError};
+use serde::Deserialize;
+
+/// Which learning configuration an experiment's runs use.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Learning {
+    /// This project's defaults (whatever each config says).
+    #[default]
+    Defaults,
+    /// The paper's, as [`PAPER_LEARN_OVERRIDES`] on top of each config.
+    Paper,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct ExperimentFile {
+    name: String,
+    configs: Vec<PathBuf>,
+    seeds: Vec<u64>,
+    #[serde(default)]
+    learning: Learning,
+    #[serde(default)]
+    set: Vec<String>,
+}
+
+/// One run of an experiment: which config, which overrides, where.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RunSpec {
+    /// `CONFIG-sSEED`, the folder's name.
+    pub name: String,
+    pub config_path: PathBuf,
+    pub seed: u64,
+    /// Every override, in order: learning preset, the file's `set`, the command line's,
+    /// then the seed.
+    pub overrides: Vec<String>,
+    /// The config this run deploys (validated).
+    pub config: Config,
+    pub dir: PathBuf,
+}
+
+impl RunSpec {
+    /// Environment steps the run takes in all: steps × instances.
+    pub fn env_steps(&self) -> u64 {
+        self.config.steps * self.config.n_envs as u64
+    }
+}
+
+/// A parsed, validated experiment.
+#[derive(Debug, Clone)]
+pub struct Experiment {
+    pub name: String,
+    pub runs: Vec<RunSpec>,
+    /// `runs/NAME`: where the run folders go.
+    pub dir: PathBuf,
+}
+
+/// Reads an experiment file; `extra` overrides apply to every run after the file's own.
+/// Every run's config is validated here, before anything starts.
+pub fn load(path: &Path, runs_root: &Path, extra: &[String]) -> Result<Experiment, ProcessError> {
+    let shown = path.display().to_string();
+    let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read {
+        path: shown.clone(),
+        source,
+    })?;
+    let file: ExperimentFile = toml::from_str(&text).map_err(|e| ConfigError::Schema {
+        path: shown.clone(),
+        message: e.message().to_string(),
+    })?;
+    let invalid = |m: String| ProcessError::Config(ConfigError::Invalid(format!("{shown}: {m}")));
+    if file.name.is_empty()
+        || !file
+            .name
+            .chars()
+            .all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_')
+    {
+        return Err(invalid(format!(
+            "name = {:?}: use letters, digits, '-' and '_' (it names a folder)",
+            file.name
+        )));
+    }
+    if file.configs.is_empty() || file.seeds.is_empty() {
+        return Err(invalid("needs at least one config and one seed".into()));
+    }
+    let base = path.parent().unwrap_or(Path::new("."));
+    let dir = runs_root.join(&file.name);
+    let mut runs = Vec::new();
+    for config in &file.configs {
+        let config_path = base.join(config);
+        let stem = config_path
+            .file_stem()
+            .map(|s| s.to_string_lossy().to_string())
+            .unwrap_or_default();
+        for &seed in &file.seeds {
+            let mut overrides: Vec<String> = match file.learning {
+                Learning::Defaults => Vec::new(),
+                Learning::Paper => PAPER_LEARN_OVERRIDES
+                    .iter()
+                    .map(|s| s.to_string())
+                    .collect(),
+            };
+            overrides.extend(file.set.iter().cloned());
+            overrides.extend(extra.iter().cloned());
+            overrides.push(format!("seed={seed}"));
+            let config = Config::load(&config_path, &overrides)?;
+            let name = format!("{stem}-s{seed}");
+            if runs.iter().any(|r: &RunSpec| r.name == name) {
+                return Err(invalid(format!("run {name} appears twice")));
+            }
+            runs.push(RunSpec {
+                dir: dir.join(&name),
+                name,
+                config_path: config_path.clone(),
+                seed,
+                overrides,
+                config,
+            });
+        }
+    }
+    Ok(Experiment {
+        name: file.name,
+        runs,
+        dir,
+    })
+}
+
+/// Where a run stands, read from its folder.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum RunState {
+    /// No usable folder: start it.
+    Fresh,
+    /// Interrupted after this common checkpoint step: resume.
+    Resumable(u64),
+    /// Every process wrote its summary.
+    Finished,
+}
+
+/// The summaries a finished deployment leaves (written atomically, at its very end).
+fn summary_files(n_agents: usize) -> Vec<String> {
+    Role::all(n_agents)
+        .iter()
+        .map(|r| format!("{}_summary.toml", r.node_name()))
+        .collect()
+}
+
+/// Reads a run's state; refuses a folder that holds another config (the experiment
+/// file changed under it), naming the first key that differs.
+pub fn state(run: &RunSpec) -> Result<RunState, ProcessError> {
+    let recorded = run.dir.join(CONFIG_FILE);
+    if !recorded.exists() {
+        return Ok(RunState::Fresh);
+    }
+    let have = Config::load(&recorded, &[])?;
+    if have != run.config {
+        return Err(ProcessError::Config(ConfigError::Invalid(format!(
+            "{} holds a run of another config than the experiment's ({}); move it away or rename the experiment",
+            run.dir.display(),
+            first_difference(&have.to_toml(), &run.config.to_toml())
+        ))));
+    }
+    if summary_files(have.n_agents)
+        .iter()
+        .all(|f| run.dir.join(f).exists())
+    {
+        return Ok(RunState::Finished);
+    }
+    Ok(match crate::prepare::resume_step(&run.dir) {
+        Ok(step) => RunState::Resumable(step),
+        Err(_) => RunState::Fresh,
+    })
+}
+
+fn first_difference(a: &str, b: &str) -> String {
+    a.lines()
+        .zip(b.lines())
+        .find(|(x, y)| x != y)
+        .map(|(x, y)| format!("{x:?} there, {y:?} here"))
+        .unwrap_or_else(|| "different sections".into())
+}
+
+/// Environment steps a run has done, from agent 0's metrics (the last row's
+/// `env_steps`); the whole run once it is finished.
+pub fn env_steps_done(run: &RunSpec, state: &RunState) -> u64 {
+    if *state == RunState::Finished {
+        return run.env_steps();
+    }
+    let file = run.dir.join("metrics-agent-0.csv");
+    let text = std::fs::read_to_string(&file)
+        .or_else(|_| std::fs::read_to_string(run.dir.join("metrics-agent-0.csv.partial")))
+        .unwrap_or_default();
+    let mut lines = text.lines();
+    let Some(col) = lines
+        .next()
+        .and_then(|h| h.split(',').position(|c| c == "env_steps"))
+    else {
+        return 0;
+    };
+    lines
+        .rev()
+        .find_map(|l| l.split(',').nth(col)?.parse::<u64>().ok())
+        .unwrap_or(0)
+        .min(run.env_steps())
+}
+
+/// The `deploy.sh` arguments that start or resume a run.
+pub fn deploy_args(run: &RunSpec, state: &RunState) -> Vec<String> {
+    match state {
+        RunState::Resumable(_) => vec!["--resume".into(), run.dir.display().to_string()],
+        _ => {
+            let mut args = vec![
+                run.config_path.display().to_string(),
+                "--out".into(),
+                run.dir.display().to_string(),
+            ];
+            for o in &run.overrides {
+                args.push("--set".into());
+                args.push(o.clone());
+            }
+            args
+        }
+    }
+}
+
+/// One progress line for the whole experiment.
+pub fn progress_line(
+    name: &str,
+    done: usize,
+    running: usize,
+    total_runs: usize,
+    steps_done: u64,
+    steps_total: u64,
+    rate: f64,
+) -> String {
+    let left = if rate > 0.0 {
+        format!(
+            "about {} left",
+            human_duration((steps_total - steps_done.min(steps_total)) as f64 / rate)
+        )
+    } else {
+        "time left unknown".into()
+    };
+    format!(
+        "experiment {name}: {done}/{total_runs} runs done, {running} running, {:.2}M/{:.2}M env steps, {:.0} env steps/s, {left}",
+        steps_done as f64 / 1e6,
+        steps_total as f64 / 1e6,
+        rate
+    )
+}
+
+pub fn human_duration(seconds: f64) -> String {
+    let s = seconds.max(0.0).round() as u64;
+    match s {
+        0..=99 => format!("{s} s"),
+        100..=5999 => format!("{} min", s.div_ceil(60)),
+        _ => format!("{:.1} h", s as f64 / 3600.0),
+    }
+}
+
+/// Slurm: one job-array script per distinct (CPUs, time limit); each array task runs
+/// one run through this same runner (`--task I`), which resumes it where a preempted or
+/// requeued task left it.
+pub fn slurm_scripts(
+    exp: &Experiment,
+    experiment_file: &Path,
+    root: &Path,
+    extra: &[String],
+) -> Vec<(String, String)> {
+    use std::collections::BTreeMap;
+    let mut groups: BTreeMap<(usize, u64), Vec<usize>> = BTreeMap::new();
+    for (i, run) in exp.runs.iter().enumerate() {
+        let cpus = run.config.n_agents + 2;
+        groups
+            .entry((cpus, time_limit_minutes(run)))
+            .or_default()
+            .push(i);
+    }
+    let sets: String = extra
+        .iter()
+        .map(|s| format!(" --set '{s}'"))
+        .collect::<String>();
+    groups
+        .into_iter()
+        .map(|((cpus, minutes), tasks)| {
+            let name = format!("slurm-{cpus}cpu.sh");
+            let array = tasks
+                .iter()
+                .map(|t| t.to_string())
+                .collect::<Vec<_>>()
+                .join(",");
+            let body = format!(
+                "#!/usr/bin/env bash\n\
+                 # Experiment {exp_name}: runs {array} of {file}, one array task each.\n\
+                 # Submit with: sbatch {script}\n\
+                 #SBATCH --job-name=pdc-{exp_name}\n\
+                 #SBATCH --array={array}\n\
+                 #SBATCH --cpus-per-task={cpus}\n\
+                 #SBATCH --ntasks=1\n\
+                 #SBATCH --time={hh:02}:{mm:02}:00\n\
+                 #SBATCH --requeue\n\
+                 #SBATCH --signal=B:TERM@120\n\
+                 #SBATCH --output={dir}/slurm-%A_%a.out\n\
+                 set -euo pipefail\n\
+                 cd {root}\n\
+                 # The runner resumes the task's run from its checkpoints when it was\n\
+                 # preempted or requeued; a finished run is skipped.\n\
+                 exec launch/experiment.sh {file} --task \"$SLURM_ARRAY_TASK_ID\"{sets}\n",
+                exp_name = exp.name,
+                file = experiment_file.display(),
+                script = exp.dir.join(&name).display(),
+                hh = minutes / 60,
+                mm = minutes % 60,
+                dir = exp.dir.display(),
+                root = root.display(),
+            );
+            (name, body)
+        })
+        .collect()
+}
+
+/// A task's time limit: its environment steps at a conservative rate for its
+/// environment on N + 2 cores (a third of what this project measures on 2 cores), plus
+/// a quarter of an hour; at least an hour.
+pub fn time_limit_minutes(run: &RunSpec) -> u64 {
+    use protocol::EnvKind;
+    let n = run.config.n_agents as f64;
+    let per_agent_rate = match run.config.env {
+        EnvKind::Multiwalker => 5_000.0 * 3.0,
+        _ => 8_000.0 * 3.0,
+    } / 3.0;
+    let rate = per_agent_rate * 3.0 / n; // the agents' updates dominate: N of them
+    let minutes = run.env_steps() as f64 / rate / 60.0 + 15.0;
+    (minutes.ceil() as u64).max(60)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn write(dir: &Path, name: &str, text: &str) -> PathBuf {
+        std::fs::create_dir_all(dir).unwrap();
+        let p = dir.join(name);
+        std::fs::write(&p, text).unwrap();
+        p
+    }
+
+    fn temp(tag: &str) -> PathBuf {
+        let d = std::env::temp_dir().join(format!("pdc-exp-{tag}-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&d);
+        d
+    }
+
+    const CONFIG: &str = "env = \"coverage\"\nn_agents = 3\nn_envs = 2\nsteps = 400\nmethod = \"priority\"\nslots = 1\n[policy]\nkind = \"learned\"\n";
+
+    #[test]
+    fn a_grid_is_configs_times_seeds_with_overrides_in_order() {
+        let d = temp("grid");
+        write(&d, "a.toml", CONFIG);
+        write(&d, "b.toml", &CONFIG.replace("priority", "round_robin"));
+        let exp = write(
+            &d,
+            "e.toml",
+            "name = \"t\"\nconfigs = [\"a.toml\", \"b.toml\"]\nseeds = [1, 2]\nlearning = \"paper\"\nset = [\"steps=800\"]\n",
+        );
+        let e = load(&exp, &d.join("runs"), &["network.p_loss=0.4".into()]).unwrap();
+        let names: Vec<&str> = e.runs.iter().map(|r| r.name.as_str()).collect();
+        assert_eq!(names, ["a-s1", "a-s2", "b-s1", "b-s2"]);
+        let r = &e.runs[3];
+        assert_eq!(r.config.seed, 2);
+        assert_eq!(r.config.steps, 800);
+        assert_eq!(r.config.learn.hidden, 256, "the paper's learning");
+        assert_eq!(r.config.network.p_loss, 0.4);
+        assert_eq!(r.dir, d.join("runs/t/b-s2"));
+        assert_eq!(r.env_steps(), 1600);
+        assert_eq!(r.overrides.last().unwrap(), "seed=2");
+        std::fs::remove_dir_all(&d).unwrap();
+    }
+
+    #[test]
+    fn bad_experiments_are_refused_with_a_reason() {
+        let d = temp("bad");
+        write(&d, "a.toml", CONFIG);
+        let cases = [
+            (
+                "name = \"a b\"\nconfigs = [\"a.toml\"]\nseeds = [1]\n",
+                "name",
+            ),
+            ("name = \"t\"\nconfigs = []\nseeds = [1]\n", "at least one"),
+            (
+                "name = \"t\"\nconfigs = [\"a.toml\"]\nseeds = [1, 1]\n",
+                "twice",
+            ),
+            (
+                "name = \"t\"\nconfigs = [\"nope.toml\"]\nseeds = [1]\n",
+                "nope.toml",
+            ),
+            (
+                "name = \"t\"\nconfigs = [\"a.toml\"]\nseeds = [1]\nlearning = \"x\"\n",
+                "`paper`",
+            ),
+            (
+                "name = \"t\"\nconfigs = [\"a.toml\"]\nseeds = [1]\nset = [\"slots=3\"]\n",
+                "slots",
+            ),
+        ];
+        for (text, needle) in cases {
+            let exp = write(&d, "e.toml", text);
+            let err = load(&exp, &d, &[]).unwrap_err().to_string();
+            assert!(err.contains(needle), "{text}: {err}");
+        }
+        std::fs::remove_dir_all(&d).unwrap();
+    }
+
+    #[test]
+    fn state_is_read_from_the_folder() {
+        let d = temp("state");
+        write(&d, "a.toml", CONFIG);
+        let exp = write(
+            &d,
+            "e.toml",
+            "name = \"t\"\nconfigs = [\"a.toml\"]\nseeds = [1]\n",
+        );
+        let e = load(&exp, &d.join("runs"), &[]).unwrap();
+        let run = &e.runs[0];
+        assert_eq!(state(run).unwrap(), RunState::Fresh);
+        crate::prepare::prepare(&run.config_path, &run.dir, &run.overrides).unwrap();
+        assert_eq!(state(run).unwrap(), RunState::Fresh, "no checkpoint yet");
+        let ck = run.dir.join("checkpoints");
+        std::fs::create_dir_all(&ck).unwrap();
+        for role in ["world", "arbiter", "agent-0", "agent-1", "agent-2"] {
+            std::fs::write(ck.join(format!("{role}-{:012}.ckpt", 200)), b"x").unwrap();
+        }
+        std::fs::write(ck.join(format!("world-{:012}.ckpt", 300)), b"x").unwrap();
+        assert_eq!(state(run).unwrap(), RunState::Resumable(200));
+        assert_eq!(deploy_args(run, &RunState::Resumable(200))[0], "--resume");
+        write(
+            &run.dir,
+            "metrics-agent-0.csv.partial",
+            "update,steps,env_steps\n1,100,200\n2,200,400\n",
+        );
+        assert_eq!(env_steps_done(run, &RunState::Resumable(200)), 400);
+        for f in summary_files(3) {
+            write(&run.dir, &f, "");
+        }
+        assert_eq!(state(run).unwrap(), RunState::Finished);
+        assert_eq!(env_steps_done(run, &RunState::Finished), 800);
+
+        // The experiment changed under the folder: refused, naming the difference.
+        let changed = load(&exp, &d.join("runs"), &["steps=500".into()]).unwrap();
+        let err = state(&changed.runs[0]).unwrap_err().to_string();
+        assert!(
+            err.contains("another config") && err.contains("steps"),
+            "{err}"
+        );
+        std::fs::remove_dir_all(&d).unwrap();
+    }
+
+    #[test]
+    fn slurm_scripts_group_runs_by_cpus_and_resume_through_the_runner() {
+        let d = temp("slurm");
+        write(&d, "a.toml", CONFIG);
+        write(
+            &d,
+            "b.toml",
+            &CONFIG.replace("n_agents = 3", "n_agents = 4"),
+        );
+        let exp = write(
+            &d,
+            "e.toml",
+            "name = \"t\"\nconfigs = [\"a.toml\", \"b.toml\"]\nseeds = [1, 2]\n",
+        );
+        let e = load(&exp, &d.join("runs"), &[]).unwrap();
+        let scripts = slurm_scripts(&e, &exp, Path::new("/repo"), &[]);
+        assert_eq!(scripts.len(), 2);
+        let (name, body) = &scripts[0];
+        assert_eq!(name, "slurm-5cpu.sh");
+        assert!(body.contains("#SBATCH --array=0,1\n"), "{body}");
+        assert!(body.contains("#SBATCH --cpus-per-task=5\n"));
+        assert!(body.contains("#SBATCH --requeue"));
+        assert!(body.contains("--task \"$SLURM_ARRAY_TASK_ID\""));
+        assert!(scripts[1].1.contains("#SBATCH --array=2,3\n"));
+        std::fs::remove_dir_all(&d).unwrap();
+    }
+
+    #[test]
+    fn progress_line_reads_like_a_sentence() {
+        let l = progress_line("f4", 3, 2, 24, 12_300_000, 240_000_000, 9_800.0);
+        assert_eq!(
+            l,
+            "experiment f4: 3/24 runs done, 2 running, 12.30M/240.00M env steps, 9800 env steps/s, about 6.5 h left"
+        );
+        assert_eq!(human_duration(42.0), "42 s");
+        assert_eq!(human_duration(601.0), "11 min");
+    }
+}

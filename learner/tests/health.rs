@@ -1,0 +1,253 @@
+//! Learning health over long runs: the KL limit, the log-std bounds and the metrics that
+//! show both (issue: learning that stays healthy for 10 M steps).
+
+use learner::ppo::{explained_variance, normalize_advantages, Diagnostics};
+use learner::{Learner, Shape, UpdateStats, METRICS_HEADER};
+use protocol::config::LearnConfig;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use tch::Tensor;
+
+fn config() -> LearnConfig {
+    LearnConfig {
+        hidden: 32,
+        rollout_steps: 16,
+        epochs: 10,
+        minibatches: 4,
+        anneal_lr: false,
+        entropy_coef: 0.0,
+        target_kl: 0.0,
+        ..Default::default()
+    }
+}
+
+const SHAPE: Shape = Shape {
+    n_envs: 8,
+    input_dim: 2,
+    control_dim: 2,
+    with_priority: true,
+};
+
+/// Runs `updates` updates of one-step episodes whose shared reward is `reward(inputs,
+/// controls)`; returns every update's statistics.
+fn train(
+    cfg: &LearnConfig,
+    updates: u64,
+    reward: impl Fn(&[f32], &[f32]) -> f32,
+) -> (Learner, Vec<UpdateStats>) {
+    tch::set_num_threads(1);
+    let e = SHAPE.n_envs;
+    let mut l = Learner::new(cfg, SHAPE, 1_000_000, 11, 0).unwrap();
+    let mut rng = ChaCha8Rng::seed_from_u64(4);
+    let (mut c, mut p) = (vec![0.0; e * 2], vec![0.0; e]);
+    let mut stats = Vec::new();
+    while l.updates() < updates {
+        let x: Vec<f32> = (0..e * 2).map(|_| rng.random_range(-1.0..1.0)).collect();
+        if let Some(s) = l.act(&x, &mut c, &mut p) {
+            stats.push(s);
+        }
+        let r: Vec<f32> = (0..e)
+            .map(|i| reward(&x[i * 2..i * 2 + 2], &c[i * 2..i * 2 + 2]))
+            .collect();
+        l.observe(&r, &[true; 8], &[false; 8]);
+    }
+    (l, stats)
+}
+
+/// Reward for tracking the input exactly: pushes the control log-std down.
+fn precise(x: &[f32], u: &[f32]) -> f32 {
+    -50.0 * ((u[0] - x[0]).powi(2) + (u[1] - x[1]).powi(2))
+}
+
+#[test]
+fn the_kl_limit_stops_the_epochs() {
+    // A learning rate that moves the policy far in one step: without a limit all ten
+    // epochs run; with a tight one the update stops within its first epoch.
+    let loose = LearnConfig {
+        lr_actor: 0.05,
+        ..config()
+    };
+    let (_, free) = train(&loose, 2, precise);
+    assert!(
+        free.iter().all(|s| s.epochs_run == 10.0),
+        "{:?}",
+        free[0].epochs_run
+    );
+    assert!(
+        free[1].approx_kl > 1e-3,
+        "the step is large: {}",
+        free[1].approx_kl
+    );
+
+    let tight = LearnConfig {
+        target_kl: 1e-3,
+        ..loose
+    };
+    let (_, limited) = train(&tight, 2, precise);
+    for s in &limited {
+        assert!(s.epochs_run < 1.0, "epochs run {}", s.epochs_run);
+        assert!(s.epochs_run > 0.0, "the first step (KL 0) is always taken");
+        assert!(
+            s.ratio_max > 1.0,
+            "the stopping minibatch saw the moved policy"
+        );
+    }
+}
+
+#[test]
+fn the_log_std_floor_holds_under_a_loss_that_pushes_it_down() {
+    let unbounded = LearnConfig {
+        lr_actor: 0.02,
+        log_std_min: -20.0,
+        ..config()
+    };
+    let (l, _) = train(&unbounded, 40, precise);
+    let free = l.log_std();
+    assert!(
+        free[0] < -1.2 && free[1] < -1.2,
+        "the loss pushes it down: {free:?}"
+    );
+
+    let floored = LearnConfig {
+        log_std_min: -1.2,
+        ..unbounded
+    };
+    let (l, stats) = train(&floored, 40, precise);
+    for s in &stats {
+        for k in 0..2 {
+            assert!(
+                s.log_std_control[k] >= -1.2 - 1e-6,
+                "{:?}",
+                s.log_std_control
+            );
+        }
+        assert!(s.log_std_control[2].is_nan() && s.log_std_control[3].is_nan());
+    }
+    let held = l.log_std();
+    assert!(
+        (held[0] + 1.2).abs() < 1e-6,
+        "pinned at the floor: {held:?}"
+    );
+}
+
+#[test]
+fn the_ceilings_hold_under_an_entropy_bonus_that_pushes_them_up() {
+    // A large entropy bonus and a reward that ignores the action: every log-std grows.
+    let unbounded = LearnConfig {
+        lr_actor: 0.02,
+        entropy_coef: 1.0,
+        log_std_max: 2.0,
+        priority_log_std_max: 2.0,
+        ..config()
+    };
+    let (l, _) = train(&unbounded, 20, |_, _| 0.0);
+    let free = l.log_std();
+    assert!(
+        free.iter().all(|&s| s > 0.6),
+        "the bonus pushes them up: {free:?}"
+    );
+
+    let capped = LearnConfig {
+        log_std_max: 0.0,
+        priority_log_std_max: 0.5,
+        ..unbounded
+    };
+    let (l, stats) = train(&capped, 20, |_, _| 0.0);
+    let held = l.log_std();
+    assert!(held[0] <= 1e-6 && held[1] <= 1e-6, "{held:?}");
+    assert!(held[2] <= 0.5 + 1e-6 && held[2] > 0.4, "{held:?}");
+    assert_eq!(stats.last().unwrap().log_std_priority, held[2] as f64);
+}
+
+#[test]
+fn metrics_rows_carry_every_column() {
+    let (_, stats) = train(&config(), 2, precise);
+    let header: Vec<&str> = METRICS_HEADER.split(',').collect();
+    for name in [
+        "step_reward",
+        "step_reward_control",
+        "log_std_c0",
+        "log_std_c3",
+        "log_std_priority",
+        "ratio_mean",
+        "ratio_max",
+        "epochs_run",
+        "explained_variance",
+        "lr_actor",
+    ] {
+        assert!(header.contains(&name), "{name}");
+    }
+    for s in &stats {
+        let row = s.csv_row();
+        assert_eq!(row.split(',').count(), header.len(), "{row}");
+    }
+}
+
+/// The paper's quantity and the ξ·a_p penalty, through the learner: the rollout's mean
+/// learned reward is the shared reward minus ξ times the mean continuous priority.
+#[test]
+fn step_reward_is_the_shared_reward_minus_the_priority_penalty() {
+    tch::set_num_threads(1);
+    let cfg = LearnConfig {
+        xi: 0.25,
+        ..config()
+    };
+    let e = SHAPE.n_envs;
+    let mut l = Learner::new(&cfg, SHAPE, 1000, 2, 0).unwrap();
+    let (mut c, mut p) = (vec![0.0; e * 2], vec![0.0; e]);
+    let mut priority_sum = 0.0f64;
+    let mut stats = None;
+    for t in 0..=cfg.rollout_steps {
+        let x: Vec<f32> = (0..e * 2).map(|i| ((i + t) as f32 * 0.3).sin()).collect();
+        stats = l.act(&x, &mut c, &mut p);
+        if t < cfg.rollout_steps {
+            priority_sum += p.iter().map(|&v| v as f64).sum::<f64>();
+            l.observe(&[0.4; 8], &[false; 8], &[false; 8]);
+        }
+    }
+    let s = stats.expect("the rollout is full: an update ran");
+    let n = (cfg.rollout_steps * e) as f64;
+    assert!((s.step_reward_control - 0.4).abs() < 1e-6);
+    let expected = 0.4 - 0.25 * priority_sum / n;
+    assert!(
+        (s.step_reward - expected).abs() < 1e-5,
+        "{} vs {expected}",
+        s.step_reward
+    );
+    assert!((s.mean_priority - priority_sum / n).abs() < 1e-5);
+}
+
+#[test]
+fn explained_variance_and_advantage_normalisation_match_hand_values() {
+    let returns = [1.0f32, 2.0, 3.0, 4.0];
+    assert!((explained_variance(&returns, &returns) - 1.0).abs() < 1e-12);
+    assert!(explained_variance(&[2.5; 4], &returns).abs() < 1e-12);
+    // Residuals (1, -1, 1, -1): variance 1 against the returns' 1.25.
+    let values = [0.0f32, 3.0, 2.0, 5.0];
+    assert!((explained_variance(&values, &returns) - (1.0 - 1.0 / 1.25)).abs() < 1e-9);
+    assert!(explained_variance(&values, &[7.0; 4]).is_nan());
+
+    // Large returns (Multiwalker's −100 terminal among rewards near 0.3) normalise to
+    // mean 0, std 1 all the same.
+    let adv = Tensor::from_slice(&[-100.0f32, 0.3, 0.2, 0.4]);
+    let z: Vec<f32> = Vec::try_from(normalize_advantages(&adv)).unwrap();
+    let mean = z.iter().sum::<f32>() / 4.0;
+    let std = (z.iter().map(|v| (v - mean).powi(2)).sum::<f32>() / 3.0).sqrt();
+    assert!(mean.abs() < 1e-6 && (std - 1.0).abs() < 1e-5, "{z:?}");
+    assert!((z[0] + 1.5).abs() < 1e-3, "{}", z[0]); // (−100 − m)/s with m ≈ −24.8
+}
+
+#[test]
+fn approximate_kl_and_clip_fraction_match_hand_values() {
+    let log_ratio = Tensor::from_slice(&[0.0f32, 0.1, -0.3, 0.5]);
+    let zero = Tensor::from_slice(&[0.0f32]).squeeze();
+    let d = Diagnostics::measure(&zero, &zero, &zero, &log_ratio, 0.2);
+    let lr = [0.0f64, 0.1, -0.3, 0.5];
+    let kl = lr.iter().map(|l| (l.exp() - 1.0) - l).sum::<f64>() / 4.0;
+    assert!((d.approx_kl - kl).abs() < 1e-6, "{} vs {kl}", d.approx_kl);
+    // |r − 1| > 0.2 for r = e^-0.3 = 0.741 and e^0.5 = 1.649: two of four.
+    assert!((d.clip_frac - 0.5).abs() < 1e-9);
+    assert!((d.ratio_max - 0.5f64.exp()).abs() < 1e-6);
+    let mean = lr.iter().map(|l| l.exp()).sum::<f64>() / 4.0;
+    assert!((d.ratio_mean - mean).abs() < 1e-6);
+}
