@@ -77,14 +77,15 @@ pub struct UpdateStats {
     pub lr_actor: f64,
 }
 
-/// Column names of [`UpdateStats::csv_row`].
-pub const METRICS_HEADER: &str = "update,steps,env_steps,episodes,mean_return,mean_return_control,policy_loss,value_loss,entropy,approx_kl,clip_frac,mean_priority,level0,level1,level2,level3,level4,level5,level6,level7,rollout_s,update_s,step_reward,step_reward_control,log_std_c0,log_std_c1,log_std_c2,log_std_c3,log_std_priority,ratio_mean,ratio_max,epochs_run,explained_variance,lr_actor";
+/// Column names of [`UpdateStats::csv_row`]; the two timings last (they alone differ
+/// between a run and its exact replay).
+pub const METRICS_HEADER: &str = "update,steps,env_steps,episodes,mean_return,mean_return_control,policy_loss,value_loss,entropy,approx_kl,clip_frac,mean_priority,level0,level1,level2,level3,level4,level5,level6,level7,step_reward,step_reward_control,log_std_c0,log_std_c1,log_std_c2,log_std_c3,log_std_priority,ratio_mean,ratio_max,epochs_run,explained_variance,lr_actor,rollout_s,update_s";
 
 impl UpdateStats {
     pub fn csv_row(&self) -> String {
         let levels: Vec<String> = self.levels.iter().map(|l| l.to_string()).collect();
         format!(
-            "{},{},{},{},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{},{:.4},{:.4},{:.6},{:.6},{},{:.4},{:.5},{:.5},{:.3},{:.4},{:.3e}",
+            "{},{},{},{},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{},{:.6},{:.6},{},{:.4},{:.5},{:.5},{:.3},{:.4},{:.3e},{:.4},{:.4}",
             self.update,
             self.steps,
             self.env_steps,
@@ -98,8 +99,6 @@ impl UpdateStats {
             self.clip_frac,
             self.mean_priority,
             levels.join(","),
-            self.rollout_s,
-            self.update_s,
             self.step_reward,
             self.step_reward_control,
             self.log_std_control
@@ -113,6 +112,8 @@ impl UpdateStats {
             self.epochs_run,
             self.explained_variance,
             self.lr_actor,
+            self.rollout_s,
+            self.update_s,
         )
     }
 

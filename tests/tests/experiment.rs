@@ -1,0 +1,227 @@
+//! The experiment runner through real deployments: a grid of runs, J at a time; a
+//! runner killed with SIGKILL takes its deployments down with it, and a restart resumes
+//! every run to exactly the files of an uninterrupted experiment.
+
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Output, Stdio};
+use std::time::{Duration, Instant};
+
+use tests::*;
+
+/// Two seeds of a tiny learning deployment, checkpoints every 2 updates of 50 steps.
+fn experiment_file(dir: &Path) -> PathBuf {
+    std::fs::create_dir_all(dir).unwrap();
+    let path = dir.join("tiny.toml");
+    let text = format!(
+        "name = \"tiny\"\nconfigs = [{:?}]\nseeds = [3, 4]\nset = [\n{}]\n",
+        smoke_config().display().to_string(),
+        [
+            "policy.kind=\"learned\"",
+            "n_envs=4",
+            "steps=1000",
+            "learn.hidden=16",
+            "learn.rollout_steps=50",
+            "learn.epochs=2",
+            "learn.minibatches=2",
+            "learn.checkpoint_every=2",
+        ]
+        .iter()
+        .map(|s| format!("  {s:?},\n"))
+        .collect::<String>()
+    );
+    std::fs::write(&path, text).unwrap();
+    path
+}
+
+fn runner(exp: &Path, runs_root: &Path, extra: &[&str]) -> Command {
+    let mut cmd = Command::new(root().join("launch/experiment.sh"));
+    cmd.arg(exp)
+        .args(["--jobs", "2", "--progress-every", "1"])
+        .args(extra)
+        .env("PDC_BIN_DIR", bin_dir())
+        .env("PDC_RUNS_ROOT", runs_root);
+    cmd
+}
+
+fn finish(mut child: Child, timeout: Duration) -> Output {
+    let start = Instant::now();
+    while child.try_wait().unwrap().is_none() {
+        if start.elapsed() > timeout {
+            let _ = child.kill();
+            panic!("the experiment did not finish within {timeout:?}");
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    child.wait_with_output().unwrap()
+}
+
+fn roles() -> [&'static str; 5] {
+    ["world", "arbiter", "agent-0", "agent-1", "agent-2"]
+}
+
+/// Whether every process of the run in `dir` has a checkpoint at one common step.
+fn has_common_checkpoint(dir: &Path) -> bool {
+    let mut common: Option<Vec<u64>> = None;
+    for r in roles() {
+        let steps = protocol::runtime::checkpoint_steps(dir, r);
+        common = Some(match common {
+            None => steps,
+            Some(c) => c.into_iter().filter(|s| steps.contains(s)).collect(),
+        });
+    }
+    common.is_some_and(|c| !c.is_empty())
+}
+
+fn without_timing(rows: Vec<Vec<String>>) -> Vec<Vec<String>> {
+    rows.into_iter()
+        .map(|r| r[..r.len() - 2].to_vec())
+        .collect()
+}
+
+#[test]
+fn a_killed_experiment_resumes_to_the_uninterrupted_files() {
+    let base = run_dir("experiment");
+    let exp = experiment_file(&base);
+
+    let whole_root = base.join("whole");
+    let o = finish(
+        runner(&exp, &whole_root, &[])
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .unwrap(),
+        Duration::from_secs(400),
+    );
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    assert!(o.status.success(), "{stderr}");
+    assert!(stderr.contains("2/2 runs finished"), "{stderr}");
+    assert!(stderr.contains("experiment tiny: 0/2 runs done, 2 running"), "one progress line: {stderr}");
+
+    // Again: nothing to do.
+    let again = runner(&exp, &whole_root, &[]).output().unwrap();
+    let stderr = String::from_utf8_lossy(&again.stderr);
+    assert!(again.status.success(), "{stderr}");
+    assert!(stderr.contains("2 run(s) already finished, skipped"), "{stderr}");
+
+    // The same experiment, its runner killed with SIGKILL once both runs checkpointed.
+    let cut_root = base.join("cut");
+    let runs: Vec<PathBuf> = ["smoke-s3", "smoke-s4"]
+        .iter()
+        .map(|r| cut_root.join("tiny").join(r))
+        .collect();
+    let mut child = runner(&exp, &cut_root, &[])
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    let start = Instant::now();
+    while !runs.iter().all(|r| has_common_checkpoint(r)) {
+        assert!(start.elapsed() < Duration::from_secs(200), "no checkpoints");
+        assert!(child.try_wait().unwrap().is_none(), "ended before the cut");
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    child.kill().unwrap(); // SIGKILL
+    child.wait().unwrap();
+    // Its deployments notice (the death signal reaches deploy.sh, which stops them).
+    let killed = Instant::now();
+    for r in &runs {
+        while pids(r).iter().any(|(_, p)| alive(*p)) {
+            assert!(
+                killed.elapsed() < Duration::from_secs(20),
+                "{}: processes outlived their runner: {:?}",
+                r.display(),
+                pids(r)
+            );
+            std::thread::sleep(Duration::from_millis(50));
+        }
+        assert!(!r.join("world_summary.toml").exists(), "cut before the end");
+    }
+    let o = finish(
+        runner(&exp, &cut_root, &[])
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .unwrap(),
+        Duration::from_secs(400),
+    );
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    assert!(o.status.success(), "{stderr}");
+    assert_eq!(stderr.matches("resumed from step").count(), 2, "{stderr}");
+
+    for run in ["smoke-s3", "smoke-s4"] {
+        let a = whole_root.join("tiny").join(run);
+        let b = cut_root.join("tiny").join(run);
+        for file in ["episodes.csv", "arbiter.csv"] {
+            assert_eq!(read_csv(&a.join(file)), read_csv(&b.join(file)), "{run} {file}");
+        }
+        for agent in 0..3 {
+            let file = format!("metrics-agent-{agent}.csv");
+            let (ha, ra) = read_csv(&a.join(&file));
+            let (hb, rb) = read_csv(&b.join(&file));
+            assert_eq!(ha, hb);
+            assert_eq!(ra.len(), 1000 / 50 - 1);
+            assert_eq!(without_timing(ra), without_timing(rb), "{run} agent {agent}");
+        }
+        assert!(leftovers(&b).is_empty());
+    }
+    // Two seeds, two different runs.
+    assert_ne!(
+        read_csv(&whole_root.join("tiny/smoke-s3/episodes.csv")),
+        read_csv(&whole_root.join("tiny/smoke-s4/episodes.csv"))
+    );
+}
+
+#[test]
+fn a_second_runner_of_the_same_experiment_is_refused() {
+    let base = run_dir("experiment-lock");
+    let exp = experiment_file(&base);
+    let root = base.join("runs");
+    let first = runner(&exp, &root, &[])
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    let lock = root.join("tiny/.runner.lock");
+    let start = Instant::now();
+    while std::fs::read_to_string(&lock).unwrap_or_default().is_empty() {
+        assert!(start.elapsed() < Duration::from_secs(30));
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let second = runner(&exp, &root, &[]).output().unwrap();
+    let stderr = String::from_utf8_lossy(&second.stderr);
+    assert_eq!(second.status.code(), Some(2), "{stderr}");
+    assert!(
+        stderr.contains(&format!("in use by another runner (pid {})", first.id())),
+        "{stderr}"
+    );
+    // Ctrl-C of the first: it stops its deployments and exits 130.
+    send_sigint(first.id());
+    let o = finish(first, Duration::from_secs(60));
+    assert_eq!(o.status.code(), Some(130));
+    for run in ["smoke-s3", "smoke-s4"] {
+        let dir = root.join("tiny").join(run);
+        assert!(pids(&dir).iter().all(|(_, p)| !alive(*p)), "{run}");
+    }
+}
+
+fn send_sigint(pid: u32) {
+    Command::new("kill")
+        .args(["-INT", &pid.to_string()])
+        .status()
+        .unwrap();
+}
+
+#[test]
+fn list_shows_each_runs_state_and_slurm_writes_one_task_per_run() {
+    let base = run_dir("experiment-list");
+    let exp = experiment_file(&base);
+    let root = base.join("runs");
+    let o = runner(&exp, &root, &["--list"]).output().unwrap();
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    assert!(o.status.success());
+    assert!(stdout.contains("smoke-s3: Fresh, 0/4000 env steps"), "{stdout}");
+    let o = runner(&exp, &root, &["--slurm"]).output().unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let script = std::fs::read_to_string(root.join("tiny/slurm-5cpu.sh")).unwrap();
+    assert!(script.contains("#SBATCH --array=0,1\n"), "{script}");
+}
