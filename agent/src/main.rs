@@ -133,8 +133,23 @@ fn run(args: Args) -> Result<(), ProcessError> {
                 control_dim: ctrl_dim,
                 with_priority: cfg.method == Method::Priority,
             };
-            let l = learner::Learner::new(&cfg.learn, shape, cfg.steps, cfg.seed, me)
+            let mut l = learner::Learner::new(&cfg.learn, shape, cfg.steps, cfg.seed, me)
                 .map_err(|err| ConfigError::Invalid(err.to_string()))?;
+            if let Some(ev) = &cfg.evaluate {
+                // A trained agent's checkpoint that is missing is the caller's error.
+                let path = checkpoint_path(&ev.run_dir, &role, ev.checkpoint);
+                if !path.exists() {
+                    return Err(ConfigError::Invalid(format!(
+                        "evaluate: no checkpoint {} (evaluate.checkpoint = {})",
+                        path.display(),
+                        ev.checkpoint
+                    ))
+                    .into());
+                }
+                l.load(&path)
+                    .map_err(|err| ConfigError::Invalid(err.to_string()))?;
+                info!("{role} evaluates {}", path.display());
+            }
             match l.cpu_fallback() {
                 Some(why) => {
                     tracing::warn!("{role}: learn.device = \"cuda\" runs on the CPU: {why}")
@@ -170,8 +185,9 @@ fn run(args: Args) -> Result<(), ProcessError> {
         })?;
         info!(step, "{role} resumed from {}", path.display());
     }
+    let evaluating = cfg.evaluate.is_some();
     let mut metrics = match brain {
-        Brain::Learned(_) => Some(CsvWriter::resume(
+        Brain::Learned(_) if !evaluating => Some(CsvWriter::resume(
             run.file(&format!("metrics-{role}.csv")),
             METRICS_HEADER,
             |row| {
@@ -182,7 +198,11 @@ fn run(args: Args) -> Result<(), ProcessError> {
                     .is_some_and(|s| s < first_step)
             },
         )?),
-        Brain::Scripted(_) => None,
+        _ => None,
+    };
+    let mut eval = match evaluating {
+        true => Some(Evaluation::new(&run, &role, e)?),
+        false => None,
     };
     let mut obs = vec![0.0f32; e * obs_dim];
     let mut own = vec![[0.0f32; PAYLOAD_DIM]; e];
@@ -262,14 +282,21 @@ fn run(args: Args) -> Result<(), ProcessError> {
         }
         // On resume, r(t-1) is already in the checkpoint.
         if t > 0 && !resumed_here {
-            match &mut brain {
-                Brain::Scripted(p) => p.observe(&rewards, &terminated, &truncated),
-                Brain::Learned(l) => l.observe(&rewards, &terminated, &truncated),
+            match (&mut brain, eval.as_mut()) {
+                (_, Some(ev)) => ev.observe(
+                    &rewards,
+                    &terminated,
+                    &truncated,
+                    &priorities,
+                    cfg.learn.xi,
+                )?,
+                (Brain::Scripted(p), None) => p.observe(&rewards, &terminated, &truncated),
+                (Brain::Learned(l), None) => l.observe(&rewards, &terminated, &truncated),
             }
             c.reward_sum += rewards.iter().map(|&r| r as f64).sum::<f64>();
         }
         if let Brain::Learned(l) = &brain {
-            if cfg.checkpoint_at(t) && !resumed_here {
+            if cfg.checkpoint_at(t) && !resumed_here && !evaluating {
                 let extra = postcard::to_allocvec(&c).expect("counters serialise");
                 if let Some(m) = metrics.as_mut() {
                     m.flush()?;
@@ -288,6 +315,7 @@ fn run(args: Args) -> Result<(), ProcessError> {
             last: last as u32,
         };
         if !last {
+            let mut heard0 = 0u32;
             for env in 0..e {
                 let received = assemble(
                     me,
@@ -298,12 +326,19 @@ fn run(args: Args) -> Result<(), ProcessError> {
                 );
                 c.frames_received += received as u64;
                 for (j, rec) in delivered[env * n..(env + 1) * n].iter().enumerate() {
-                    c.frames_from[j] += (j != me && rec.reached(me)) as u64;
+                    let heard = j != me && rec.reached(me);
+                    c.frames_from[j] += heard as u64;
+                    if env == 0 && heard {
+                        heard0 |= 1 << j;
+                    }
                 }
                 c.steps_with_delivery += (received > 0) as u64;
             }
             match &mut brain {
                 Brain::Scripted(p) => p.act(&inputs, &mut controls, &mut priorities),
+                Brain::Learned(l) if evaluating => {
+                    l.act_mean(&inputs, &mut controls, &mut priorities)
+                }
                 Brain::Learned(l) => {
                     if let Some(stats) = l.act(&inputs, &mut controls, &mut priorities) {
                         if let Some(m) = metrics.as_mut() {
@@ -314,6 +349,13 @@ fn run(args: Args) -> Result<(), ProcessError> {
                         }
                     }
                 }
+            }
+            if let Some(ev) = eval.as_mut() {
+                let level = match cfg.method {
+                    Method::Priority => quantise3(priorities[0]),
+                    Method::RoundRobin => 0,
+                };
+                ev.trace(t, priorities[0], level, heard0, &own[0])?;
             }
             for (env, r) in sample.payload_mut().iter_mut().enumerate() {
                 let mut control = [0.0f32; MAX_CONTROL_DIM];
@@ -339,6 +381,9 @@ fn run(args: Args) -> Result<(), ProcessError> {
     }
     if let Some(m) = metrics {
         m.finish()?;
+    }
+    if let Some(ev) = eval {
+        ev.finish()?;
     }
     let summary = Summary {
         agent: me,
@@ -390,5 +435,88 @@ fn report_progress(
     );
     if let Some(why) = stats.health_warning(learn) {
         tracing::warn!("update {} unhealthy: {why}", stats.update);
+    }
+}
+
+/// An evaluation agent's own records: each episode's return with its priority penalty
+/// (`episodes-agent-I.csv`), and instance 0's first episode step by step
+/// (`trace-agent-I.csv`: its priority, level, whom it heard, its own position).
+struct Evaluation {
+    episodes: CsvWriter,
+    trace: CsvWriter,
+    tracing: bool,
+    returns: Vec<f64>,
+    penalties: Vec<f64>,
+    counts: Vec<u64>,
+}
+
+impl Evaluation {
+    fn new(run: &RunDir, role: &str, e: usize) -> Result<Self, ProcessError> {
+        Ok(Self {
+            episodes: CsvWriter::create(
+                run.file(&format!("episodes-{role}.csv")),
+                "env,episode,return,penalty",
+            )?,
+            trace: CsvWriter::create(
+                run.file(&format!("trace-{role}.csv")),
+                "step,a_p,level,heard,x,y",
+            )?,
+            tracing: true,
+            returns: vec![0.0; e],
+            penalties: vec![0.0; e],
+            counts: vec![0; e],
+        })
+    }
+
+    /// r(t-1) and the episode ends after the previous action, whose priorities are
+    /// still in `priorities`.
+    fn observe(
+        &mut self,
+        rewards: &[f32],
+        terminated: &[bool],
+        truncated: &[bool],
+        priorities: &[f32],
+        xi: f64,
+    ) -> Result<(), ProcessError> {
+        for env in 0..rewards.len() {
+            let penalty = xi * priorities[env] as f64;
+            self.returns[env] += rewards[env] as f64 - penalty;
+            self.penalties[env] += penalty;
+            if terminated[env] || truncated[env] {
+                self.episodes.row(&format!(
+                    "{env},{},{:.6},{:.6}",
+                    self.counts[env], self.returns[env], self.penalties[env]
+                ))?;
+                self.counts[env] += 1;
+                self.returns[env] = 0.0;
+                self.penalties[env] = 0.0;
+                if env == 0 {
+                    self.tracing = false;
+                }
+            }
+        }
+        Ok(())
+    }
+
+    fn trace(
+        &mut self,
+        t: u64,
+        a_p: f32,
+        level: u8,
+        heard: u32,
+        own: &[f32; PAYLOAD_DIM],
+    ) -> Result<(), ProcessError> {
+        if self.tracing {
+            self.trace.row(&format!(
+                "{t},{a_p:.5},{level},{heard},{:.4},{:.4}",
+                own[0], own[1]
+            ))?;
+        }
+        Ok(())
+    }
+
+    fn finish(self) -> Result<(), ProcessError> {
+        self.episodes.finish()?;
+        self.trace.finish()
     }
 }

@@ -123,6 +123,15 @@ fn run(args: Args) -> Result<(), ProcessError> {
     // (samples of different publishers are not ordered), so acks are collected apart.
     let acked = Cell::new(0u32);
     info!(method = ?cfg.method, slots = cfg.slots, n, e, "arbiter running");
+    // Evaluation: instance 0's rounds during its first episode, a row per agent.
+    let mut trace = match cfg.evaluate {
+        Some(_) => Some(CsvWriter::create(
+            run.file("trace-arbiter.csv"),
+            "step,agent,level_sent,slot,fallback",
+        )?),
+        None => None,
+    };
+    let mut tracing_episode = true;
 
     for t in first_step..=cfg.steps {
         let last = t == cfg.steps;
@@ -232,6 +241,7 @@ fn run(args: Args) -> Result<(), ProcessError> {
                             model.reset(env);
                         }
                     }
+                    tracing_episode &= !(t > 0 && s.payload()[0].episode_ended());
                     have_obs.set(true);
                 }
                 Ok(have_obs.get())
@@ -239,7 +249,20 @@ fn run(args: Args) -> Result<(), ProcessError> {
             || vec![Role::World],
         )?;
         for (env, row) in inputs.borrow().iter().enumerate() {
-            window.add(&model.transmit(t, env, &row[..n]));
+            let report = model.transmit(t, env, &row[..n]);
+            if env == 0 && tracing_episode {
+                if let Some(w) = trace.as_mut() {
+                    for (agent, input) in row[..n].iter().enumerate() {
+                        w.row(&format!(
+                            "{t},{agent},{},{},{}",
+                            input.level,
+                            (report.selected >> agent) & 1,
+                            report.fallback as u8
+                        ))?;
+                    }
+                }
+            }
+            window.add(&report);
         }
         if (t + 1) % cfg.output.stats_every == 0 || t + 1 == cfg.steps {
             csv.row(&window.csv_row(window_start, t + 1, e, full_bits))?;
@@ -249,6 +272,9 @@ fn run(args: Args) -> Result<(), ProcessError> {
         }
     }
     csv.finish()?;
+    if let Some(w) = trace {
+        w.finish()?;
+    }
     let summary = Summary {
         steps: cfg.steps,
         rounds: total.rounds,

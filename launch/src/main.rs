@@ -4,6 +4,9 @@
 //!   prints N (the number of agents) on stdout for the script.
 //! - `deployctl resume-step --run-dir DIR`: the step `deploy.sh --resume` continues from.
 //! - `deployctl clean --run-dir DIR [--force]`: clean what the deployment left behind.
+//! - `deployctl prepare-eval RUN --episodes M [--checkpoint S] [--seed S] [--out DIR]`:
+//!   write an evaluation folder for a trained run; prints its path.
+//! - `deployctl eval-report DIR`: `eval.csv` and `trace.csv` of a finished evaluation.
 //!
 //! Exit codes: 0 ok, 2 invalid config, 7 I/O, 1 otherwise.
 
@@ -36,6 +39,22 @@ enum Command {
         #[arg(long)]
         run_dir: PathBuf,
     },
+    /// Write the evaluation folder of a trained run; prints its path.
+    PrepareEval {
+        run_dir: PathBuf,
+        #[arg(long, default_value_t = 10)]
+        episodes: u64,
+        /// Checkpoint step (default: the last one every process has).
+        #[arg(long)]
+        checkpoint: Option<u64>,
+        /// Master seed of the evaluation (default: the trained run's).
+        #[arg(long)]
+        seed: Option<u64>,
+        #[arg(long)]
+        out: Option<PathBuf>,
+    },
+    /// Write eval.csv and trace.csv of a finished evaluation folder.
+    EvalReport { dir: PathBuf },
     /// Remove the deployment's stale iceoryx2 resources.
     Clean {
         #[arg(long)]
@@ -59,6 +78,17 @@ fn main() -> ExitCode {
         Command::ResumeStep { run_dir } => {
             launch::prepare::resume_step(&run_dir).map(|s| println!("{s}"))
         }
+        Command::PrepareEval {
+            run_dir,
+            episodes,
+            checkpoint,
+            seed,
+            out,
+        } => launch::evaluate::prepare(&run_dir, episodes, checkpoint, seed, out.as_deref())
+            .map(|dir| println!("{}", dir.display())),
+        Command::EvalReport { dir } => launch::evaluate::report(&dir).map(|(k, mean)| {
+            eprintln!("deployctl: {k} episodes, mean return {mean:.3}; {}", dir.join("eval.csv").display())
+        }),
         Command::Clean { run_dir, force } => launch::clean::clean(&run_dir, force).map(|r| {
             if r.dead_nodes_cleaned > 0 || !r.leftovers_removed.is_empty() {
                 eprintln!(

@@ -567,6 +567,30 @@ impl Learner {
         Vec::try_from(self.net.log_std.detach().to_device(Device::Cpu)).expect("f32 log-std")
     }
 
+    /// Acts deterministically for evaluation: the mean action, controls clipped to
+    /// [-1, 1], priority `σ(mean)` (0.5 for the baseline). Nothing is learned, sampled
+    /// or recorded; the input normalisation uses the statistics as trained.
+    pub fn act_mean(&self, inputs: &[f32], controls: &mut [f32], priorities: &mut [f32]) {
+        let Shape {
+            n_envs: e,
+            control_dim: c,
+            with_priority,
+            ..
+        } = self.shape;
+        let a = self.shape.action_dim();
+        let mean = self.mean_action(inputs);
+        for env in 0..e {
+            for k in 0..c {
+                controls[env * c + k] = mean[env * a + k].clamp(-1.0, 1.0);
+            }
+            priorities[env] = if with_priority {
+                squash(mean[env * a + c])
+            } else {
+                0.5
+            };
+        }
+    }
+
     /// The deterministic action means for E inputs (no sampling, statistics unchanged):
     /// `[E, action_dim]`, raw (before clipping and squashing).
     pub fn mean_action(&self, inputs: &[f32]) -> Vec<f32> {

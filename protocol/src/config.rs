@@ -405,6 +405,23 @@ pub struct Config {
     pub timeouts: Timeouts,
     #[serde(default)]
     pub output: OutputConfig,
+    /// Present in an evaluation run (`launch/evaluate.sh` writes it): every agent loads
+    /// its checkpoint from the trained run and acts with the mean action; nothing
+    /// learns or checkpoints; the processes write traces of instance 0's first episode.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub evaluate: Option<EvaluateConfig>,
+}
+
+/// `[evaluate]`: which trained run and checkpoint an evaluation acts with.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct EvaluateConfig {
+    /// The trained run's folder (its `checkpoints/` are loaded).
+    pub run_dir: std::path::PathBuf,
+    /// The checkpoint step.
+    pub checkpoint: u64,
+    /// Episodes reported in `eval.csv`.
+    pub episodes: u64,
 }
 
 fn default_n_envs() -> usize {
@@ -485,6 +502,14 @@ impl Config {
     pub fn validate(&self) -> Result<(), ConfigError> {
         let bad = |m: String| Err(ConfigError::Invalid(m));
         let n = self.n_agents;
+        if let Some(ev) = &self.evaluate {
+            if self.policy.kind != PolicyKind::Learned {
+                return bad("[evaluate] needs policy.kind = \"learned\": it loads trained agents".into());
+            }
+            if ev.episodes == 0 {
+                return bad("evaluate.episodes = 0: must be at least 1".into());
+            }
+        }
         if !(2..=MAX_AGENTS).contains(&n) {
             return bad(format!(
                 "n_agents = {n}: must be in 2..={MAX_AGENTS} (the supported maximum)"
@@ -784,7 +809,7 @@ impl Config {
     /// Steps between checkpoints (learned policies only): every `learn.checkpoint_every`
     /// updates of `learn.rollout_steps` steps. All processes checkpoint at these steps.
     pub fn checkpoint_period(&self) -> Option<u64> {
-        (self.policy.kind == PolicyKind::Learned)
+        (self.policy.kind == PolicyKind::Learned && self.evaluate.is_none())
             .then(|| (self.learn.rollout_steps * self.learn.checkpoint_every) as u64)
     }
 

@@ -28,6 +28,37 @@ pub trait Environment: Send {
     fn snapshot(&self) -> Vec<u8>;
     /// Restores a state taken by [`Environment::snapshot`].
     fn restore(&mut self, bytes: &[u8]) -> Result<(), String>;
+    /// Facts of the episode that just ended, read before its reset (none by default).
+    fn episode_facts(&self) -> EpisodeFacts {
+        EpisodeFacts::default()
+    }
+    /// Names of the values [`Environment::trace`] gives.
+    fn trace_columns(&self) -> Vec<String> {
+        Vec::new()
+    }
+    /// Positions worth plotting beside an evaluation trace (Multiwalker: the package's
+    /// and each hull's x).
+    fn trace(&self) -> Vec<f32> {
+        Vec::new()
+    }
+}
+
+/// What an episode achieved beyond its return (Multiwalker; NaN and 0 elsewhere).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct EpisodeFacts {
+    /// How far the package moved from its spawn point, in metres (Box2D units).
+    pub displacement: f32,
+    /// Walkers fallen when it ended.
+    pub fallen: u32,
+}
+
+impl Default for EpisodeFacts {
+    fn default() -> Self {
+        Self {
+            displacement: f32::NAN,
+            fallen: 0,
+        }
+    }
 }
 
 /// Implements `snapshot`/`restore` with postcard for a serde type.

@@ -101,7 +101,7 @@ fn run(args: Args) -> Result<(), ProcessError> {
     }
     let mut episodes = CsvWriter::resume(
         run.file("episodes.csv"),
-        "env,episode,end_step,length,return,terminated",
+        "env,episode,end_step,length,return,terminated,displacement,fallen",
         |row| {
             row.split(',')
                 .nth(2)
@@ -109,6 +109,16 @@ fn run(args: Args) -> Result<(), ProcessError> {
                 .is_some_and(|s| s <= first_step)
         },
     )?;
+    // Evaluation: instance 0's positions per step of its first episode.
+    let mut trace = match cfg.evaluate {
+        Some(_) => {
+            let mut header = vec!["step".to_string()];
+            header.extend(envs.instance(0).trace_columns());
+            Some(CsvWriter::create(run.file("trace-world.csv"), &header.join(","))?)
+        }
+        None => None,
+    };
+    let mut tracing_episode = true;
     let mut controls = vec![0.0f32; e * n * ctrl_dim];
     let all_agents = (1u32 << n) - 1;
     let started = Instant::now();
@@ -128,6 +138,24 @@ fn run(args: Args) -> Result<(), ProcessError> {
                 t,
                 &postcard::to_allocvec(&ckpt).expect("checkpoint serialises"),
             )?;
+        }
+        if let Some(w) = trace.as_mut() {
+            let r = envs.results()[0];
+            tracing_episode &= !(t > 0 && (r.terminated || r.truncated));
+            if tracing_episode && t < cfg.steps {
+                let values: Vec<String> = envs
+                    .instance(0)
+                    .trace()
+                    .iter()
+                    .map(|v| format!("{v:.4}"))
+                    .collect();
+                let mut row = t.to_string();
+                for v in values {
+                    row.push(',');
+                    row.push_str(&v);
+                }
+                w.row(&row)?;
+            }
         }
         // Obs(t): local observations, r(t-1), episode ends, own payloads.
         let mut sample = publisher
@@ -195,8 +223,15 @@ fn run(args: Args) -> Result<(), ProcessError> {
             n_episodes += 1;
             return_sum += ep.episode_return;
             let row = format!(
-                "{},{},{},{},{:.6},{}",
-                ep.env, ep.episode, ep.end_step, ep.length, ep.episode_return, ep.terminated as u8
+                "{},{},{},{},{:.6},{},{:.4},{}",
+                ep.env,
+                ep.episode,
+                ep.end_step,
+                ep.length,
+                ep.episode_return,
+                ep.terminated as u8,
+                ep.facts.displacement,
+                ep.facts.fallen
             );
             // A failed write is reported at finish(); the row is kept in the buffer.
             let _ = episodes.row(&row);
@@ -204,6 +239,9 @@ fn run(args: Args) -> Result<(), ProcessError> {
         physics += physics_start.elapsed();
     }
     episodes.finish()?;
+    if let Some(w) = trace {
+        w.finish()?;
+    }
     let wall = started.elapsed().as_secs_f64();
     let summary = Summary {
         steps: cfg.steps,

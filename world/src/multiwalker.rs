@@ -51,7 +51,7 @@ use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 use rapier2d::prelude::*;
 
-use crate::env::Environment;
+use crate::env::{EpisodeFacts, Environment};
 
 /// Pixels per metre of PettingZoo's constants.
 pub const SCALE: f32 = 30.0;
@@ -226,6 +226,16 @@ impl Multiwalker {
         (xs, ys)
     }
 
+    /// Where walker i's hull spawns.
+    fn spawn_hull_x(i: usize) -> f32 {
+        TERRAIN_STEP * TERRAIN_STARTPAD as f32 / 2.0 + (WALKER_SEPARATION * i) as f32 * TERRAIN_STEP
+    }
+
+    /// Where the package spawns: above the hulls' mean x.
+    pub fn spawn_package_x(n: usize) -> f32 {
+        (0..n).map(|i| Self::spawn_hull_x(i) / n as f32).sum()
+    }
+
     /// Builds a fresh world: terrain, walkers, package, the one-time push.
     fn build(&mut self, rng: &mut ChaCha8Rng) {
         let mut world = PhysicsWorld::new();
@@ -254,11 +264,9 @@ impl Multiwalker {
         let n = self.params.n_walkers;
         let init_y = TERRAIN_HEIGHT + 2.0 * LEG_H + SPAWN_LIFT;
         let mut walkers = Vec::with_capacity(n);
-        let mut mean_x = 0.0;
+        let mean_x = Self::spawn_package_x(n);
         for i in 0..n {
-            let init_x = TERRAIN_STEP * TERRAIN_STARTPAD as f32 / 2.0
-                + (WALKER_SEPARATION * i) as f32 * TERRAIN_STEP;
-            mean_x += init_x / n as f32;
+            let init_x = Self::spawn_hull_x(i);
             let push = rng.random_range(-5.0f32..5.0);
             walkers.push(Self::build_walker(&mut world, i, init_x, init_y, push));
         }
@@ -639,6 +647,22 @@ impl Environment for Multiwalker {
         [p.x, p.y, v.x, v.y]
     }
     crate::postcard_state!();
+    fn episode_facts(&self) -> EpisodeFacts {
+        EpisodeFacts {
+            displacement: self.package_position().0 - Self::spawn_package_x(self.params.n_walkers),
+            fallen: self.walkers.iter().filter(|w| w.fallen).count() as u32,
+        }
+    }
+    fn trace_columns(&self) -> Vec<String> {
+        let mut c = vec!["package_x".to_string()];
+        c.extend((0..self.params.n_walkers).map(|w| format!("hull_x{w}")));
+        c
+    }
+    fn trace(&self) -> Vec<f32> {
+        let mut v = vec![self.package_position().0];
+        v.extend((0..self.params.n_walkers).map(|w| self.hull_position(w).0));
+        v
+    }
 }
 
 fn sign(x: f32) -> f32 {

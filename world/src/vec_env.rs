@@ -11,7 +11,7 @@ use protocol::seeds::{derive, Stream};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
-use crate::env::{make_env, Environment};
+use crate::env::{make_env, Environment, EpisodeFacts};
 
 /// One finished episode of one instance.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -26,6 +26,8 @@ pub struct EpisodeRecord {
     pub episode_return: f64,
     /// True when it ended by a terminal event, false by its time limit.
     pub terminated: bool,
+    /// What it achieved (Multiwalker: the package's displacement, walkers fallen).
+    pub facts: EpisodeFacts,
 }
 
 /// What one step did to one instance.
@@ -56,6 +58,8 @@ pub struct VecEnv {
     returns: Vec<f64>,
     episodes: Vec<u64>,
     results: Vec<StepResult>,
+    /// Facts of the episode each instance ended in the last step (read before reset).
+    facts: Vec<EpisodeFacts>,
     step: u64,
     /// Threads stepping the instances; None steps them on the caller's thread.
     pool: Option<rayon::ThreadPool>,
@@ -84,6 +88,7 @@ impl VecEnv {
             returns: vec![0.0; e],
             episodes: vec![0; e],
             results: vec![StepResult::default(); e],
+            facts: vec![EpisodeFacts::default(); e],
             step: 0,
             pool,
         };
@@ -157,40 +162,51 @@ impl VecEnv {
         let per_env = controls.len() / self.envs.len();
         let episode_steps = self.episode_steps;
         // Physics and resets, per instance: touches only that instance's own state.
-        let step_one =
-            |e: usize, env: &mut Box<dyn Environment>, rng: &mut ChaCha8Rng, elapsed: u32| {
-                let (reward, terminated) = env.step(&controls[e * per_env..(e + 1) * per_env], rng);
-                let truncated = !terminated && elapsed + 1 >= episode_steps;
-                if terminated || truncated {
-                    env.reset(rng);
-                }
-                StepResult {
-                    reward,
-                    terminated,
-                    truncated,
-                }
-            };
-        let (envs, rngs, results, elapsed) = (
+        let step_one = |e: usize,
+                        env: &mut Box<dyn Environment>,
+                        rng: &mut ChaCha8Rng,
+                        elapsed: u32,
+                        facts: &mut EpisodeFacts| {
+            let (reward, terminated) = env.step(&controls[e * per_env..(e + 1) * per_env], rng);
+            let truncated = !terminated && elapsed + 1 >= episode_steps;
+            if terminated || truncated {
+                *facts = env.episode_facts();
+                env.reset(rng);
+            }
+            StepResult {
+                reward,
+                terminated,
+                truncated,
+            }
+        };
+        let (envs, rngs, results, facts, elapsed) = (
             &mut self.envs,
             &mut self.rngs,
             &mut self.results,
+            &mut self.facts,
             &self.elapsed,
         );
         match &self.pool {
             None => {
-                let all = envs.iter_mut().zip(rngs.iter_mut()).zip(results.iter_mut());
-                for (e, ((env, rng), result)) in all.enumerate() {
-                    *result = step_one(e, env, rng, elapsed[e]);
+                let all = envs
+                    .iter_mut()
+                    .zip(rngs.iter_mut())
+                    .zip(results.iter_mut())
+                    .zip(facts.iter_mut());
+                for (e, (((env, rng), result), facts)) in all.enumerate() {
+                    *result = step_one(e, env, rng, elapsed[e], facts);
                 }
             }
             Some(pool) => pool.install(|| {
                 let all = envs
                     .par_iter_mut()
                     .zip(rngs.par_iter_mut())
-                    .zip(results.par_iter_mut());
-                all.enumerate().for_each(|(e, ((env, rng), result))| {
-                    *result = step_one(e, env, rng, elapsed[e]);
-                })
+                    .zip(results.par_iter_mut())
+                    .zip(facts.par_iter_mut());
+                all.enumerate()
+                    .for_each(|(e, (((env, rng), result), facts))| {
+                        *result = step_one(e, env, rng, elapsed[e], facts);
+                    })
             }),
         }
         // Episode bookkeeping, in instance order.
@@ -210,6 +226,7 @@ impl VecEnv {
                     length: self.elapsed[e],
                     episode_return: self.returns[e],
                     terminated,
+                    facts: self.facts[e],
                 });
                 self.episodes[e] += 1;
                 self.elapsed[e] = 0;

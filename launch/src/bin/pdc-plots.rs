@@ -1,0 +1,366 @@
+//! `pdc-plots`: the paper's figures and tables from experiment folders, drawn by the
+//! project (plotters; SVG and PNG).
+//!
+//! - `pdc-plots figure4 EXP_DIR --out results/`: one panel per setting, the priority
+//!   method against round-robin, mean ± 1 std over seeds against environment steps, the
+//!   priority method's control reward alone dashed; drawn in the paper's quantity
+//!   (`NAME.svg/png`) and as the mean episode return (`NAME-return.svg/png`); every
+//!   curve in `NAME.csv`.
+//! - `pdc-plots bandwidth EXP_DIR --out results/`: `bandwidth.csv` and `bandwidth.md`:
+//!   per setting and method, bits on air per round, saving against full
+//!   communication, final values ± std over seeds.
+//!
+//! Text needs a TrueType font: DejaVu Sans from its Debian path, or `PDC_FONT`.
+
+use std::collections::BTreeMap;
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+
+use clap::{Parser, Subcommand};
+use launch::results::{self, Band, Quantity, Series};
+use plotters::coord::Shift;
+use plotters::prelude::*;
+
+#[derive(Parser)]
+#[command(about = "Figures and tables of experiments")]
+struct Args {
+    #[command(subcommand)]
+    command: Cmd,
+}
+
+#[derive(Subcommand)]
+enum Cmd {
+    /// Figure 4: learning curves per setting, priority vs round-robin.
+    Figure4 {
+        exp_dir: PathBuf,
+        #[arg(long, default_value = "results")]
+        out: PathBuf,
+        /// Base name of the files written.
+        #[arg(long, default_value = "figure4")]
+        name: String,
+        /// Points per curve.
+        #[arg(long, default_value_t = 50)]
+        bins: usize,
+    },
+    /// The bandwidth table: bits per round, saving, final returns.
+    Bandwidth {
+        exp_dir: PathBuf,
+        #[arg(long, default_value = "results")]
+        out: PathBuf,
+    },
+}
+
+fn main() -> ExitCode {
+    match run(Args::parse()) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("pdc-plots: {e}");
+            ExitCode::from(1)
+        }
+    }
+}
+
+fn run(args: Args) -> Result<(), String> {
+    match args.command {
+        Cmd::Figure4 {
+            exp_dir,
+            out,
+            name,
+            bins,
+        } => figure4(&exp_dir, &out, &name, bins),
+        Cmd::Bandwidth { exp_dir, out } => bandwidth(&exp_dir, &out),
+    }
+}
+
+/// The settings in the paper's order; others after them, alphabetically.
+fn setting_order(setting: &str) -> (usize, String) {
+    let known = ["coverage-3", "multiwalker-3", "multiwalker-6", "formation-8"];
+    (
+        known.iter().position(|k| *k == setting).unwrap_or(known.len()),
+        setting.to_string(),
+    )
+}
+
+type Curves = BTreeMap<(String, String), BTreeMap<Quantity, (Vec<Series>, Band)>>;
+
+fn load_curves(exp_dir: &Path, bins: usize) -> Result<Curves, String> {
+    let mut curves = Curves::new();
+    for (key, dirs) in results::group_runs(exp_dir)? {
+        let mut per_q: BTreeMap<Quantity, Vec<Series>> = BTreeMap::new();
+        for dir in &dirs {
+            match results::read_run(dir) {
+                Ok(r) => {
+                    for (q, s) in r {
+                        per_q.entry(q).or_default().push(s);
+                    }
+                }
+                Err(e) => eprintln!("pdc-plots: skipping {}: {e}", dir.display()),
+            }
+        }
+        let entry = curves.entry(key).or_default();
+        for (q, series) in per_q {
+            let band = results::aggregate(&series, bins);
+            entry.insert(q, (series, band));
+        }
+    }
+    if curves.is_empty() {
+        return Err(format!("{}: no runs with metrics", exp_dir.display()));
+    }
+    Ok(curves)
+}
+
+fn figure4(exp_dir: &Path, out: &Path, name: &str, bins: usize) -> Result<(), String> {
+    let curves = load_curves(exp_dir, bins)?;
+    std::fs::create_dir_all(out).map_err(|e| format!("{}: {e}", out.display()))?;
+    register_font()?;
+    let mut csv = String::from("setting,method,quantity,env_steps,mean,std,seeds\n");
+    for ((setting, method), qs) in &curves {
+        for (q, (_, band)) in qs {
+            for i in 0..band.x.len() {
+                let _ = writeln!(
+                    csv,
+                    "{setting},{method},{},{:.0},{:.4},{:.4},{}",
+                    q.name(),
+                    band.x[i],
+                    band.mean[i],
+                    band.std[i],
+                    band.n[i]
+                );
+            }
+        }
+    }
+    write_atomic(&out.join(format!("{name}.csv")), csv.as_bytes())?;
+    for (suffix, main, control, ylabel) in [
+        (
+            "",
+            Quantity::Paper,
+            Quantity::PaperControl,
+            "375 x mean reward per step (paper's quantity)",
+        ),
+        (
+            "-return",
+            Quantity::EpisodeReturn,
+            Quantity::EpisodeReturnControl,
+            "mean episode return",
+        ),
+    ] {
+        let svg = out.join(format!("{name}{suffix}.svg"));
+        let png = out.join(format!("{name}{suffix}.png"));
+        let size = (1400, 1000);
+        draw_panels(
+            SVGBackend::new(&svg, size).into_drawing_area(),
+            &curves,
+            main,
+            control,
+            ylabel,
+        )?;
+        draw_panels(
+            BitMapBackend::new(&png, size).into_drawing_area(),
+            &curves,
+            main,
+            control,
+            ylabel,
+        )?;
+        println!("{}\n{}", svg.display(), png.display());
+    }
+    Ok(())
+}
+
+fn draw_panels<DB: DrawingBackend>(
+    root: DrawingArea<DB, Shift>,
+    curves: &Curves,
+    main: Quantity,
+    control: Quantity,
+    ylabel: &str,
+) -> Result<(), String> {
+    let err = |e: DrawingAreaErrorKind<DB::ErrorType>| format!("drawing: {e:?}");
+    root.fill(&WHITE).map_err(err)?;
+    let mut settings: Vec<&String> = curves.keys().map(|(s, _)| s).collect();
+    settings.dedup();
+    settings.sort_by_key(|s| setting_order(s));
+    let cols = if settings.len() > 1 { 2 } else { 1 };
+    let rows = settings.len().div_ceil(cols);
+    let panels = root.split_evenly((rows, cols));
+    for (area, setting) in panels.iter().zip(&settings) {
+        let methods: Vec<(&String, &BTreeMap<Quantity, (Vec<Series>, Band)>)> = curves
+            .iter()
+            .filter(|((s, _), _)| s == *setting)
+            .map(|((_, m), q)| (m, q))
+            .collect();
+        let bands: Vec<&Band> = methods
+            .iter()
+            .flat_map(|(_, q)| [q.get(&main), q.get(&control)])
+            .flatten()
+            .map(|(_, b)| b)
+            .collect();
+        let x_max = bands
+            .iter()
+            .filter_map(|b| b.x.last())
+            .fold(0.0f64, |a, &b| a.max(b))
+            / 1e6;
+        let (lo, hi) = bands.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |acc, b| {
+            b.mean.iter().zip(&b.std).fold(acc, |(lo, hi), (m, s)| {
+                (lo.min(m - s), hi.max(m + s))
+            })
+        });
+        if !(lo.is_finite() && hi.is_finite() && x_max > 0.0) {
+            continue;
+        }
+        let pad = (hi - lo).max(1e-6) * 0.05;
+        let seeds = methods
+            .iter()
+            .filter_map(|(_, q)| q.get(&main).map(|(s, _)| s.len()))
+            .max()
+            .unwrap_or(0);
+        let mut chart = ChartBuilder::on(area)
+            .caption(
+                format!("{setting} ({seeds} seed{})", if seeds == 1 { "" } else { "s" }),
+                ("sans-serif", 22),
+            )
+            .margin(12)
+            .x_label_area_size(40)
+            .y_label_area_size(60)
+            .build_cartesian_2d(0.0..x_max, (lo - pad)..(hi + pad))
+            .map_err(err)?;
+        chart
+            .configure_mesh()
+            .x_desc("environment steps (millions)")
+            .y_desc(ylabel)
+            .label_style(("sans-serif", 14))
+            .draw()
+            .map_err(err)?;
+        for (method, q) in &methods {
+            let color = if method.as_str() == "priority" {
+                RGBColor(31, 119, 180)
+            } else {
+                RGBColor(214, 39, 40)
+            };
+            if let Some((_, band)) = q.get(&main) {
+                let upper = band.x.iter().zip(&band.mean).zip(&band.std);
+                let mut polygon: Vec<(f64, f64)> =
+                    upper.clone().map(|((x, m), s)| (x / 1e6, m + s)).collect();
+                polygon.extend(upper.rev().map(|((x, m), s)| (x / 1e6, m - s)));
+                chart
+                    .draw_series(std::iter::once(Polygon::new(polygon, color.mix(0.18))))
+                    .map_err(err)?;
+                chart
+                    .draw_series(LineSeries::new(
+                        band.x.iter().zip(&band.mean).map(|(x, m)| (x / 1e6, *m)),
+                        color.stroke_width(2),
+                    ))
+                    .map_err(err)?
+                    .label(method.replace('_', "-"))
+                    .legend(move |(x, y)| {
+                        PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(2))
+                    });
+            }
+            if method.as_str() == "priority" {
+                if let Some((_, band)) = q.get(&control) {
+                    chart
+                        .draw_series(DashedLineSeries::new(
+                            band.x.iter().zip(&band.mean).map(|(x, m)| (x / 1e6, *m)),
+                            6,
+                            4,
+                            color.stroke_width(1),
+                        ))
+                        .map_err(err)?
+                        .label("priority, control reward alone")
+                        .legend(move |(x, y)| {
+                            PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(1))
+                        });
+                }
+            }
+        }
+        chart
+            .configure_series_labels()
+            .position(SeriesLabelPosition::LowerRight)
+            .background_style(WHITE.mix(0.85))
+            .border_style(BLACK)
+            .label_font(("sans-serif", 14))
+            .draw()
+            .map_err(err)?;
+    }
+    root.present().map_err(err)?;
+    Ok(())
+}
+
+fn bandwidth(exp_dir: &Path, out: &Path) -> Result<(), String> {
+    let curves = load_curves(exp_dir, 1)?;
+    let groups = results::group_runs(exp_dir)?;
+    std::fs::create_dir_all(out).map_err(|e| format!("{}: {e}", out.display()))?;
+    let mut csv = String::from(
+        "setting,method,seeds,bits_per_round,full_bits_per_round,saving,final_paper,final_paper_std,final_return,final_return_std\n",
+    );
+    let mut md = String::from(
+        "| setting | method | seeds | bits on air per round | full communication | saving | final, paper's quantity | final mean episode return |\n|---|---|---|---|---|---|---|---|\n",
+    );
+    let mut keys: Vec<&(String, String)> = groups.keys().collect();
+    keys.sort_by_key(|(s, m)| (setting_order(s), m.clone()));
+    for key in keys {
+        let dirs = &groups[key];
+        let radio: Vec<results::Bandwidth> = dirs
+            .iter()
+            .filter_map(|d| results::read_bandwidth(d).ok())
+            .collect();
+        if radio.is_empty() {
+            eprintln!("pdc-plots: {} {}: no finished run (no arbiter summary)", key.0, key.1);
+            continue;
+        }
+        let mean = |f: fn(&results::Bandwidth) -> f64| {
+            radio.iter().map(f).sum::<f64>() / radio.len() as f64
+        };
+        let (bits, full, saving) = (
+            8.0 * mean(|b| b.bytes_per_round),
+            8.0 * mean(|b| b.full_bytes_per_round),
+            mean(|b| b.saving),
+        );
+        let last = |q: Quantity| {
+            curves
+                .get(key)
+                .and_then(|c| c.get(&q))
+                .map(|(s, _)| results::final_value(s, 0.1))
+                .unwrap_or((f64::NAN, f64::NAN, 0))
+        };
+        let (p, ps, _) = last(Quantity::Paper);
+        let (r, rs, _) = last(Quantity::EpisodeReturn);
+        let _ = writeln!(
+            csv,
+            "{},{},{},{bits:.1},{full:.1},{saving:.4},{p:.2},{ps:.2},{r:.2},{rs:.2}",
+            key.0,
+            key.1,
+            radio.len()
+        );
+        let _ = writeln!(
+            md,
+            "| {} | {} | {} | {bits:.1} | {full:.1} | {:.1} % | {p:.1} ± {ps:.1} | {r:.1} ± {rs:.1} |",
+            key.0,
+            key.1,
+            radio.len(),
+            100.0 * saving
+        );
+    }
+    md.push_str(
+        "\nBits on air per round: the 3N-bit priority aggregate (priority method) plus 136 bits per observation frame sent (postcard: sender id + 4 × f32). Final values: the mean over each run's last tenth of updates, then mean ± std over seeds.\n",
+    );
+    write_atomic(&out.join("bandwidth.csv"), csv.as_bytes())?;
+    write_atomic(&out.join("bandwidth.md"), md.as_bytes())?;
+    println!("{}", out.join("bandwidth.md").display());
+    Ok(())
+}
+
+fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), String> {
+    protocol::runtime::atomic_write(path, bytes).map_err(|e| e.to_string())
+}
+
+/// Registers the font plotters lays text out with (ab_glyph needs one registered).
+fn register_font() -> Result<(), String> {
+    let path = std::env::var("PDC_FONT")
+        .unwrap_or_else(|_| "/usr/share/fonts/truetype/dejavu/DejaVuSans.ttf".into());
+    let bytes = std::fs::read(&path).map_err(|e| {
+        format!("font {path}: {e} (install Debian's fonts-dejavu-core, or set PDC_FONT to a .ttf)")
+    })?;
+    let bytes: &'static [u8] = Box::leak(bytes.into_boxed_slice());
+    plotters::style::register_font("sans-serif", FontStyle::Normal, bytes)
+        .map_err(|_| format!("font {path}: not a TrueType font"))
+}

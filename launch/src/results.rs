@@ -1,0 +1,299 @@
+//! Results of an experiment as the paper shows them: learning curves aggregated over
+//! seeds (mean ± std on a common grid of environment steps), paired by setting, and the
+//! bandwidth table.
+//!
+//! Two quantities per update (agent 0's metrics): the paper's, `375 ×` the mean reward
+//! per step of the update's rollout, penalty included (what its code logs and plots as
+//! "average episode rewards"; `../shared/reference/EXPERIMENTS.md`), and the mean return
+//! of the episodes that finished in the rollout.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+/// The paper's rollout length: its plotted value is this × the mean reward per step.
+pub const PAPER_EPISODE_LENGTH: f64 = 375.0;
+
+/// Which curve.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord)]
+pub enum Quantity {
+    /// 375 × mean reward per step of the rollout, penalty included.
+    Paper,
+    /// The same for the control reward alone (the priority method's dashed line).
+    PaperControl,
+    /// Mean return of the episodes that finished in the rollout, penalty included.
+    EpisodeReturn,
+    /// The same for the control reward alone.
+    EpisodeReturnControl,
+}
+
+impl Quantity {
+    pub fn name(self) -> &'static str {
+        match self {
+            Quantity::Paper => "paper",
+            Quantity::PaperControl => "paper_control",
+            Quantity::EpisodeReturn => "episode_return",
+            Quantity::EpisodeReturnControl => "episode_return_control",
+        }
+    }
+}
+
+/// One run's per-update values of one quantity: (env steps, value), NaNs dropped.
+pub type Series = Vec<(f64, f64)>;
+
+/// Reads agent 0's metrics of a run (final or `.partial`) into each quantity's series.
+pub fn read_run(dir: &Path) -> Result<BTreeMap<Quantity, Series>, String> {
+    let file = dir.join("metrics-agent-0.csv");
+    let file = if file.exists() {
+        file
+    } else {
+        dir.join("metrics-agent-0.csv.partial")
+    };
+    let mut reader =
+        csv::Reader::from_path(&file).map_err(|e| format!("{}: {e}", file.display()))?;
+    let headers = reader
+        .headers()
+        .map_err(|e| format!("{}: {e}", file.display()))?
+        .clone();
+    let col = |name: &str| {
+        headers
+            .iter()
+            .position(|h| h == name)
+            .ok_or_else(|| format!("{}: no column {name}", file.display()))
+    };
+    let steps = col("env_steps")?;
+    let columns = [
+        (Quantity::Paper, col("step_reward")?, PAPER_EPISODE_LENGTH),
+        (
+            Quantity::PaperControl,
+            col("step_reward_control")?,
+            PAPER_EPISODE_LENGTH,
+        ),
+        (Quantity::EpisodeReturn, col("mean_return")?, 1.0),
+        (
+            Quantity::EpisodeReturnControl,
+            col("mean_return_control")?,
+            1.0,
+        ),
+    ];
+    let mut out: BTreeMap<Quantity, Series> = BTreeMap::new();
+    for record in reader.records() {
+        // A row being written when the file was read is incomplete: stop there.
+        let Ok(record) = record else { break };
+        let Some(x) = record.get(steps).and_then(|s| s.parse::<f64>().ok()) else {
+            break;
+        };
+        for (q, c, scale) in columns {
+            if let Some(v) = record.get(c).and_then(|s| s.parse::<f64>().ok()) {
+                if v.is_finite() {
+                    out.entry(q).or_default().push((x, v * scale));
+                }
+            }
+        }
+    }
+    Ok(out)
+}
+
+/// A curve over seeds: grid points with the seeds' mean and (sample) std.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Band {
+    pub x: Vec<f64>,
+    pub mean: Vec<f64>,
+    pub std: Vec<f64>,
+    /// Seeds that have a value at each point.
+    pub n: Vec<usize>,
+}
+
+/// Averages each series over `bins` equal bins of [0, x_max], x_max the shortest run's
+/// last step (so every point has every seed), then takes mean and std over seeds. Runs
+/// whose updates fall at different steps align through the bins; a bin where a seed has
+/// no update takes nothing from that seed.
+pub fn aggregate(series: &[Series], bins: usize) -> Band {
+    let x_max = series
+        .iter()
+        .filter_map(|s| s.last().map(|p| p.0))
+        .fold(f64::INFINITY, f64::min);
+    let mut band = Band {
+        x: Vec::new(),
+        mean: Vec::new(),
+        std: Vec::new(),
+        n: Vec::new(),
+    };
+    if !x_max.is_finite() || x_max <= 0.0 || bins == 0 {
+        return band;
+    }
+    let width = x_max / bins as f64;
+    for b in 0..bins {
+        let (lo, hi) = (b as f64 * width, (b + 1) as f64 * width);
+        let per_seed: Vec<f64> = series
+            .iter()
+            .filter_map(|s| {
+                let v: Vec<f64> = s
+                    .iter()
+                    .filter(|p| p.0 > lo && (p.0 <= hi || (b + 1 == bins && p.0 <= x_max)))
+                    .map(|p| p.1)
+                    .collect();
+                (!v.is_empty()).then(|| v.iter().sum::<f64>() / v.len() as f64)
+            })
+            .collect();
+        if per_seed.is_empty() {
+            continue;
+        }
+        let n = per_seed.len();
+        let mean = per_seed.iter().sum::<f64>() / n as f64;
+        let std = if n > 1 {
+            (per_seed.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / (n - 1) as f64).sqrt()
+        } else {
+            0.0
+        };
+        band.x.push((lo + hi) / 2.0);
+        band.mean.push(mean);
+        band.std.push(std);
+        band.n.push(n);
+    }
+    band
+}
+
+/// The last `fraction` of each series' updates, averaged, then mean ± std over seeds:
+/// a run's final value.
+pub fn final_value(series: &[Series], fraction: f64) -> (f64, f64, usize) {
+    let finals: Vec<f64> = series
+        .iter()
+        .filter(|s| !s.is_empty())
+        .map(|s| {
+            let k = ((s.len() as f64 * fraction).ceil() as usize).clamp(1, s.len());
+            s[s.len() - k..].iter().map(|p| p.1).sum::<f64>() / k as f64
+        })
+        .collect();
+    let n = finals.len();
+    if n == 0 {
+        return (f64::NAN, f64::NAN, 0);
+    }
+    let mean = finals.iter().sum::<f64>() / n as f64;
+    let std = if n > 1 {
+        (finals.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / (n - 1) as f64).sqrt()
+    } else {
+        0.0
+    };
+    (mean, std, n)
+}
+
+/// A run folder's name split into (setting, method, seed): `multiwalker-3-priority-s2`
+/// → (`multiwalker-3`, `priority`, 2).
+pub fn parse_run_name(name: &str) -> Option<(String, String, u64)> {
+    let (rest, seed) = name.rsplit_once("-s")?;
+    let seed = seed.parse().ok()?;
+    let (setting, method) = rest.rsplit_once('-')?;
+    Some((setting.to_string(), method.to_string(), seed))
+}
+
+/// The runs of an experiment folder, grouped by (setting, method): their folders.
+pub fn group_runs(exp_dir: &Path) -> Result<BTreeMap<(String, String), Vec<PathBuf>>, String> {
+    let mut groups: BTreeMap<(String, String), Vec<PathBuf>> = BTreeMap::new();
+    let entries =
+        std::fs::read_dir(exp_dir).map_err(|e| format!("{}: {e}", exp_dir.display()))?;
+    let mut dirs: Vec<PathBuf> = entries
+        .filter_map(|e| e.ok())
+        .map(|e| e.path())
+        .filter(|p| p.is_dir())
+        .collect();
+    dirs.sort();
+    for dir in dirs {
+        let name = dir.file_name().unwrap_or_default().to_string_lossy().to_string();
+        if let Some((setting, method, _)) = parse_run_name(&name) {
+            groups.entry((setting, method)).or_default().push(dir);
+        }
+    }
+    Ok(groups)
+}
+
+/// One row of the bandwidth table: what a run's radio carried (its arbiter summary).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Bandwidth {
+    pub bytes_per_round: f64,
+    pub full_bytes_per_round: f64,
+    pub saving: f64,
+}
+
+/// Reads `arbiter_summary.toml` of a finished run.
+pub fn read_bandwidth(dir: &Path) -> Result<Bandwidth, String> {
+    let path = dir.join("arbiter_summary.toml");
+    let text = std::fs::read_to_string(&path).map_err(|e| format!("{}: {e}", path.display()))?;
+    let table: toml::Table = text
+        .parse()
+        .map_err(|e| format!("{}: {e}", path.display()))?;
+    let get = |k: &str| {
+        table
+            .get(k)
+            .and_then(|v| v.as_float().or_else(|| v.as_integer().map(|i| i as f64)))
+            .ok_or_else(|| format!("{}: no {k}", path.display()))
+    };
+    Ok(Bandwidth {
+        bytes_per_round: get("bytes_per_round")?,
+        full_bytes_per_round: get("full_bytes_per_round")?,
+        saving: get("saving_vs_full")?,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn aggregation_aligns_runs_whose_updates_fall_at_different_steps() {
+        // Seed a updates every 100 steps, seed b every 150; both are linear in x, b one
+        // higher. Binned means of a linear function are the value at the bin's data.
+        let a: Series = (1..=12).map(|k| (k as f64 * 100.0, k as f64)).collect();
+        let b: Series = (1..=9).map(|k| (k as f64 * 150.0, k as f64 * 1.5 + 1.0)).collect();
+        let band = aggregate(&[a.clone(), b.clone()], 3);
+        assert_eq!(band.x, vec![200.0, 600.0, 1000.0]);
+        // Bin (0, 400]: a has 1..4 → 2.5; b has 150, 300 → (2.5 + 4)/2 = 3.25.
+        assert!((band.mean[0] - (2.5 + 3.25) / 2.0).abs() < 1e-12);
+        let sd = ((2.5f64 - 2.875).powi(2) * 2.0).sqrt();
+        assert!((band.std[0] - sd).abs() < 1e-12, "{}", band.std[0]);
+        // Bin (800, 1200]: a 9..12 → 10.5; b 900, 1050, 1200 → (7, 8.5, 10)+1 → 9.5.
+        assert!((band.mean[2] - 10.0).abs() < 1e-12, "{}", band.mean[2]);
+        assert_eq!(band.n, vec![2, 2, 2]);
+        // The shorter run bounds the grid.
+        let short: Series = vec![(100.0, 1.0), (300.0, 3.0)];
+        let band = aggregate(&[a, short], 3);
+        assert_eq!(band.x, vec![50.0, 150.0, 250.0]);
+        assert_eq!(band.n, vec![1, 2, 1], "a bin without an update of a seed");
+    }
+
+    #[test]
+    fn final_value_is_the_mean_over_seeds_of_each_last_fraction() {
+        let a: Series = (1..=10).map(|k| (k as f64, k as f64)).collect();
+        let b: Series = (1..=10).map(|k| (k as f64, 2.0 * k as f64)).collect();
+        let (m, s, n) = final_value(&[a, b], 0.2);
+        // a: mean(9, 10) = 9.5; b: mean(18, 20) = 19.
+        assert!((m - 14.25).abs() < 1e-12);
+        assert!((s - (2.0f64 * 4.75f64.powi(2)).sqrt()).abs() < 1e-12);
+        assert_eq!(n, 2);
+    }
+
+    #[test]
+    fn run_names_split_into_setting_method_and_seed() {
+        assert_eq!(
+            parse_run_name("multiwalker-3-priority-s2"),
+            Some(("multiwalker-3".into(), "priority".into(), 2))
+        );
+        assert_eq!(parse_run_name("logs"), None);
+    }
+
+    #[test]
+    fn a_metrics_file_reads_into_both_quantities() {
+        let dir = std::env::temp_dir().join(format!("pdc-results-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        std::fs::write(
+            dir.join("metrics-agent-0.csv.partial"),
+            "update,env_steps,mean_return,mean_return_control,step_reward,step_reward_control\n\
+             1,1400,NaN,NaN,0.1,0.2\n2,2800,50.0,55.0,0.2,0.3\n3,42",
+        )
+        .unwrap();
+        let r = read_run(&dir).unwrap();
+        assert_eq!(r[&Quantity::Paper], vec![(1400.0, 37.5), (2800.0, 75.0)]);
+        assert_eq!(r[&Quantity::EpisodeReturn], vec![(2800.0, 50.0)]);
+        assert_eq!(r[&Quantity::PaperControl].len(), 2);
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+}
