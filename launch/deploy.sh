@@ -127,6 +127,22 @@ while [ ${#NAME_OF[@]} -gt 0 ]; do
             stop_all
             for p in "${!NAME_OF[@]}"; do wait "$p" 2>/dev/null; done
             NAME_OF=()
+        else
+            # wait -n returned no pid without a signal: children that ended together, whose
+            # statuses bash already holds. Collect them one by one so as not to spin.
+            for p in "${!NAME_OF[@]}"; do
+                if ! kill -0 "$p" 2>/dev/null; then
+                    wait "$p"
+                    prc=$?
+                    echo "${NAME_OF[$p]},$p,$prc,$(date +%s%3N)" >>"$OUT/processes.csv"
+                    if [ "$prc" -ne 0 ]; then
+                        echo "deploy: ${NAME_OF[$p]} (pid $p) failed with exit code $prc" >&2
+                        failed+=("${NAME_OF[$p]}")
+                    fi
+                    unset "NAME_OF[$p]"
+                fi
+            done
+            sleep 0.1
         fi
         continue
     fi

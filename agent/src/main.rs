@@ -283,13 +283,9 @@ fn run(args: Args) -> Result<(), ProcessError> {
         // On resume, r(t-1) is already in the checkpoint.
         if t > 0 && !resumed_here {
             match (&mut brain, eval.as_mut()) {
-                (_, Some(ev)) => ev.observe(
-                    &rewards,
-                    &terminated,
-                    &truncated,
-                    &priorities,
-                    cfg.learn.xi,
-                )?,
+                (_, Some(ev)) => {
+                    ev.observe(&rewards, &terminated, &truncated, &priorities, cfg.learn.xi)?
+                }
                 (Brain::Scripted(p), None) => p.observe(&rewards, &terminated, &truncated),
                 (Brain::Learned(l), None) => l.observe(&rewards, &terminated, &truncated),
             }

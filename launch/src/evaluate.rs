@@ -32,8 +32,12 @@ pub fn prepare(
     }
     let step = match checkpoint {
         Some(s) => s,
-        None => crate::prepare::resume_step(run_dir)
-            .map_err(|_| ConfigError::Invalid(format!("{}: no checkpoint of every process to evaluate", run_dir.display())))?,
+        None => crate::prepare::resume_step(run_dir).map_err(|_| {
+            ConfigError::Invalid(format!(
+                "{}: no checkpoint of every process to evaluate",
+                run_dir.display()
+            ))
+        })?,
     };
     let abs = std::fs::canonicalize(run_dir).map_err(|e| ProcessError::io(run_dir, e))?;
     let per_instance = episodes.div_ceil(cfg.n_envs as u64);
@@ -58,9 +62,8 @@ pub fn prepare(
 type Table = (Vec<String>, Vec<Vec<String>>);
 
 fn read(path: &Path) -> Result<Table, ProcessError> {
-    let mut r = csv::Reader::from_path(path).map_err(|e| {
-        ProcessError::io(path, std::io::Error::other(e.to_string()))
-    })?;
+    let mut r = csv::Reader::from_path(path)
+        .map_err(|e| ProcessError::io(path, std::io::Error::other(e.to_string())))?;
     let header = r
         .headers()
         .map_err(|e| ProcessError::io(path, std::io::Error::other(e.to_string())))?
@@ -76,9 +79,9 @@ fn read(path: &Path) -> Result<Table, ProcessError> {
 }
 
 fn col(t: &Table, name: &str, path: &Path) -> Result<usize, ProcessError> {
-    t.0.iter().position(|h| h == name).ok_or_else(|| {
-        ProcessError::Protocol(format!("{}: no column {name}", path.display()))
-    })
+    t.0.iter()
+        .position(|h| h == name)
+        .ok_or_else(|| ProcessError::Protocol(format!("{}: no column {name}", path.display())))
 }
 
 /// Writes `eval.csv` and `trace.csv` of a finished evaluation folder. Returns the
@@ -87,7 +90,9 @@ pub fn report(dir: &Path) -> Result<(usize, f64), ProcessError> {
     let run = RunDir::open(dir)?;
     let cfg = &run.config;
     let Some(ev) = &cfg.evaluate else {
-        return Err(ConfigError::Invalid(format!("{}: not an evaluation folder", dir.display())).into());
+        return Err(
+            ConfigError::Invalid(format!("{}: not an evaluation folder", dir.display())).into(),
+        );
     };
     let n = cfg.n_agents;
     let per_instance = ev.episodes.div_ceil(cfg.n_envs as u64);
@@ -96,19 +101,32 @@ pub fn report(dir: &Path) -> Result<(usize, f64), ProcessError> {
     // fallen) with the agents' penalty-included returns, averaged over agents.
     let world_path = dir.join("episodes.csv");
     let world = read(&world_path)?;
-    let [w_env, w_ep, w_len, w_ret, w_term, w_disp, w_fallen] =
-        ["env", "episode", "length", "return", "terminated", "displacement", "fallen"]
-            .map(|c| col(&world, c, &world_path));
+    let [w_env, w_ep, w_len, w_ret, w_term, w_disp, w_fallen] = [
+        "env",
+        "episode",
+        "length",
+        "return",
+        "terminated",
+        "displacement",
+        "fallen",
+    ]
+    .map(|c| col(&world, c, &world_path));
     let (w_env, w_ep, w_len, w_ret, w_term, w_disp, w_fallen) =
         (w_env?, w_ep?, w_len?, w_ret?, w_term?, w_disp?, w_fallen?);
     let mut learned: BTreeMap<(String, String), (f64, usize)> = BTreeMap::new();
     for i in 0..n {
         let path = dir.join(format!("episodes-agent-{i}.csv"));
         let t = read(&path)?;
-        let (e, k, r) = (col(&t, "env", &path)?, col(&t, "episode", &path)?, col(&t, "return", &path)?);
+        let (e, k, r) = (
+            col(&t, "env", &path)?,
+            col(&t, "episode", &path)?,
+            col(&t, "return", &path)?,
+        );
         for row in &t.1 {
             let v: f64 = row[r].parse().unwrap_or(f64::NAN);
-            let entry = learned.entry((row[e].clone(), row[k].clone())).or_insert((0.0, 0));
+            let entry = learned
+                .entry((row[e].clone(), row[k].clone()))
+                .or_insert((0.0, 0));
             entry.0 += v;
             entry.1 += 1;
         }
@@ -116,7 +134,13 @@ pub fn report(dir: &Path) -> Result<(usize, f64), ProcessError> {
     let mut rows: Vec<(u64, usize, &Vec<String>)> = world
         .1
         .iter()
-        .filter_map(|r| Some((r[w_ep].parse::<u64>().ok()?, r[w_env].parse::<usize>().ok()?, r)))
+        .filter_map(|r| {
+            Some((
+                r[w_ep].parse::<u64>().ok()?,
+                r[w_env].parse::<usize>().ok()?,
+                r,
+            ))
+        })
         .filter(|(ep, _, _)| *ep < per_instance)
         .collect();
     rows.sort_by_key(|(ep, env, _)| (*ep, *env));
@@ -161,7 +185,12 @@ pub fn report(dir: &Path) -> Result<(usize, f64), ProcessError> {
     let slots: BTreeMap<(&str, &str), &str> = arbiter
         .1
         .iter()
-        .map(|r| ((r[a_step].as_str(), r[a_agent].as_str()), r[a_slot].as_str()))
+        .map(|r| {
+            (
+                (r[a_step].as_str(), r[a_agent].as_str()),
+                r[a_slot].as_str(),
+            )
+        })
         .collect();
     let mut trace = String::from("step,agent,a_p,level,slot,heard,x,y,package_x,hull_x\n");
     let mut agent_rows: Vec<(u64, usize, Vec<String>)> = Vec::new();
@@ -175,10 +204,16 @@ pub fn report(dir: &Path) -> Result<(usize, f64), ProcessError> {
     agent_rows.sort_by_key(|(s, i, _)| (*s, *i));
     for (step, i, r) in &agent_rows {
         let s = step.to_string();
-        let slot = slots.get(&(s.as_str(), i.to_string().as_str())).copied().unwrap_or("");
+        let slot = slots
+            .get(&(s.as_str(), i.to_string().as_str()))
+            .copied()
+            .unwrap_or("");
         let w = by_step.get(s.as_str());
         let pick = |c: Option<usize>| w.and_then(|w| c.map(|c| w[c].clone())).unwrap_or_default();
-        let hull = world_trace.0.iter().position(|h| *h == format!("hull_x{i}"));
+        let hull = world_trace
+            .0
+            .iter()
+            .position(|h| *h == format!("hull_x{i}"));
         // step,a_p,level,heard,x,y from the agent.
         trace.push_str(&format!(
             "{step},{i},{},{},{slot},{},{},{},{},{}\n",
@@ -192,6 +227,10 @@ pub fn report(dir: &Path) -> Result<(usize, f64), ProcessError> {
         ));
     }
     atomic_write(&dir.join("trace.csv"), trace.as_bytes())?;
-    let mean = if rows.is_empty() { f64::NAN } else { sum / rows.len() as f64 };
+    let mean = if rows.is_empty() {
+        f64::NAN
+    } else {
+        sum / rows.len() as f64
+    };
     Ok((rows.len(), mean))
 }

@@ -87,7 +87,10 @@ fn main() -> ExitCode {
         } => launch::evaluate::prepare(&run_dir, episodes, checkpoint, seed, out.as_deref())
             .map(|dir| println!("{}", dir.display())),
         Command::EvalReport { dir } => launch::evaluate::report(&dir).map(|(k, mean)| {
-            eprintln!("deployctl: {k} episodes, mean return {mean:.3}; {}", dir.join("eval.csv").display())
+            eprintln!(
+                "deployctl: {k} episodes, mean return {mean:.3}; {}",
+                dir.join("eval.csv").display()
+            )
         }),
         Command::Clean { run_dir, force } => launch::clean::clean(&run_dir, force).map(|r| {
             if r.dead_nodes_cleaned > 0 || !r.leftovers_removed.is_empty() {

@@ -189,8 +189,7 @@ pub fn parse_run_name(name: &str) -> Option<(String, String, u64)> {
 /// The runs of an experiment folder, grouped by (setting, method): their folders.
 pub fn group_runs(exp_dir: &Path) -> Result<BTreeMap<(String, String), Vec<PathBuf>>, String> {
     let mut groups: BTreeMap<(String, String), Vec<PathBuf>> = BTreeMap::new();
-    let entries =
-        std::fs::read_dir(exp_dir).map_err(|e| format!("{}: {e}", exp_dir.display()))?;
+    let entries = std::fs::read_dir(exp_dir).map_err(|e| format!("{}: {e}", exp_dir.display()))?;
     let mut dirs: Vec<PathBuf> = entries
         .filter_map(|e| e.ok())
         .map(|e| e.path())
@@ -198,7 +197,11 @@ pub fn group_runs(exp_dir: &Path) -> Result<BTreeMap<(String, String), Vec<PathB
         .collect();
     dirs.sort();
     for dir in dirs {
-        let name = dir.file_name().unwrap_or_default().to_string_lossy().to_string();
+        let name = dir
+            .file_name()
+            .unwrap_or_default()
+            .to_string_lossy()
+            .to_string();
         if let Some((setting, method, _)) = parse_run_name(&name) {
             groups.entry((setting, method)).or_default().push(dir);
         }
@@ -243,7 +246,9 @@ mod tests {
         // Seed a updates every 100 steps, seed b every 150; both are linear in x, b one
         // higher. Binned means of a linear function are the value at the bin's data.
         let a: Series = (1..=12).map(|k| (k as f64 * 100.0, k as f64)).collect();
-        let b: Series = (1..=9).map(|k| (k as f64 * 150.0, k as f64 * 1.5 + 1.0)).collect();
+        let b: Series = (1..=9)
+            .map(|k| (k as f64 * 150.0, k as f64 * 1.5 + 1.0))
+            .collect();
         let band = aggregate(&[a.clone(), b.clone()], 3);
         assert_eq!(band.x, vec![200.0, 600.0, 1000.0]);
         // Bin (0, 400]: a has 1..4 → 2.5; b has 150, 300 → (2.5 + 4)/2 = 3.25.

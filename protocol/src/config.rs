@@ -504,7 +504,9 @@ impl Config {
         let n = self.n_agents;
         if let Some(ev) = &self.evaluate {
             if self.policy.kind != PolicyKind::Learned {
-                return bad("[evaluate] needs policy.kind = \"learned\": it loads trained agents".into());
+                return bad(
+                    "[evaluate] needs policy.kind = \"learned\": it loads trained agents".into(),
+                );
             }
             if ev.episodes == 0 {
                 return bad("evaluate.episodes = 0: must be at least 1".into());

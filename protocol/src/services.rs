@@ -90,53 +90,83 @@ pub struct Services {
     n_envs: usize,
 }
 
+/// Opens a service, retrying for up to 10 s while another process of the deployment is
+/// still creating it: on a loaded machine iceoryx2 reports `HangsInCreation` (or that it
+/// is being created) to the process that opens it meanwhile, which is not a failure.
+fn open_retrying<T, E: std::fmt::Debug>(
+    what: &str,
+    mut open: impl FnMut() -> Result<Result<T, E>, ServiceError>,
+) -> Result<T, ServiceError> {
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(10);
+    loop {
+        match open()? {
+            Ok(service) => return Ok(service),
+            Err(err) => {
+                let transient = matches!(
+                    format!("{err:?}").as_str(),
+                    s if s.contains("HangsInCreation") || s.contains("IsBeingCreatedByAnotherInstance")
+                );
+                if !transient || std::time::Instant::now() > deadline {
+                    return Err(ServiceError::iox(what, err));
+                }
+                std::thread::sleep(std::time::Duration::from_millis(50));
+            }
+        }
+    }
+}
+
 impl Services {
     /// Opens (or creates) every service, sized for the config's N agents and E instances.
     pub fn open(node: &Node<Ipc>, config: &Config) -> Result<Self, ServiceError> {
         let n = config.n_agents;
         // Room for every process of the deployment plus one observer (a monitor tool).
         let max_nodes = n + 3;
-        let obs = node
-            .service_builder(&name("pdc/obs")?)
-            .publish_subscribe::<[ObsRecord]>()
-            .user_header::<StepHeader>()
-            .max_publishers(1) // the world
-            .max_subscribers(n + 2) // N agents, the arbiter, one observer
-            .subscriber_max_buffer_size(3) // agents hold at most Obs(t); the arbiter Obs(t) and Obs(t+1)
-            .history_size(0)
-            .max_nodes(max_nodes)
-            .open_or_create()
-            .map_err(|err| ServiceError::iox("service pdc/obs", err))?;
-        let actions = node
-            .service_builder(&name("pdc/actions")?)
-            .publish_subscribe::<[ActionRecord]>()
-            .user_header::<ActionHeader>()
-            .max_publishers(n) // one per agent
-            .max_subscribers(3) // world, arbiter, one observer
-            .subscriber_max_buffer_size(2 * n) // at most one step of N samples is unread
-            .history_size(0)
-            .max_nodes(max_nodes)
-            .open_or_create()
-            .map_err(|err| ServiceError::iox("service pdc/actions", err))?;
-        let delivery = node
-            .service_builder(&name("pdc/delivery")?)
-            .publish_subscribe::<[DeliveryRecord]>()
-            .user_header::<StepHeader>()
-            .max_publishers(1) // the arbiter
-            .max_subscribers(n + 1) // N agents, one observer
-            .subscriber_max_buffer_size(2) // the arbiter publishes t+1 only after all acted on t
-            .history_size(0)
-            .max_nodes(max_nodes)
-            .open_or_create()
-            .map_err(|err| ServiceError::iox("service pdc/delivery", err))?;
-        let wake = |service: &str, notifiers: usize, listeners: usize| {
-            node.service_builder(&name(service)?)
-                .event()
-                .max_notifiers(notifiers)
-                .max_listeners(listeners)
+        let obs = open_retrying("service pdc/obs", || {
+            Ok(node
+                .service_builder(&name("pdc/obs")?)
+                .publish_subscribe::<[ObsRecord]>()
+                .user_header::<StepHeader>()
+                .max_publishers(1) // the world
+                .max_subscribers(n + 2) // N agents, the arbiter, one observer
+                .subscriber_max_buffer_size(3) // agents hold at most Obs(t); the arbiter Obs(t) and Obs(t+1)
+                .history_size(0)
                 .max_nodes(max_nodes)
-                .open_or_create()
-                .map_err(|err| ServiceError::iox(format!("service {service}"), err))
+                .open_or_create())
+        })?;
+        let actions = open_retrying("service pdc/actions", || {
+            Ok(node
+                .service_builder(&name("pdc/actions")?)
+                .publish_subscribe::<[ActionRecord]>()
+                .user_header::<ActionHeader>()
+                .max_publishers(n) // one per agent
+                .max_subscribers(3) // world, arbiter, one observer
+                .subscriber_max_buffer_size(2 * n) // at most one step of N samples is unread
+                .history_size(0)
+                .max_nodes(max_nodes)
+                .open_or_create())
+        })?;
+        let delivery = open_retrying("service pdc/delivery", || {
+            Ok(node
+                .service_builder(&name("pdc/delivery")?)
+                .publish_subscribe::<[DeliveryRecord]>()
+                .user_header::<StepHeader>()
+                .max_publishers(1) // the arbiter
+                .max_subscribers(n + 1) // N agents, one observer
+                .subscriber_max_buffer_size(2) // the arbiter publishes t+1 only after all acted on t
+                .history_size(0)
+                .max_nodes(max_nodes)
+                .open_or_create())
+        })?;
+        let wake = |service: &str, notifiers: usize, listeners: usize| {
+            open_retrying(&format!("service {service}"), || {
+                Ok(node
+                    .service_builder(&name(service)?)
+                    .event()
+                    .max_notifiers(notifiers)
+                    .max_listeners(listeners)
+                    .max_nodes(max_nodes)
+                    .open_or_create())
+            })
         };
         Ok(Self {
             obs,

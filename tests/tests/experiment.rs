@@ -95,13 +95,19 @@ fn a_killed_experiment_resumes_to_the_uninterrupted_files() {
     let stderr = String::from_utf8_lossy(&o.stderr);
     assert!(o.status.success(), "{stderr}");
     assert!(stderr.contains("2/2 runs finished"), "{stderr}");
-    assert!(stderr.contains("experiment tiny: 0/2 runs done, 2 running"), "one progress line: {stderr}");
+    assert!(
+        stderr.contains("experiment tiny: 0/2 runs done, 2 running"),
+        "one progress line: {stderr}"
+    );
 
     // Again: nothing to do.
     let again = runner(&exp, &whole_root, &[]).output().unwrap();
     let stderr = String::from_utf8_lossy(&again.stderr);
     assert!(again.status.success(), "{stderr}");
-    assert!(stderr.contains("2 run(s) already finished, skipped"), "{stderr}");
+    assert!(
+        stderr.contains("2 run(s) already finished, skipped"),
+        "{stderr}"
+    );
 
     // The same experiment, its runner killed with SIGKILL once both runs checkpointed.
     let cut_root = base.join("cut");
@@ -152,7 +158,11 @@ fn a_killed_experiment_resumes_to_the_uninterrupted_files() {
         let a = whole_root.join("tiny").join(run);
         let b = cut_root.join("tiny").join(run);
         for file in ["episodes.csv", "arbiter.csv"] {
-            assert_eq!(read_csv(&a.join(file)), read_csv(&b.join(file)), "{run} {file}");
+            assert_eq!(
+                read_csv(&a.join(file)),
+                read_csv(&b.join(file)),
+                "{run} {file}"
+            );
         }
         for agent in 0..3 {
             let file = format!("metrics-agent-{agent}.csv");
@@ -160,7 +170,11 @@ fn a_killed_experiment_resumes_to_the_uninterrupted_files() {
             let (hb, rb) = read_csv(&b.join(&file));
             assert_eq!(ha, hb);
             assert_eq!(ra.len(), 1000 / 50 - 1);
-            assert_eq!(without_timing(ra), without_timing(rb), "{run} agent {agent}");
+            assert_eq!(
+                without_timing(ra),
+                without_timing(rb),
+                "{run} agent {agent}"
+            );
         }
         assert!(leftovers(&b).is_empty());
     }
@@ -183,7 +197,10 @@ fn a_second_runner_of_the_same_experiment_is_refused() {
         .unwrap();
     let lock = root.join("tiny/.runner.lock");
     let start = Instant::now();
-    while std::fs::read_to_string(&lock).unwrap_or_default().is_empty() {
+    while std::fs::read_to_string(&lock)
+        .unwrap_or_default()
+        .is_empty()
+    {
         assert!(start.elapsed() < Duration::from_secs(30));
         std::thread::sleep(Duration::from_millis(20));
     }
@@ -219,7 +236,10 @@ fn list_shows_each_runs_state_and_slurm_writes_one_task_per_run() {
     let o = runner(&exp, &root, &["--list"]).output().unwrap();
     let stdout = String::from_utf8_lossy(&o.stdout);
     assert!(o.status.success());
-    assert!(stdout.contains("smoke-s3: Fresh, 0/4000 env steps"), "{stdout}");
+    assert!(
+        stdout.contains("smoke-s3: Fresh, 0/4000 env steps"),
+        "{stdout}"
+    );
     let o = runner(&exp, &root, &["--slurm"]).output().unwrap();
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let script = std::fs::read_to_string(root.join("tiny/slurm-5cpu.sh")).unwrap();

@@ -114,7 +114,10 @@ fn run(args: Args) -> Result<(), ProcessError> {
         Some(_) => {
             let mut header = vec!["step".to_string()];
             header.extend(envs.instance(0).trace_columns());
-            Some(CsvWriter::create(run.file("trace-world.csv"), &header.join(","))?)
+            Some(CsvWriter::create(
+                run.file("trace-world.csv"),
+                &header.join(","),
+            )?)
         }
         None => None,
     };

@@ -51,7 +51,7 @@ use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 use rapier2d::prelude::*;
 
-use crate::env::{EpisodeFacts, Environment};
+use crate::env::{Environment, EpisodeFacts};
 
 /// Pixels per metre of PettingZoo's constants.
 pub const SCALE: f32 = 30.0;

@@ -1,0 +1,164 @@
+//! Evaluation through real processes: a trained run's agents load one checkpoint and act
+//! with the mean action; the same checkpoint and seed give the same files.
+
+use std::path::Path;
+use std::process::{Command, Output};
+use std::time::Duration;
+
+use tests::*;
+
+const TINY_MULTIWALKER: &[&str] = &[
+    "env=\"multiwalker\"",
+    "policy.kind=\"learned\"",
+    "n_envs=2",
+    "steps=200",
+    "learn.hidden=16",
+    "learn.rollout_steps=50",
+    "learn.epochs=2",
+    "learn.minibatches=2",
+    "learn.checkpoint_every=2",
+];
+
+fn evaluate(run: &Path, args: &[&str]) -> Output {
+    Command::new(root().join("launch/evaluate.sh"))
+        .arg(run)
+        .args(args)
+        .env("PDC_BIN_DIR", bin_dir())
+        .output()
+        .unwrap()
+}
+
+#[test]
+fn evaluation_is_deterministic_and_reports_episodes_and_a_trace() {
+    let run = run_dir("eval-trained");
+    let o = deploy(
+        &smoke_config(),
+        &run,
+        TINY_MULTIWALKER,
+        Duration::from_secs(180),
+    );
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+
+    let (a, b) = (run.join("eval-a"), run.join("eval-b"));
+    for out in [&a, &b] {
+        let o = evaluate(
+            &run,
+            &[
+                "--episodes",
+                "3",
+                "--seed",
+                "9",
+                "--out",
+                out.to_str().unwrap(),
+            ],
+        );
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    }
+    for file in ["eval.csv", "trace.csv", "episodes.csv", "arbiter.csv"] {
+        assert_eq!(read_csv(&a.join(file)), read_csv(&b.join(file)), "{file}");
+    }
+    let (header, rows) = read_csv(&a.join("eval.csv"));
+    assert_eq!(rows.len(), 3, "the episodes asked for");
+    for name in [
+        "return",
+        "control_return",
+        "length",
+        "ended",
+        "displacement",
+        "fallen",
+    ] {
+        assert!(header.contains(&name.to_string()), "{name}");
+    }
+    // The penalty-included return is below the control return (ξ·a_p > 0).
+    let ret = column(&header, &rows, "return");
+    let ctl = column(&header, &rows, "control_return");
+    assert!(ret.iter().zip(&ctl).all(|(r, c)| r < c), "{ret:?} {ctl:?}");
+    assert!(column(&header, &rows, "displacement")
+        .iter()
+        .all(|d| d.is_finite()));
+
+    let (header, rows) = read_csv(&a.join("trace.csv"));
+    assert_eq!(
+        header,
+        [
+            "step",
+            "agent",
+            "a_p",
+            "level",
+            "slot",
+            "heard",
+            "x",
+            "y",
+            "package_x",
+            "hull_x"
+        ]
+    );
+    // Three agents per step, one slot per step (L = 1), from step 0.
+    assert_eq!(rows.len() % 3, 0);
+    assert_eq!(rows[0][0], "0");
+    let slots = column(&header, &rows, "slot");
+    for step in slots.chunks(3) {
+        assert_eq!(step.iter().sum::<f64>(), 1.0, "one slot a round");
+    }
+    // The mean action: nothing sampled, so each level is the quantised a_p.
+    for (a_p, level) in column(&header, &rows, "a_p")
+        .iter()
+        .zip(column(&header, &rows, "level"))
+    {
+        assert_eq!(level, (a_p * 8.0).floor().min(7.0), "{a_p}");
+    }
+    // Nothing learned or checkpointed during the evaluation.
+    assert!(!a.join("metrics-agent-0.csv").exists());
+    assert!(!a.join("checkpoints").exists());
+
+    // Another seed: other episodes.
+    let c = run.join("eval-c");
+    let o = evaluate(
+        &run,
+        &[
+            "--episodes",
+            "3",
+            "--seed",
+            "10",
+            "--out",
+            c.to_str().unwrap(),
+        ],
+    );
+    assert!(o.status.success());
+    assert_ne!(
+        read_csv(&a.join("trace.csv")),
+        read_csv(&c.join("trace.csv"))
+    );
+}
+
+#[test]
+fn evaluating_a_missing_checkpoint_is_a_config_error() {
+    let run = run_dir("eval-missing");
+    let o = deploy(
+        &smoke_config(),
+        &run,
+        TINY_MULTIWALKER,
+        Duration::from_secs(180),
+    );
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let o = evaluate(&run, &["--checkpoint", "77"]);
+    assert_eq!(
+        o.status.code(),
+        Some(1),
+        "deploy.sh reports the agents' exit 2"
+    );
+    let log = std::fs::read_to_string(run.join("eval-77/logs/agent-0.log")).unwrap();
+    assert!(log.contains("evaluate: no checkpoint"), "{log}");
+    // A scripted run has nothing to evaluate: refused before anything starts.
+    let scripted = run_dir("eval-scripted");
+    let o = deploy(
+        &smoke_config(),
+        &scripted,
+        &["steps=20"],
+        Duration::from_secs(60),
+    );
+    assert!(o.status.success());
+    let o = evaluate(&scripted, &[]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("no checkpoint of every process"));
+}
