@@ -102,7 +102,9 @@ fn setting_order(setting: &str) -> (usize, String) {
     )
 }
 
-type Curves = BTreeMap<(String, String), BTreeMap<Quantity, (Vec<Series>, Band)>>;
+/// Per (setting, method): each quantity's per-seed series and their band.
+type MethodCurves = BTreeMap<Quantity, (Vec<Series>, Band)>;
+type Curves = BTreeMap<(String, String), MethodCurves>;
 
 fn load_curves(exp_dir: &Path, bins: usize) -> Result<Curves, String> {
     let mut curves = Curves::new();
@@ -203,7 +205,7 @@ fn draw_panels<DB: DrawingBackend>(
     let rows = settings.len().div_ceil(cols);
     let panels = root.split_evenly((rows, cols));
     for (area, setting) in panels.iter().zip(&settings) {
-        let methods: Vec<(&String, &BTreeMap<Quantity, (Vec<Series>, Band)>)> = curves
+        let methods: Vec<(&String, &MethodCurves)> = curves
             .iter()
             .filter(|((s, _), _)| s == *setting)
             .map(|((_, m), q)| (m, q))
