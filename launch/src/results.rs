@@ -255,14 +255,17 @@ mod tests {
         assert!((band.mean[0] - (2.5 + 3.25) / 2.0).abs() < 1e-12);
         let sd = ((2.5f64 - 2.875).powi(2) * 2.0).sqrt();
         assert!((band.std[0] - sd).abs() < 1e-12, "{}", band.std[0]);
-        // Bin (800, 1200]: a 9..12 → 10.5; b 900, 1050, 1200 → (7, 8.5, 10)+1 → 9.5.
-        assert!((band.mean[2] - 10.0).abs() < 1e-12, "{}", band.mean[2]);
+        // Bin (800, 1200]: a 9..12 → 10.5; b at 900, 1050, 1200 → 10, 11.5, 13 → 11.5.
+        assert!((band.mean[2] - 11.0).abs() < 1e-12, "{}", band.mean[2]);
         assert_eq!(band.n, vec![2, 2, 2]);
         // The shorter run bounds the grid.
         let short: Series = vec![(100.0, 1.0), (300.0, 3.0)];
         let band = aggregate(&[a, short], 3);
         assert_eq!(band.x, vec![50.0, 150.0, 250.0]);
-        assert_eq!(band.n, vec![1, 2, 1], "a bin without an update of a seed");
+        // The short run has no update in (100, 200]: that bin takes a's value alone.
+        assert_eq!(band.n, vec![2, 1, 2], "a bin without an update of a seed");
+        assert_eq!(band.mean[1], 2.0);
+        assert_eq!(band.std[1], 0.0);
     }
 
     #[test]
