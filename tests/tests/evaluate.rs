@@ -100,12 +100,18 @@ fn evaluation_is_deterministic_and_reports_episodes_and_a_trace() {
     for step in slots.chunks(3) {
         assert_eq!(step.iter().sum::<f64>(), 1.0, "one slot a round");
     }
-    // The mean action: nothing sampled, so each level is the quantised a_p.
+    // The mean action: nothing sampled, so each level is the quantised a_p (the trace
+    // rounds a_p to 5 decimals: at a level boundary either side is right).
     for (a_p, level) in column(&header, &rows, "a_p")
         .iter()
         .zip(column(&header, &rows, "level"))
     {
-        assert_eq!(level, (a_p * 8.0).floor().min(7.0), "{a_p}");
+        let scaled = a_p * 8.0;
+        let at_boundary = (scaled - scaled.round()).abs() < 1e-3;
+        assert!(
+            level == scaled.floor().min(7.0) || (at_boundary && level == scaled.round() - 1.0),
+            "a_p {a_p}, level {level}"
+        );
     }
     // Nothing learned or checkpointed during the evaluation.
     assert!(!a.join("metrics-agent-0.csv").exists());
