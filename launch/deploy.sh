@@ -55,6 +55,17 @@ if [ -z "${PDC_BIN_DIR:-}" ]; then
 fi
 BIN=${PDC_BIN_DIR:-$ROOT/target/release}
 
+# One deployment per run folder: hold an exclusive lock on it for the deployment's whole
+# life (the processes inherit it, so it also outlives a killed deploy.sh until they end),
+# taken before any file of the folder is touched.
+mkdir -p "$OUT" || exit 2
+exec 9<>"$OUT/.deploy.lock"
+if ! flock -n 9; then
+    echo "deploy: run folder $OUT in use by pid $(cat "$OUT/.deploy.lock" 2>/dev/null || echo '?')" >&2
+    exit 2
+fi
+echo $$ >"$OUT/.deploy.lock"
+
 RESUME_ARGS=()
 if [ -n "$RESUME" ]; then
     [ ${#SETS[@]} -eq 0 ] || { echo "deploy: --resume takes no --set: the run continues with its own config" >&2; exit 2; }

@@ -138,3 +138,59 @@ fn invalid_configs_are_rejected_up_front_with_the_reason() {
     assert_eq!(o.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&o.stderr).contains("config file not found"));
 }
+
+/// One deployment per run folder: a second `deploy.sh` into a running one's folder is
+/// refused before it touches any file there, naming the holder; Ctrl-C of the first
+/// stops everything with 130.
+#[test]
+fn a_second_deployment_into_a_running_folder_is_refused() {
+    use std::process::Stdio;
+    use std::time::Instant;
+    let out = run_dir("folder-lock");
+    let mut first = deploy_command(&smoke_config(), &out, &["steps=1000000"])
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    let start = Instant::now();
+    while pids(&out).len() < 5 {
+        assert!(
+            start.elapsed() < Duration::from_secs(30),
+            "the first never started"
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let config_before = std::fs::read_to_string(out.join("config.toml")).unwrap();
+    let second = deploy_command(&smoke_config(), &out, &["steps=10", "seed=99"])
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&second.stderr);
+    assert_eq!(second.status.code(), Some(2), "{stderr}");
+    assert!(
+        stderr.contains(&format!("in use by pid {}", first.id())),
+        "{stderr}"
+    );
+    assert_eq!(
+        std::fs::read_to_string(out.join("config.toml")).unwrap(),
+        config_before,
+        "the running deployment's config is untouched"
+    );
+    std::process::Command::new("kill")
+        .args(["-INT", &first.id().to_string()])
+        .status()
+        .unwrap();
+    let start = Instant::now();
+    let status = loop {
+        if let Some(s) = first.try_wait().unwrap() {
+            break s;
+        }
+        assert!(
+            start.elapsed() < Duration::from_secs(30),
+            "SIGINT did not stop it"
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    };
+    assert_eq!(status.code(), Some(130));
+    assert!(pids(&out).iter().all(|(_, p)| !alive(*p)));
+    assert!(leftovers(&out).is_empty(), "{:?}", leftovers(&out));
+}

@@ -354,23 +354,39 @@ fn stop_all(running: &mut [Running]) {
     }
 }
 
-/// A run folder whose processes (from an earlier, killed runner) are still stopping is
-/// waited for, up to 30 s.
+/// A run folder whose deployment (from an earlier, killed runner) is still stopping is
+/// waited for, up to 30 s: its processes, and its `deploy.sh`, which holds the folder's
+/// lock until it has cleaned up.
 fn wait_until_free(dir: &Path) -> Result<(), String> {
     let deadline = Instant::now() + Duration::from_secs(30);
     loop {
         let alive = live_processes(dir);
-        if alive.is_empty() {
+        if alive.is_empty() && deploy_lock_is_free(dir) {
             return Ok(());
         }
         if Instant::now() > deadline {
             return Err(format!(
-                "{} is still in use by pid(s) {alive:?} of an earlier deployment",
+                "{} is still in use by an earlier deployment (processes {alive:?})",
                 dir.display()
             ));
         }
         std::thread::sleep(Duration::from_millis(250));
     }
+}
+
+/// Whether no `deploy.sh` holds the folder's lock (`deploy.sh` takes it with flock).
+fn deploy_lock_is_free(dir: &Path) -> bool {
+    let Ok(file) = File::open(dir.join(".deploy.lock")) else {
+        return true; // never deployed
+    };
+    // SAFETY: flock on a file descriptor this function owns; released at once.
+    unsafe {
+        if libc::flock(file.as_raw_fd(), libc::LOCK_EX | libc::LOCK_NB) != 0 {
+            return false;
+        }
+        libc::flock(file.as_raw_fd(), libc::LOCK_UN);
+    }
+    true
 }
 
 /// Processes listed in the folder's `pids` file that are alive and still name the
