@@ -285,6 +285,7 @@ pub fn slurm_scripts(
     exp: &Experiment,
     experiment_file: &Path,
     root: &Path,
+    runs_root: &Path,
     extra: &[String],
 ) -> Vec<(String, String)> {
     use std::collections::BTreeMap;
@@ -323,6 +324,7 @@ pub fn slurm_scripts(
                  #SBATCH --output={dir}/slurm-%A_%a.out\n\
                  set -euo pipefail\n\
                  cd {root}\n\
+                 export PDC_RUNS_ROOT={runs_root}\n\
                  # The runner resumes the task's run from its checkpoints when it was\n\
                  # preempted or requeued; a finished run is skipped.\n\
                  exec launch/experiment.sh {file} --task \"$SLURM_ARRAY_TASK_ID\"{sets}\n",
@@ -333,6 +335,7 @@ pub fn slurm_scripts(
                 mm = minutes % 60,
                 dir = exp.dir.display(),
                 root = root.display(),
+                runs_root = runs_root.display(),
             );
             (name, body)
         })
@@ -491,13 +494,17 @@ mod tests {
             "name = \"t\"\nconfigs = [\"a.toml\", \"b.toml\"]\nseeds = [1, 2]\n",
         );
         let e = load(&exp, &d.join("runs"), &[]).unwrap();
-        let scripts = slurm_scripts(&e, &exp, Path::new("/repo"), &[]);
+        let scripts = slurm_scripts(&e, &exp, Path::new("/repo"), Path::new("/runs"), &[]);
         assert_eq!(scripts.len(), 2);
         let (name, body) = &scripts[0];
         assert_eq!(name, "slurm-5cpu.sh");
         assert!(body.contains("#SBATCH --array=0,1\n"), "{body}");
         assert!(body.contains("#SBATCH --cpus-per-task=5\n"));
         assert!(body.contains("#SBATCH --requeue"));
+        assert!(
+            body.contains("cd /repo\nexport PDC_RUNS_ROOT=/runs\n"),
+            "{body}"
+        );
         assert!(body.contains("--task \"$SLURM_ARRAY_TASK_ID\""));
         assert!(scripts[1].1.contains("#SBATCH --array=2,3\n"));
         std::fs::remove_dir_all(&d).unwrap();

@@ -242,6 +242,34 @@ fn list_shows_each_runs_state_and_slurm_writes_one_task_per_run() {
     );
     let o = runner(&exp, &root, &["--slurm"]).output().unwrap();
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    let script = std::fs::read_to_string(root.join("tiny/slurm-5cpu.sh")).unwrap();
+    let script_path = root.join("tiny/slurm-5cpu.sh");
+    let script = std::fs::read_to_string(&script_path).unwrap();
     assert!(script.contains("#SBATCH --array=0,1\n"), "{script}");
+    // The task body, run here as Slurm would run array tasks 0 and 1 (twice for task 0:
+    // a requeued task whose run already finished skips it).
+    for task in ["0", "1", "0"] {
+        let o = Command::new("bash")
+            .arg(&script_path)
+            .env("SLURM_ARRAY_TASK_ID", task)
+            .env("PDC_BIN_DIR", bin_dir())
+            .output()
+            .unwrap();
+        assert!(
+            o.status.success(),
+            "task {task}: {}",
+            String::from_utf8_lossy(&o.stderr)
+        );
+    }
+    for run in ["smoke-s3", "smoke-s4"] {
+        assert!(
+            root.join("tiny")
+                .join(run)
+                .join("world_summary.toml")
+                .exists(),
+            "{run}"
+        );
+    }
+    let o = runner(&exp, &root, &["--list"]).output().unwrap();
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    assert!(stdout.contains("smoke-s3: Finished, 4000/4000"), "{stdout}");
 }

@@ -116,9 +116,17 @@ fn run(args: &Args) -> Result<u8, String> {
 }
 
 fn write_slurm(args: &Args, exp: &Experiment) -> Result<u8, String> {
-    let root = std::env::current_dir().map_err(|e| e.to_string())?;
-    let file = std::fs::canonicalize(&args.experiment).map_err(|e| e.to_string())?;
-    for (name, body) in experiment::slurm_scripts(exp, &file, &root, &args.overrides) {
+    // The repository the tasks run in: the one whose deploy.sh this runner uses.
+    let canonical =
+        |p: &Path| std::fs::canonicalize(p).map_err(|e| format!("{}: {e}", p.display()));
+    let deploy = canonical(&args.deploy)?;
+    let root = deploy
+        .parent()
+        .and_then(Path::parent)
+        .ok_or_else(|| format!("{}: not inside a repository's launch/", deploy.display()))?;
+    let file = canonical(&args.experiment)?;
+    let runs_root = canonical(&args.runs_root)?;
+    for (name, body) in experiment::slurm_scripts(exp, &file, root, &runs_root, &args.overrides) {
         let path = exp.dir.join(&name);
         protocol::runtime::atomic_write(&path, body.as_bytes()).map_err(|e| e.to_string())?;
         println!("{}", path.display());
