@@ -237,6 +237,36 @@ pub fn read_bandwidth(dir: &Path) -> Result<Bandwidth, String> {
     })
 }
 
+/// A run's latest evaluation (`RUN/eval-STEP/eval.csv`, the highest STEP): the mean
+/// return (penalty included) and mean package displacement (NaN where not Multiwalker)
+/// over its episodes.
+pub fn read_evaluation(dir: &Path) -> Option<(f64, f64)> {
+    let latest = std::fs::read_dir(dir)
+        .ok()?
+        .filter_map(|e| e.ok())
+        .filter_map(|e| {
+            let name = e.file_name().to_string_lossy().to_string();
+            let step: u64 = name.strip_prefix("eval-")?.parse().ok()?;
+            e.path()
+                .join("eval.csv")
+                .exists()
+                .then_some((step, e.path()))
+        })
+        .max_by_key(|(step, _)| *step)?
+        .1;
+    let mut reader = csv::Reader::from_path(latest.join("eval.csv")).ok()?;
+    let headers = reader.headers().ok()?.clone();
+    let ret = headers.iter().position(|h| h == "return")?;
+    let disp = headers.iter().position(|h| h == "displacement")?;
+    let (mut r, mut d, mut n) = (0.0, 0.0, 0.0);
+    for rec in reader.records().flatten() {
+        r += rec.get(ret)?.parse::<f64>().ok()?;
+        d += rec.get(disp)?.parse::<f64>().unwrap_or(f64::NAN);
+        n += 1.0;
+    }
+    (n > 0.0).then(|| (r / n, d / n))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -277,6 +307,27 @@ mod tests {
         assert!((m - 14.25).abs() < 1e-12);
         assert!((s - (2.0f64 * 4.75f64.powi(2)).sqrt()).abs() < 1e-12);
         assert_eq!(n, 2);
+    }
+
+    #[test]
+    fn the_latest_evaluation_of_a_run_is_read() {
+        let dir = std::env::temp_dir().join(format!("pdc-evalread-{}", std::process::id()));
+        for (step, rows) in [(100, "0,5.0,1.0\n1,7.0,3.0\n"), (20, "0,-50.0,0.0\n")] {
+            let d = dir.join(format!("eval-{step}"));
+            std::fs::create_dir_all(&d).unwrap();
+            std::fs::write(
+                d.join("eval.csv"),
+                format!("episode,return,displacement\n{rows}"),
+            )
+            .unwrap();
+        }
+        assert_eq!(
+            read_evaluation(&dir),
+            Some((6.0, 2.0)),
+            "eval-100, not eval-20"
+        );
+        assert_eq!(read_evaluation(&dir.join("eval-20")), None);
+        std::fs::remove_dir_all(&dir).unwrap();
     }
 
     #[test]

@@ -318,10 +318,10 @@ fn bandwidth(exp_dir: &Path, out: &Path) -> Result<(), String> {
     let groups = results::group_runs(exp_dir)?;
     std::fs::create_dir_all(out).map_err(|e| format!("{}: {e}", out.display()))?;
     let mut csv = String::from(
-        "setting,method,seeds,bits_per_round,full_bits_per_round,saving,final_paper,final_paper_std,final_return,final_return_std\n",
+        "setting,method,seeds,bits_per_round,full_bits_per_round,saving,final_paper,final_paper_std,final_return,final_return_std,eval_return,eval_displacement\n",
     );
     let mut md = String::from(
-        "| setting | method | seeds | bits on air per round | full communication | saving | final, paper's quantity | final mean episode return |\n|---|---|---|---|---|---|---|---|\n",
+        "| setting | method | seeds | bits on air per round | full communication | saving | final, paper's quantity | final mean episode return | evaluation return | package displacement |\n|---|---|---|---|---|---|---|---|---|---|\n",
     );
     let mut keys: Vec<&(String, String)> = groups.keys().collect();
     keys.sort_by_key(|(s, m)| (setting_order(s), m.clone()));
@@ -353,26 +353,48 @@ fn bandwidth(exp_dir: &Path, out: &Path) -> Result<(), String> {
                 .map(|(s, _)| results::final_value(s, 0.1))
                 .unwrap_or((f64::NAN, f64::NAN, 0))
         };
+        let evals: Vec<(f64, f64)> = dirs
+            .iter()
+            .filter_map(|d| results::read_evaluation(d))
+            .collect();
+        let (er, ed) = if evals.is_empty() {
+            (f64::NAN, f64::NAN)
+        } else {
+            let k = evals.len() as f64;
+            (
+                evals.iter().map(|e| e.0).sum::<f64>() / k,
+                evals.iter().map(|e| e.1).sum::<f64>() / k,
+            )
+        };
+        let shown = |v: f64, unit: &str| {
+            if v.is_finite() {
+                format!("{v:.1}{unit}")
+            } else {
+                "—".to_string()
+            }
+        };
         let (p, ps, _) = last(Quantity::Paper);
         let (r, rs, _) = last(Quantity::EpisodeReturn);
         let _ = writeln!(
             csv,
-            "{},{},{},{bits:.1},{full:.1},{saving:.4},{p:.2},{ps:.2},{r:.2},{rs:.2}",
+            "{},{},{},{bits:.1},{full:.1},{saving:.4},{p:.2},{ps:.2},{r:.2},{rs:.2},{er:.2},{ed:.3}",
             key.0,
             key.1,
             radio.len()
         );
         let _ = writeln!(
             md,
-            "| {} | {} | {} | {bits:.1} | {full:.1} | {:.1} % | {p:.1} ± {ps:.1} | {r:.1} ± {rs:.1} |",
+            "| {} | {} | {} | {bits:.1} | {full:.1} | {:.1} % | {p:.1} ± {ps:.1} | {r:.1} ± {rs:.1} | {} | {} |",
             key.0,
             key.1,
             radio.len(),
-            100.0 * saving
+            100.0 * saving,
+            shown(er, ""),
+            shown(ed, " m")
         );
     }
     md.push_str(
-        "\nBits on air per round: the 3N-bit priority aggregate (priority method) plus 136 bits per observation frame sent (postcard: sender id + 4 × f32). Final values: the mean over each run's last tenth of updates, then mean ± std over seeds.\n",
+        "\nBits on air per round: the 3N-bit priority aggregate (priority method) plus 136 bits per observation frame sent (postcard: sender id + 4 × f32). Final values: the mean over each run's last tenth of updates, then mean ± std over seeds. Evaluation: each run's latest `eval-STEP/eval.csv` (launch/evaluate.sh), mean over episodes, then over seeds.\n",
     );
     write_atomic(&out.join("bandwidth.csv"), csv.as_bytes())?;
     write_atomic(&out.join("bandwidth.md"), md.as_bytes())?;
