@@ -45,14 +45,8 @@ done
 OUT=${OUT:-$ROOT/runs/$(basename "$CONFIG" .toml)-$(date +%Y%m%d-%H%M%S)}
 GRACE=${PDC_GRACE_S:-3}
 
-if [ -z "${PDC_BIN_DIR:-}" ]; then
-    # shellcheck source=launch/env.sh
-    source "$ROOT/launch/env.sh"
-    (cd "$ROOT" && cargo build --release --quiet -p world -p arbiter -p agent -p launch) || {
-        echo "deploy: build failed" >&2
-        exit 1
-    }
-fi
+# shellcheck source=launch/bins.sh
+source "$ROOT/launch/bins.sh" deploy
 BIN=${PDC_BIN_DIR:-$ROOT/target/release}
 
 # One deployment per run folder: hold an exclusive lock on it for the deployment's whole

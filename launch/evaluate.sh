@@ -14,15 +14,8 @@ ROOT=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
 [ $# -ge 1 ] || { echo "usage: launch/evaluate.sh RUN_DIR [--episodes M] [--checkpoint STEP] [--seed S] [--out DIR]" >&2; exit 2; }
 RUN=$1
 shift
-if [ -z "${PDC_BIN_DIR:-}" ]; then
-    # shellcheck source=launch/env.sh
-    source "$ROOT/launch/env.sh"
-    (cd "$ROOT" && cargo build --release --quiet -p world -p arbiter -p agent -p launch) || {
-        echo "evaluate: build failed" >&2
-        exit 1
-    }
-    export PDC_BIN_DIR=$ROOT/target/release
-fi
+# shellcheck source=launch/bins.sh
+source "$ROOT/launch/bins.sh" evaluate
 OUT=$("$PDC_BIN_DIR/deployctl" prepare-eval "$RUN" "$@") || exit 2
 "$ROOT/launch/deploy.sh" "$OUT/config.toml" --out "$OUT" || exit $?
 "$PDC_BIN_DIR/deployctl" eval-report "$OUT"

@@ -11,13 +11,6 @@
 # 130 interrupted. PDC_BIN_DIR points it at prebuilt binaries.
 set -euo pipefail
 ROOT=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
-if [ -z "${PDC_BIN_DIR:-}" ]; then
-    # shellcheck source=launch/env.sh
-    source "$ROOT/launch/env.sh"
-    (cd "$ROOT" && cargo build --release --quiet -p world -p arbiter -p agent -p launch) || {
-        echo "experiment: build failed" >&2
-        exit 1
-    }
-    export PDC_BIN_DIR=$ROOT/target/release
-fi
+# shellcheck source=launch/bins.sh
+source "$ROOT/launch/bins.sh" experiment
 exec "$PDC_BIN_DIR/pdc-experiment" --deploy "$ROOT/launch/deploy.sh" --runs-root "${PDC_RUNS_ROOT:-$ROOT/runs}" "$@"

@@ -1,0 +1,13 @@
+# Sourced by the launcher scripts: unless PDC_BIN_DIR names prebuilt binaries, builds
+# them (release; the libtorch venv via env.sh) and exports PDC_BIN_DIR. $1 names the
+# caller in the error message.
+if [ -z "${PDC_BIN_DIR:-}" ]; then
+    _pdc_root=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
+    # shellcheck source=launch/env.sh
+    source "$_pdc_root/launch/env.sh"
+    (cd "$_pdc_root" && cargo build --release --quiet -p world -p arbiter -p agent -p launch) || {
+        echo "${1:-launch}: build failed" >&2
+        exit 1
+    }
+    export PDC_BIN_DIR=$_pdc_root/target/release
+fi
