@@ -28,9 +28,9 @@ fn evaluate(run: &Path, args: &[&str]) -> Output {
         .unwrap()
 }
 
-#[test]
-fn evaluation_is_deterministic_and_reports_episodes_and_a_trace() {
-    let run = run_dir("eval-trained");
+/// A tiny Multiwalker learning run, trained to its end in the test folder `name`.
+fn trained(name: &str) -> std::path::PathBuf {
+    let run = run_dir(name);
     let o = deploy(
         &smoke_config(),
         &run,
@@ -38,6 +38,12 @@ fn evaluation_is_deterministic_and_reports_episodes_and_a_trace() {
         Duration::from_secs(180),
     );
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    run
+}
+
+#[test]
+fn evaluation_is_deterministic_and_reports_episodes_and_a_trace() {
+    let run = trained("eval-trained");
 
     let (a, b) = (run.join("eval-a"), run.join("eval-b"));
     for out in [&a, &b] {
@@ -139,14 +145,7 @@ fn evaluation_is_deterministic_and_reports_episodes_and_a_trace() {
 
 #[test]
 fn evaluating_a_missing_checkpoint_is_a_config_error() {
-    let run = run_dir("eval-missing");
-    let o = deploy(
-        &smoke_config(),
-        &run,
-        TINY_MULTIWALKER,
-        Duration::from_secs(180),
-    );
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let run = trained("eval-missing");
     let o = evaluate(&run, &["--checkpoint", "77"]);
     assert_eq!(
         o.status.code(),

@@ -55,6 +55,16 @@ fn finish(mut child: Child, timeout: Duration) -> Output {
     child.wait_with_output().unwrap()
 }
 
+/// Runs an experiment to its end (bounded), its output captured.
+fn run_to_end(mut cmd: Command) -> Output {
+    let child = cmd
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    finish(child, Duration::from_secs(400))
+}
+
 fn roles() -> [&'static str; 5] {
     ["world", "arbiter", "agent-0", "agent-1", "agent-2"]
 }
@@ -84,14 +94,7 @@ fn a_killed_experiment_resumes_to_the_uninterrupted_files() {
     let exp = experiment_file(&base);
 
     let whole_root = base.join("whole");
-    let o = finish(
-        runner(&exp, &whole_root, &[])
-            .stdout(Stdio::piped())
-            .stderr(Stdio::piped())
-            .spawn()
-            .unwrap(),
-        Duration::from_secs(400),
-    );
+    let o = run_to_end(runner(&exp, &whole_root, &[]));
     let stderr = String::from_utf8_lossy(&o.stderr);
     assert!(o.status.success(), "{stderr}");
     assert!(stderr.contains("2/2 runs finished"), "{stderr}");
@@ -142,14 +145,7 @@ fn a_killed_experiment_resumes_to_the_uninterrupted_files() {
         }
         assert!(!r.join("world_summary.toml").exists(), "cut before the end");
     }
-    let o = finish(
-        runner(&exp, &cut_root, &[])
-            .stdout(Stdio::piped())
-            .stderr(Stdio::piped())
-            .spawn()
-            .unwrap(),
-        Duration::from_secs(400),
-    );
+    let o = run_to_end(runner(&exp, &cut_root, &[]));
     let stderr = String::from_utf8_lossy(&o.stderr);
     assert!(o.status.success(), "{stderr}");
     assert_eq!(stderr.matches("resumed from step").count(), 2, "{stderr}");
