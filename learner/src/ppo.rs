@@ -318,14 +318,11 @@ impl Learner {
                 raw[env * a + k] = mean[env * a + k] + log_std[k].exp() * noise;
                 log_probs[env] += -0.5 * noise * noise - log_std[k] - LOG_SQRT_2PI as f32;
             }
-            for k in 0..c {
-                controls[env * c + k] = raw[env * a + k].clamp(-1.0, 1.0);
-            }
-            priorities[env] = if with_priority {
-                squash(raw[env * a + c])
-            } else {
-                0.5
-            };
+            priorities[env] = to_env_action(
+                &raw[env * a..(env + 1) * a],
+                with_priority,
+                &mut controls[env * c..(env + 1) * c],
+            );
             self.progress.last_priority[env] = priorities[env];
             self.progress.priority_sum += priorities[env] as f64;
             self.progress.levels[protocol::priority::quantise3(priorities[env]) as usize] += 1;
@@ -580,14 +577,11 @@ impl Learner {
         let a = self.shape.action_dim();
         let mean = self.mean_action(inputs);
         for env in 0..e {
-            for k in 0..c {
-                controls[env * c + k] = mean[env * a + k].clamp(-1.0, 1.0);
-            }
-            priorities[env] = if with_priority {
-                squash(mean[env * a + c])
-            } else {
-                0.5
-            };
+            priorities[env] = to_env_action(
+                &mean[env * a..(env + 1) * a],
+                with_priority,
+                &mut controls[env * c..(env + 1) * c],
+            );
         }
     }
 
@@ -629,6 +623,20 @@ impl Learner {
             (lp - old).exp()
         });
         Vec::try_from(ratio.to_device(Device::Cpu)).expect("f32")
+    }
+}
+
+/// One instance's raw action (Gaussian sample or mean) as the world and radio take it:
+/// controls clipped to [-1, 1] into `controls`; returns the priority `σ(z)` (0.5 for the
+/// baseline, which has no priority dimension).
+fn to_env_action(raw: &[f32], with_priority: bool, controls: &mut [f32]) -> f32 {
+    for (u, &r) in controls.iter_mut().zip(raw) {
+        *u = r.clamp(-1.0, 1.0);
+    }
+    if with_priority {
+        squash(raw[controls.len()])
+    } else {
+        0.5
     }
 }
 

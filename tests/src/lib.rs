@@ -151,3 +151,11 @@ pub fn alive(pid: u32) -> bool {
         Err(_) => false,
     }
 }
+
+/// Metrics rows without their last two columns, the timings (the only values that
+/// differ between a run and its exact replay).
+pub fn without_timing(rows: Vec<Vec<String>>) -> Vec<Vec<String>> {
+    rows.into_iter()
+        .map(|r| r[..r.len() - 2].to_vec())
+        .collect()
+}

@@ -82,12 +82,6 @@ fn has_common_checkpoint(dir: &Path) -> bool {
     common.is_some_and(|c| !c.is_empty())
 }
 
-fn without_timing(rows: Vec<Vec<String>>) -> Vec<Vec<String>> {
-    rows.into_iter()
-        .map(|r| r[..r.len() - 2].to_vec())
-        .collect()
-}
-
 #[test]
 fn a_killed_experiment_resumes_to_the_uninterrupted_files() {
     let base = run_dir("experiment");

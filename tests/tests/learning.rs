@@ -104,12 +104,6 @@ fn round_robin_baseline_learns_without_a_priority_dimension() {
     assert_eq!(a, b);
 }
 
-fn without_timing(rows: Vec<Vec<String>>) -> Vec<Vec<String>> {
-    rows.into_iter()
-        .map(|r| r[..r.len() - 2].to_vec())
-        .collect()
-}
-
 #[test]
 fn killed_and_resumed_run_ends_exactly_like_the_uninterrupted_one() {
     let sets = tiny(&["steps=1500", "seed=7"]);
