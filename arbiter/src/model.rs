@@ -10,7 +10,9 @@
 //!    `L` highest received levels win, ties broken by a rotating pointer;
 //! 3. each winner's observation frame is lost with `p_loss_obs` (likewise); a lost
 //!    frame reaches nobody; a partitioned agent neither reaches nor hears anyone;
-//! 4. what arrived is queued for delivery `d` steps later.
+//! 4. what arrived is queued for delivery `d` steps later; when a fault window shortens
+//!    `d`, a sender's newer frame due at the same step as an older one replaces it
+//!    (counted as superseded).
 //!
 //! The round-robin baseline skips 1–2: `L1` slots rotate over the agents.
 
@@ -41,7 +43,12 @@ pub struct RoundReport {
     pub priority_lost: u32,
     pub obs_sent: u32,
     pub obs_lost: u32,
-    /// Observation frames received, summed over receivers.
+    /// Frames of earlier rounds this round's frames replaced before they arrived: a
+    /// fault window that shortens the delay can make two rounds of one sender due at the
+    /// same step, and then only the newer arrives (a receiver keeps only the latest
+    /// state of each sender anyway); the older counts here, not as delivered.
+    pub obs_superseded: u32,
+    /// Observation frames queued for their receivers, summed over receivers.
     pub receptions: u32,
     /// Bits on air: the priority aggregate (3 per agent) plus every encoded
     /// observation frame sent.
@@ -209,7 +216,11 @@ impl NetworkModel {
             }
             let receivers = hearing & !(1 << sender);
             report.receptions += receivers.count_ones();
-            self.instances[env].pipeline[due][sender] = DeliveryRecord {
+            let queued = &mut self.instances[env].pipeline[due][sender];
+            if queued.receivers != 0 {
+                report.obs_superseded += 1;
+            }
+            *queued = DeliveryRecord {
                 payload: inputs[sender].payload,
                 receivers,
                 round: step as u32,
@@ -388,6 +399,67 @@ mod tests {
                 a.transmit(t, 1, &inputs(&[3, 3, 1, 0])),
                 b.transmit(t, 1, &inputs(&[3, 3, 1, 0]))
             );
+        }
+    }
+
+    #[test]
+    fn snapshot_with_frames_in_flight_delivers_identically() {
+        // Delay 3: at the snapshot three rounds are in flight; the restored model must
+        // hand them out at the same steps, then go on identically.
+        let s = settings(0.2, 3);
+        let mut a = NetworkModel::new(4, 1, Method::Priority, 2, vec![(0, s)], 5);
+        let mut out_a = vec![DeliveryRecord::default(); 4];
+        for t in 0..40 {
+            a.deliver(t, 0, &mut out_a);
+            a.transmit(t, 0, &inputs(&[1, 5, 5, 2]));
+        }
+        assert!(a.in_flight(0) > 0);
+        let mut b = NetworkModel::new(4, 1, Method::Priority, 2, vec![(0, s)], 0);
+        b.restore(&a.snapshot()).unwrap();
+        let mut out_b = vec![DeliveryRecord::default(); 4];
+        for t in 40..200 {
+            a.deliver(t, 0, &mut out_a);
+            b.deliver(t, 0, &mut out_b);
+            assert_eq!(out_a, out_b, "step {t}");
+            let levels = [(t % 8) as u8, 3, 7 - (t % 8) as u8, 1];
+            assert_eq!(
+                a.transmit(t, 0, &inputs(&levels)),
+                b.transmit(t, 0, &inputs(&levels))
+            );
+        }
+    }
+
+    #[test]
+    fn a_shorter_delay_supersedes_the_older_frame_due_at_the_same_step() {
+        // Round-robin, N = 2, L = 1: agent 1 sends in odd rounds. Delay 3 until step 5,
+        // then 1: round 3 (due 6) and round 5 (due 6) are both agent 1's.
+        let schedule = vec![(0, settings(0.0, 3)), (5, settings(0.0, 1))];
+        let mut m = NetworkModel::new(2, 1, Method::RoundRobin, 1, schedule, 1);
+        let mut out = vec![DeliveryRecord::default(); 2];
+        let mut superseded = Vec::new();
+        let mut arrived = Vec::new();
+        for t in 0..12 {
+            m.deliver(t, 0, &mut out);
+            for (sender, rec) in out.iter().enumerate() {
+                if rec.receivers != 0 {
+                    arrived.push((t, sender, rec.round));
+                }
+            }
+            let mut levels = inputs(&[0, 0]);
+            levels[1].payload[0] = t as f32;
+            let r = m.transmit(t, 0, &levels);
+            superseded.push(r.obs_superseded);
+        }
+        // Round 4 (agent 0, due 7) meets round 6 (agent 0, due 7) likewise.
+        assert_eq!(superseded, [0, 0, 0, 0, 0, 1, 1, 0, 0, 0, 0, 0]);
+        // What arrives at 6 from agent 1 is round 5's frame; round 3's never arrives.
+        assert!(arrived.contains(&(6, 1, 5)));
+        assert!(!arrived
+            .iter()
+            .any(|&(_, _, round)| round == 3 || round == 4));
+        // Every step from 3 on delivers exactly one frame.
+        for t in 3..12 {
+            assert_eq!(arrived.iter().filter(|a| a.0 == t).count(), 1, "step {t}");
         }
     }
 

@@ -3,7 +3,7 @@
 use crate::model::RoundReport;
 
 /// Column names of the arbiter's statistics CSV, in order.
-pub const CSV_HEADER: &str = "step_from,step_to,rounds,priority_sent,priority_lost,obs_sent,obs_lost,obs_delivered,receptions,slots_used,fallbacks,bytes,bytes_per_step,full_bytes_per_step,saving_vs_full,priority_loss_rate,obs_loss_rate";
+pub const CSV_HEADER: &str = "step_from,step_to,rounds,priority_sent,priority_lost,obs_sent,obs_lost,obs_delivered,receptions,slots_used,fallbacks,bytes,bytes_per_step,full_bytes_per_step,saving_vs_full,priority_loss_rate,obs_loss_rate,obs_superseded";
 
 /// Sums of [`RoundReport`]s over a window of steps.
 #[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -13,6 +13,7 @@ pub struct RadioStats {
     pub priority_lost: u64,
     pub obs_sent: u64,
     pub obs_lost: u64,
+    pub obs_superseded: u64,
     pub receptions: u64,
     pub slots_used: u64,
     pub fallbacks: u64,
@@ -26,6 +27,7 @@ impl RadioStats {
         self.priority_lost += r.priority_lost as u64;
         self.obs_sent += r.obs_sent as u64;
         self.obs_lost += r.obs_lost as u64;
+        self.obs_superseded += r.obs_superseded as u64;
         self.receptions += r.receptions as u64;
         self.slots_used += r.selected.count_ones() as u64;
         self.fallbacks += r.fallback as u64;
@@ -38,6 +40,7 @@ impl RadioStats {
         self.priority_lost += o.priority_lost;
         self.obs_sent += o.obs_sent;
         self.obs_lost += o.obs_lost;
+        self.obs_superseded += o.obs_superseded;
         self.receptions += o.receptions;
         self.slots_used += o.slots_used;
         self.fallbacks += o.fallbacks;
@@ -67,13 +70,13 @@ impl RadioStats {
         let steps = (to - from).max(1);
         let bytes = self.bits as f64 / 8.0;
         format!(
-            "{from},{to},{},{},{},{},{},{},{},{},{},{bytes:.3},{:.3},{:.3},{:.5},{:.5},{:.5}",
+            "{from},{to},{},{},{},{},{},{},{},{},{},{bytes:.3},{:.3},{:.3},{:.5},{:.5},{:.5},{}",
             self.rounds,
             self.priority_sent,
             self.priority_lost,
             self.obs_sent,
             self.obs_lost,
-            self.obs_sent - self.obs_lost,
+            self.obs_sent - self.obs_lost - self.obs_superseded,
             self.receptions,
             self.slots_used,
             self.fallbacks,
@@ -82,6 +85,7 @@ impl RadioStats {
             self.saving_vs_full(full_bits_per_round),
             Self::ratio(self.priority_lost, self.priority_sent),
             Self::ratio(self.obs_lost, self.obs_sent),
+            self.obs_superseded,
         )
     }
 }

@@ -119,6 +119,37 @@ fn evaluation_is_deterministic_and_reports_episodes_and_a_trace() {
             "a_p {a_p}, level {level}"
         );
     }
+    // The traced episode drawn every second step, the same in both evaluations, and
+    // turned into a GIF with one image per frame.
+    let frames = |d: &Path| {
+        let mut f: Vec<_> = std::fs::read_dir(d.join("frames"))
+            .unwrap()
+            .map(|e| e.unwrap().file_name().into_string().unwrap())
+            .collect();
+        f.sort();
+        f
+    };
+    let traced_steps = rows.len() / 3;
+    assert_eq!(frames(&a).len(), traced_steps.div_ceil(2));
+    assert_eq!(frames(&a)[0], "frame-0000.svg");
+    for f in frames(&a) {
+        assert_eq!(
+            std::fs::read(a.join("frames").join(&f)).unwrap(),
+            std::fs::read(b.join("frames").join(&f)).unwrap(),
+            "{f}"
+        );
+    }
+    let o = Command::new(bin_dir().join("pdc-plots"))
+        .args(["animation", a.to_str().unwrap(), "--out"])
+        .arg(&a)
+        .args(["--name", "episode", "--every", "1"])
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let gif = std::fs::read(a.join("episode.gif")).unwrap();
+    assert_eq!(&gif[..6], b"GIF89a");
+    assert!(String::from_utf8_lossy(&o.stdout).contains(&format!("({} frames", frames(&a).len())));
+
     // Nothing learned or checkpointed during the evaluation.
     assert!(!a.join("metrics-agent-0.csv").exists());
     assert!(!a.join("checkpoints").exists());

@@ -41,6 +41,11 @@ pub trait Environment: Send {
     fn trace(&self) -> Vec<f32> {
         Vec::new()
     }
+    /// A picture of the instance as an SVG document, for the evaluation's animation
+    /// (Multiwalker; none elsewhere).
+    fn frame_svg(&self, _caption: &str) -> Option<String> {
+        None
+    }
 }
 
 /// What an episode achieved beyond its return (Multiwalker; NaN and 0 elsewhere).

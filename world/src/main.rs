@@ -17,6 +17,10 @@ use protocol::services::{create_node, ServiceError, Services};
 use tracing::info;
 use world::VecEnv;
 
+/// Evaluation: instance 0's traced episode is drawn every this many steps
+/// (`frames/frame-STEP.svg`, for the animation `pdc-plots animation` makes).
+const FRAME_EVERY: u64 = 2;
+
 #[derive(Parser)]
 #[command(about = "The world process of a deployment: environments and physics")]
 struct Args {
@@ -158,6 +162,16 @@ fn run(args: Args) -> Result<(), ProcessError> {
                     row.push_str(&v);
                 }
                 w.row(&row)?;
+                if t % FRAME_EVERY == 0 {
+                    if let Some(svg) = envs.instance(0).frame_svg(&format!("step {t}")) {
+                        let frames = run.path.join("frames");
+                        std::fs::create_dir_all(&frames).map_err(|source| ProcessError::Io {
+                            path: frames.display().to_string(),
+                            source,
+                        })?;
+                        atomic_write(&frames.join(format!("frame-{t:04}.svg")), svg.as_bytes())?;
+                    }
+                }
             }
         }
         // Obs(t): local observations, r(t-1), episode ends, own payloads.

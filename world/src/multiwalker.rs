@@ -663,6 +663,9 @@ impl Environment for Multiwalker {
         v.extend((0..self.params.n_walkers).map(|w| self.hull_position(w).0));
         v
     }
+    fn frame_svg(&self, caption: &str) -> Option<String> {
+        Some(crate::render::svg(self, caption))
+    }
 }
 
 fn sign(x: f32) -> f32 {

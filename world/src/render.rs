@@ -3,6 +3,7 @@
 
 use std::fmt::Write;
 
+use crate::env::Environment;
 use crate::multiwalker::Multiwalker;
 
 /// One frame as an SVG document (800 × 400 px, 40 px per metre).
@@ -43,6 +44,16 @@ pub fn svg(env: &Multiwalker, caption: &str) -> String {
             s,
             r##"<polygon points="{}" fill="{fill}" stroke="#222" stroke-width="1"/>"##,
             points.join(" ")
+        );
+    }
+    // Each walker's index above its hull, as the traces and captions number them.
+    for w in 0..env.n_agents() {
+        let (hx, hy, _) = env.hull_position(w);
+        let _ = write!(
+            s,
+            r##"<text x="{:.1}" y="{:.1}" font-family="monospace" font-size="16" fill="#222" text-anchor="middle">{w}</text>"##,
+            tx(hx),
+            ty(hy) - 28.0
         );
     }
     let _ = write!(

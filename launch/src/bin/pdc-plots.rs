@@ -12,6 +12,9 @@
 //! - `pdc-plots bandwidth EXP_DIR --out results/`: `bandwidth.csv` and `bandwidth.md`:
 //!   per setting and method, bits on air per round, saving against full
 //!   communication, final values ± std over seeds.
+//! - `pdc-plots animation RUN/eval-STEP --out results/`: the evaluated Multiwalker
+//!   episode (the world's `frames/`) as a looping GIF, each frame captioned with every
+//!   walker's 3-bit level and the slot winners of that step.
 //!
 //! Text needs a TrueType font: DejaVu Sans from its Debian path, or `PDC_FONT`.
 
@@ -54,6 +57,20 @@ enum Cmd {
         #[arg(long, default_value = "figure5")]
         name: String,
     },
+    /// A trained Multiwalker episode as a GIF (the frames of an evaluation folder).
+    Animation {
+        eval_dir: PathBuf,
+        #[arg(long, default_value = "results")]
+        out: PathBuf,
+        #[arg(long, default_value = "animation")]
+        name: String,
+        /// Width of the GIF in pixels.
+        #[arg(long, default_value_t = 480)]
+        width: u32,
+        /// Use every K-th frame (the world draws every second step).
+        #[arg(long, default_value_t = 2)]
+        every: usize,
+    },
     /// The bandwidth table: bits per round, saving, final returns.
     Bandwidth {
         exp_dir: PathBuf,
@@ -82,7 +99,77 @@ fn run(args: Args) -> Result<(), String> {
         } => figure4(&exp_dir, &out, &name, bins),
         Cmd::Bandwidth { exp_dir, out } => bandwidth(&exp_dir, &out),
         Cmd::Figure5 { trace, out, name } => figure5(&trace, &out, &name),
+        Cmd::Animation {
+            eval_dir,
+            out,
+            name,
+            width,
+            every,
+        } => animation(&eval_dir, &out, &name, width, every),
     }
+}
+
+fn animation(
+    eval_dir: &Path,
+    out: &Path,
+    name: &str,
+    width: u32,
+    every: usize,
+) -> Result<(), String> {
+    use launch::animation::{self, AnimationOptions};
+    let frames = animation::frames(eval_dir)?;
+    let rows = read_trace(&eval_dir.join("trace.csv"))?;
+    let mut captions: BTreeMap<u64, (Vec<String>, Vec<usize>)> = BTreeMap::new();
+    for r in &rows {
+        let c = captions.entry(r.step as u64).or_default();
+        c.0.push(if r.level.is_finite() {
+            format!("{}", r.level)
+        } else {
+            "-".into()
+        });
+        if r.slot {
+            c.1.push(r.agent);
+        }
+    }
+    let mut svgs = Vec::new();
+    for (step, path) in frames.iter().step_by(every.max(1)) {
+        let svg = std::fs::read_to_string(path).map_err(|e| format!("{}: {e}", path.display()))?;
+        let caption = match captions.get(step) {
+            Some((levels, winners)) => format!(
+                "levels {} | slot: {}",
+                levels.join(" "),
+                if winners.is_empty() {
+                    "none".to_string()
+                } else {
+                    winners
+                        .iter()
+                        .map(|w| format!("walker {w}"))
+                        .collect::<Vec<_>>()
+                        .join(", ")
+                }
+            ),
+            None => String::new(),
+        };
+        svgs.push(animation::with_caption(&svg, &caption)?);
+    }
+    let options = AnimationOptions {
+        width,
+        delay_cs: (4 * every.max(1)) as u16,
+        font: std::env::var("PDC_FONT")
+            .unwrap_or_else(|_| "/usr/share/fonts/truetype/dejavu/DejaVuSans.ttf".into())
+            .into(),
+    };
+    let bytes = animation::gif(&svgs, &options)?;
+    std::fs::create_dir_all(out).map_err(|e| format!("{}: {e}", out.display()))?;
+    let path = out.join(format!("{name}.gif"));
+    write_atomic(&path, &bytes)?;
+    println!(
+        "{} ({} frames, {} KB)",
+        path.display(),
+        svgs.len(),
+        bytes.len() / 1024
+    );
+    Ok(())
 }
 
 /// The settings in the paper's order; others after them, alphabetically.

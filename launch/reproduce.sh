@@ -1,0 +1,110 @@
+#!/usr/bin/env bash
+# Reproduces the paper's results from one command: trains the Figure 4 grid (four
+# settings x priority and round-robin x seeds 1-3), evaluates every run's final
+# checkpoint, and writes results/NAME/: Figure 4 (both quantities), Figure 5 and the
+# animation of a trained Multiwalker episode, the bandwidth table, the evaluations.
+#
+#   launch/reproduce.sh [--budget short|full] [--jobs J]
+#   launch/reproduce.sh --budget full --slurm     write Slurm scripts and submit.sh
+#   launch/reproduce.sh --budget full --report    evaluate and draw only (after Slurm)
+#
+# short: 1 M env steps per run (launch/experiments/figure4-short.toml), full: the
+# paper's 10 M (figure4.toml). Everything resumes: rerun the same command after any
+# interruption and finished runs and evaluations are skipped, interrupted runs resume
+# from their checkpoints. Exit: 0, 1 (a run or evaluation failed), 2 (bad arguments),
+# 130 (interrupted).
+set -euo pipefail
+ROOT=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
+usage="usage: launch/reproduce.sh [--budget short|full] [--jobs J] [--slurm | --report]"
+BUDGET=short
+MODE=local
+JOBS=()
+while [ $# -gt 0 ]; do
+    case $1 in
+        --budget) [ $# -ge 2 ] || { echo "$usage" >&2; exit 2; }; BUDGET=$2; shift 2 ;;
+        --jobs) [ $# -ge 2 ] || { echo "$usage" >&2; exit 2; }; JOBS=(--jobs "$2"); shift 2 ;;
+        --slurm) MODE=slurm; shift ;;
+        --report) MODE=report; shift ;;
+        -h|--help) echo "$usage"; exit 0 ;;
+        *) echo "reproduce: unknown argument '$1'" >&2; echo "$usage" >&2; exit 2 ;;
+    esac
+done
+case $BUDGET in
+    short) NAME=figure4-short ;;
+    full) NAME=figure4 ;;
+    *) echo "reproduce: --budget must be short or full, not '$BUDGET'" >&2; exit 2 ;;
+esac
+EXP=$ROOT/launch/experiments/$NAME.toml
+RUNS=${PDC_RUNS_ROOT:-$ROOT/runs}/$NAME
+RESULTS=${PDC_RESULTS:-$ROOT/results}/$NAME
+# shellcheck source=launch/bins.sh
+source "$ROOT/launch/bins.sh" reproduce
+export PDC_BIN_DIR
+
+if [ "$MODE" = slurm ]; then
+    "$ROOT/launch/experiment.sh" "$EXP" --slurm
+    submit=$RUNS/submit.sh
+    {
+        echo "#!/usr/bin/env bash"
+        echo "# Submits every job array of $NAME, then the evaluation and figures once all finished."
+        echo "set -euo pipefail"
+        echo "ids=()"
+        for script in "$RUNS"/slurm-*cpu.sh; do
+            echo "ids+=(\$(sbatch --parsable '$script'))"
+        done
+        echo "deps=\$(IFS=:; echo \"\${ids[*]}\")"
+        echo "sbatch --dependency=afterok:\$deps --job-name=pdc-$NAME-report --output='$RUNS/slurm-report-%j.out' --wrap \"cd '$ROOT' && launch/reproduce.sh --budget $BUDGET --report\""
+    } >"$submit.tmp"
+    chmod +x "$submit.tmp"
+    mv "$submit.tmp" "$submit"
+    echo "reproduce: submit with $submit (the report job runs once every array task finished)" >&2
+    exit 0
+fi
+
+if [ "$MODE" = local ]; then
+    status=0
+    "$ROOT/launch/experiment.sh" "$EXP" "${JOBS[@]}" || status=$?
+    [ "$status" -eq 0 ] || { echo "reproduce: the experiment stopped (exit $status); rerun to resume" >&2; exit "$status"; }
+fi
+
+# Every finished run's final checkpoint, evaluated once (an evaluation that did not
+# finish leaves no eval.csv and is redone).
+failed=0
+for run in "$RUNS"/*-s*/; do
+    run=${run%/}
+    [ -f "$run/config.toml" ] || continue
+    if ! compgen -G "$run/agent-*_summary.toml" >/dev/null; then
+        echo "reproduce: $run has not finished; not evaluated" >&2
+        failed=1
+        continue
+    fi
+    if compgen -G "$run/eval-*/eval.csv" >/dev/null; then
+        continue
+    fi
+    echo "reproduce: evaluating $run" >&2
+    "$ROOT/launch/evaluate.sh" "$run" --episodes 28 >>"$RUNS/evaluate.log" 2>&1 || {
+        echo "reproduce: evaluation of $run failed (log: $RUNS/evaluate.log)" >&2
+        failed=1
+    }
+done
+
+mkdir -p "$RESULTS"
+plots=$PDC_BIN_DIR/pdc-plots
+"$plots" figure4 "$RUNS" --out "$RESULTS" --name figure4
+"$plots" bandwidth "$RUNS" --out "$RESULTS"
+for setting in multiwalker-3 multiwalker-6; do
+    run=$RUNS/$setting-priority-s1
+    eval_dir=$(compgen -G "$run/eval-*/eval.csv" | head -1 || true)
+    [ -n "$eval_dir" ] || continue
+    eval_dir=$(dirname "$eval_dir")
+    "$plots" figure5 "$eval_dir/trace.csv" --out "$RESULTS" --name "figure5-$setting"
+    "$plots" animation "$eval_dir" --out "$RESULTS" --name "animation-$setting"
+done
+# The evaluations themselves, one CSV per run, beside the figures.
+for e in "$RUNS"/*-s*/eval-*/eval.csv; do
+    [ -f "$e" ] || continue
+    run=$(basename "$(dirname "$(dirname "$e")")")
+    cp "$e" "$RESULTS/eval-$run.csv"
+done
+echo "reproduce: results in $RESULTS" >&2
+exit "$failed"
