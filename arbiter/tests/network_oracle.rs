@@ -102,7 +102,7 @@ proptest! {
     ) {
         let everyone = (1u32 << n) - 1;
         // Sparse masks: about one agent in four silenced, one in four partitioned.
-        let (mut silenced, mut partitioned) = (
+        let (mut silenced, partitioned) = (
             silenced & (silenced >> 8) & everyone,
             partitioned & (partitioned >> 8) & everyone,
         );
