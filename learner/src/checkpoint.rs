@@ -121,6 +121,16 @@ impl Learner {
                     let saved = tensors
                         .get(&key)
                         .ok_or_else(|| err(path, format!("lacks {key}")))?;
+                    if saved.size() != t.size() {
+                        return Err(err(
+                            path,
+                            format!(
+                                "{key} has shape {:?}, this learner's {:?} (another learn.hidden or learn.layers?)",
+                                saved.size(),
+                                t.size()
+                            ),
+                        ));
+                    }
                     t.copy_(saved);
                 }
             }
