@@ -8,6 +8,7 @@ use std::process::ExitCode;
 
 use agent::input::assemble;
 use agent::policy::make_policy;
+use agent::stale;
 use clap::Parser;
 use learner::{UpdateStats, METRICS_HEADER};
 use protocol::config::Method;
@@ -270,16 +271,11 @@ fn run(args: Args) -> Result<(), ProcessError> {
             false,
         )?;
         let resumed_here = args.resume_step == Some(t);
-        for env in 0..e {
-            if (terminated[env] || truncated[env]) && !resumed_here {
-                c.episode_start[env] = t;
-            }
-            for rec in delivered[env * n..(env + 1) * n].iter_mut() {
-                if (rec.round as u64) < c.episode_start[env] {
-                    rec.receivers = 0;
-                }
-            }
+        // On resume the episode starts of step t are already in the checkpoint.
+        if !resumed_here {
+            stale::note_episode_ends(&mut c.episode_start, t, &terminated, &truncated);
         }
+        stale::drop_stale_frames(&c.episode_start, &mut delivered, n);
         // On resume, r(t-1) is already in the checkpoint.
         if t > 0 && !resumed_here {
             match (&mut brain, eval.as_mut()) {
