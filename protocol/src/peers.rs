@@ -9,8 +9,8 @@
 use std::fmt;
 use std::time::{Duration, Instant};
 
-use iceoryx2::node::{Node, NodeState, NodeView};
-use iceoryx2::port::listener::Listener;
+use iceoryx2::node::{Node, NodeState, NodeView, NodeWaitFailure};
+use iceoryx2::port::listener::{Listener, ListenerWaitError};
 use iceoryx2::prelude::CallbackProgression;
 
 use crate::services::Ipc;
@@ -261,14 +261,20 @@ impl<'a> Waiter<'a> {
             if yield_only {
                 std::thread::yield_now();
             } else {
-                self.listener
-                    .timed_wait(|_| {}, self.liveness_poll)
-                    .map_err(|e| ipc(format!("listener wait: {e:?}")))?;
+                match self.listener.timed_wait(|_| {}, self.liveness_poll) {
+                    Ok(_) => {}
+                    // A stop and continue of this process (Ctrl-Z and fg, a debugger, a
+                    // paused container) ends the wait with EINTR even without a handler
+                    // (signal(7)): wait again. A real SIGINT/SIGTERM is a termination
+                    // request, which the node check below turns into Terminated.
+                    Err(ListenerWaitError::InterruptSignal) => {}
+                    Err(e) => return Err(ipc(format!("listener wait: {e:?}"))),
+                }
             }
             if ready().map_err(ipc)? {
                 return Ok(true);
             }
-            if self.node.wait(Duration::ZERO).is_err() {
+            if self.node_terminated(Duration::ZERO) {
                 return Err(PeerError::Terminated {
                     waiting: waiting.to_string(),
                     step,
@@ -309,6 +315,16 @@ impl<'a> Waiter<'a> {
         }
     }
 
+    /// Sleeps up to `sleep` on the node; true if SIGINT or SIGTERM asked this process to
+    /// stop. A sleep cut short by a stop and continue (EINTR) is not a request.
+    fn node_terminated(&self, sleep: Duration) -> bool {
+        match self.node.wait(sleep) {
+            Ok(()) => false,
+            Err(NodeWaitFailure::TerminationRequest) => true,
+            Err(NodeWaitFailure::Interrupt) => self.node.wait(Duration::ZERO).is_err(),
+        }
+    }
+
     /// Waits, up to `timeout`, until `connected()` holds (all ports of the deployment
     /// exist). Fails naming the processes whose nodes are missing or dead.
     pub fn wait_for_startup(
@@ -322,7 +338,7 @@ impl<'a> Waiter<'a> {
             if connected() {
                 return Ok(());
             }
-            if self.node.wait(Duration::from_millis(2)).is_err() {
+            if self.node_terminated(Duration::from_millis(2)) {
                 return Err(PeerError::Terminated {
                     waiting: waiting.to_string(),
                     step: 0,

@@ -1,0 +1,83 @@
+//! Pauses shorter than `timeouts.peer_silence_s` are harmless: each role in turn is
+//! stopped for 1 s (SIGSTOP, as Ctrl-Z, a debugger or a paused container do) and
+//! continued; the run ends normally with the outputs of an unpaused run.
+
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+use tests::*;
+
+const SETS: &[&str] = &["steps=30000", "seed=5"];
+
+fn signal(pid: u32, sig: &str) {
+    assert!(Command::new("kill")
+        .args([sig, &pid.to_string()])
+        .status()
+        .unwrap()
+        .success());
+}
+
+#[test]
+fn stopping_each_role_for_a_second_leaves_the_outputs_of_an_unpaused_run() {
+    let reference = run_dir("pause-reference");
+    let o = deploy(&smoke_config(), &reference, SETS, Duration::from_secs(120));
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+
+    let out = run_dir("pause-paused");
+    let mut child = deploy_command(&smoke_config(), &out, SETS)
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let start = Instant::now();
+    while !std::fs::read_to_string(out.join("arbiter.csv.partial"))
+        .is_ok_and(|s| s.lines().count() > 2)
+    {
+        assert!(
+            start.elapsed() < Duration::from_secs(30),
+            "deployment did not start stepping"
+        );
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    let roles = ["world", "arbiter", "agent-0", "agent-1", "agent-2"];
+    let pids = pids(&out);
+    let mut paused = 0;
+    for role in roles {
+        let pid = pids.iter().find(|(n, _)| n == role).expect("a pid").1;
+        if !alive(pid) {
+            break; // the run ended early: the test needs more steps
+        }
+        signal(pid, "-STOP");
+        std::thread::sleep(Duration::from_secs(1));
+        signal(pid, "-CONT");
+        paused += 1;
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    let start = Instant::now();
+    while child.try_wait().unwrap().is_none() {
+        assert!(
+            start.elapsed() < Duration::from_secs(120),
+            "the paused run did not end"
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let o = child.wait_with_output().unwrap();
+    assert!(
+        o.status.success(),
+        "paused run failed: {}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    assert_eq!(
+        paused,
+        roles.len(),
+        "every role was paused while the run stepped"
+    );
+    for file in ["episodes.csv", "arbiter.csv"] {
+        assert_eq!(
+            read_csv(&reference.join(file)),
+            read_csv(&out.join(file)),
+            "{file}"
+        );
+    }
+    assert!(leftovers(&out).is_empty(), "{:?}", leftovers(&out));
+}
