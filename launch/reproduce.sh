@@ -98,7 +98,7 @@ for setting in multiwalker-3 multiwalker-6; do
     [ -n "$eval_dir" ] || continue
     eval_dir=$(dirname "$eval_dir")
     "$plots" figure5 "$eval_dir/trace.csv" --out "$RESULTS" --name "figure5-$setting"
-    "$plots" animation "$eval_dir" --out "$RESULTS" --name "animation-$setting"
+    "$plots" animation "$eval_dir" --out "$RESULTS" --name "animation-$setting" --width 400 --every 3
 done
 # The evaluations themselves, one CSV per run, beside the figures.
 for e in "$RUNS"/*-s*/eval-*/eval.csv; do
