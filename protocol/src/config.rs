@@ -485,9 +485,14 @@ impl Config {
         for arg in overrides {
             apply_override(&mut doc, arg)?;
         }
-        let config: Config = toml::from_str(&doc.to_string()).map_err(|e| ConfigError::Schema {
+        let merged = doc.to_string();
+        let config: Config = toml::from_str(&merged).map_err(|e| ConfigError::Schema {
             path: origin.to_string(),
-            message: e.message().to_string(),
+            message: match offending_line(&merged, e.span()) {
+                // A type error's message names the type, not the key: show the line.
+                Some(line) => format!("{} (in `{line}`)", e.message()),
+                None => e.message().to_string(),
+            },
         })?;
         config.validate()?;
         Ok(config)
@@ -937,6 +942,14 @@ fn apply_override(doc: &mut toml_edit::DocumentMut, arg: &str) -> Result<(), Con
     Ok(())
 }
 
+/// The line of `text` a parse error's span starts in, trimmed (None if empty).
+fn offending_line(text: &str, span: Option<std::ops::Range<usize>>) -> Option<String> {
+    let start = span?.start.min(text.len());
+    let begin = text[..start].rfind('\n').map_or(0, |i| i + 1);
+    let line = text[begin..].lines().next().unwrap_or("").trim();
+    (!line.is_empty()).then(|| line.to_string())
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -990,6 +1003,136 @@ mod tests {
         assert!(message(&["network.silenced=[3]"]).contains("names agent 3"));
         assert!(message(&["typo_key=1"]).contains("unknown field"));
         assert!(message(&["n_envs=65"]).contains("n_envs = 65"));
+    }
+
+    /// Every key the README's config reference lists, given a bad value, is refused with
+    /// a message naming it (or, for a value of the wrong type, naming the field and what
+    /// was expected).
+    #[test]
+    fn every_documented_key_refuses_a_bad_value_naming_it() {
+        let cases: &[(&[&str], &str)] = &[
+            (&["env=\"hockey\""], "unknown variant `hockey`"),
+            (&["n_agents=1"], "n_agents = 1"),
+            (&["n_envs=0"], "n_envs = 0"),
+            (&["world_threads=65"], "world_threads = 65"),
+            (&["steps=0"], "steps = 0"),
+            (&["seed=-1"], "seed"),
+            (&["method=\"tdma\""], "unknown variant `tdma`"),
+            (&["slots=3"], "slots = 3"),
+            (&["episode_steps=0"], "episode_steps = 0"),
+            (&["forward_reward=-1.0"], "forward_reward = -1"),
+            (&["landmarks=0"], "landmarks"),
+            (&["policy.kind=\"oracle\""], "unknown variant `oracle`"),
+            (&["learn.hidden=0"], "learn.hidden = 0"),
+            (&["learn.hidden=5000"], "learn.hidden = 5000"),
+            (&["learn.layers=9"], "learn.layers = 9"),
+            (&["learn.activation=\"gelu\""], "unknown variant `gelu`"),
+            (&["learn.input_layer_norm=1"], "input_layer_norm"),
+            (&["learn.lr_actor=0.0"], "learn.lr_actor = 0"),
+            (&["learn.lr_critic=-1e-3"], "learn.lr_critic = -0.001"),
+            (&["learn.anneal_lr=\"yes\""], "anneal_lr"),
+            (&["learn.gamma=1.5"], "learn.gamma = 1.5"),
+            (&["learn.gae_lambda=0.0"], "learn.gae_lambda = 0"),
+            (&["learn.rollout_steps=0"], "learn.rollout_steps = 0"),
+            (&["learn.epochs=0"], "learn.epochs = 0"),
+            (&["learn.minibatches=0"], "learn.minibatches = 0"),
+            (
+                &["learn.rollout_steps=4", "learn.minibatches=9"],
+                "learn.minibatches = 9",
+            ),
+            (&["learn.clip=0.0"], "learn.clip = 0"),
+            (&["learn.value_clip=-0.2"], "learn.value_clip = -0.2"),
+            (&["learn.entropy_coef=-0.01"], "learn.entropy_coef = -0.01"),
+            (&["learn.value_coef=nan"], "learn.value_coef = NaN"),
+            (&["learn.target_kl=-1.0"], "learn.target_kl = -1"),
+            (&["learn.huber_value_loss=2"], "huber_value_loss"),
+            (&["learn.max_grad_norm=0.0"], "learn.max_grad_norm = 0"),
+            (&["learn.log_std_init=3.0"], "learn.log_std_init = 3"),
+            (
+                &["learn.log_std_min=0.5", "learn.log_std_max=0.0"],
+                "learn.log_std_min = 0.5",
+            ),
+            (
+                &["learn.priority_log_std_max=5.0"],
+                "learn.priority_log_std_max = 5",
+            ),
+            (
+                &["learn.log_std_init=-3.0"],
+                "outside learn.log_std_min..max",
+            ),
+            (&["learn.xi=-0.1"], "learn.xi = -0.1"),
+            (&["learn.normalize_obs=\"no\""], "normalize_obs"),
+            (&["learn.scale_rewards=0"], "scale_rewards"),
+            (&["learn.checkpoint_every=0"], "learn.checkpoint_every = 0"),
+            (&["learn.device=\"tpu\""], "learn.device = \"tpu\""),
+            (&["learn.nonsense=1"], "unknown field `nonsense`"),
+            (&["network.p_loss=-0.1"], "network.p_loss = -0.1"),
+            (
+                &["network.p_loss_priority=2.0"],
+                "network.p_loss_priority = 2",
+            ),
+            (&["network.p_loss_obs=1.01"], "network.p_loss_obs = 1.01"),
+            (&["network.delay=17"], "network.delay = 17"),
+            (
+                &["network.burst={ p_enter = 0.1, p_exit = 1.5, loss_bad = 1.0 }"],
+                "network.burst.p_exit = 1.5",
+            ),
+            (
+                &["network.burst={ p_enter = 0.1 }"],
+                "missing field `p_exit`",
+            ),
+            (&["network.silenced=[5]"], "network.silenced names agent 5"),
+            (
+                &["network.partitioned=[3]"],
+                "network.partitioned names agent 3",
+            ),
+            (
+                &["faults=[{ from_step = 10, p_loss = 1.5 }]"],
+                "faults[0].p_loss = 1.5",
+            ),
+            (
+                &["faults=[{ from_step = 10, delay = 0 }]"],
+                "faults[0].delay = 0",
+            ),
+            (
+                &["faults=[{ from_step = 10 }, { from_step = 5 }]"],
+                "faults[1].from_step = 5",
+            ),
+            (
+                &["faults=[{ from_step = 10, silenced = [7] }]"],
+                "faults[0].silenced names agent 7",
+            ),
+            (&["faults=[{ p_loss = 0.5 }]"], "missing field `from_step`"),
+            (&["timeouts.startup_s=0.0"], "timeouts.startup_s = 0"),
+            (
+                &["timeouts.peer_silence_s=100000.0"],
+                "timeouts.peer_silence_s = 100000",
+            ),
+            (
+                &["timeouts.liveness_poll_ms=0"],
+                "timeouts.liveness_poll_ms = 0",
+            ),
+            (&["output.stats_every=0"], "output.stats_every = 0"),
+        ];
+        for (sets, expected) in cases {
+            let m = message(sets);
+            assert!(
+                m.contains(expected),
+                "{sets:?}: expected {expected:?} in: {m}"
+            );
+        }
+    }
+
+    #[test]
+    fn a_toml_syntax_error_names_the_file_and_the_line() {
+        let e = Config::from_toml("env = \"coverage\"\nn_agents = = 3\n", "bad.toml", &[])
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("bad.toml") && e.contains("not valid TOML"),
+            "{e}"
+        );
+        assert!(e.contains("line 2"), "{e}");
     }
 
     #[test]
