@@ -71,11 +71,43 @@ pub fn iox_config(prefix: &str) -> Result<iceoryx2::config::Config, ServiceError
 pub fn create_node(iox: &iceoryx2::config::Config, name: &str) -> Result<Node<Ipc>, ServiceError> {
     let node_name =
         NodeName::new(name).map_err(|e| ServiceError::iox(format!("node name {name:?}"), e))?;
-    NodeBuilder::new()
+    let node = NodeBuilder::new()
         .name(&node_name)
         .config(iox)
         .create::<Ipc>()
-        .map_err(|e| ServiceError::iox(format!("create node {name}"), e))
+        .map_err(|e| ServiceError::iox(format!("create node {name}"), e))?;
+    restrict_global_mgmt(iox);
+    Ok(node)
+}
+
+/// iceoryx2 0.10 creates its node-counter segment (`PREFIX…global_mgmt` in /dev/shm)
+/// world-writable, with no setting to change it (`enable_global_access(true)` in its
+/// `GlobalManagementSegment`). The prefix is this deployment's own, so no other user
+/// needs it: make it owner-only once it exists. Best effort: a file another user owns
+/// (or that is gone) is left as it is.
+fn restrict_global_mgmt(iox: &iceoryx2::config::Config) {
+    use std::os::unix::fs::{MetadataExt, PermissionsExt};
+    let prefix = iox.global.prefix.to_string();
+    let Ok(entries) = std::fs::read_dir("/dev/shm") else {
+        return;
+    };
+    // This process's own files are owned by the owner of /proc/self.
+    let Ok(me) = std::fs::metadata("/proc/self").map(|m| m.uid()) else {
+        return;
+    };
+    for entry in entries.flatten() {
+        let name = entry.file_name();
+        let name = name.to_string_lossy();
+        if !(name.starts_with(&prefix) && name.ends_with(".global_mgmt")) {
+            continue;
+        }
+        if let Ok(meta) = entry.metadata() {
+            if meta.uid() == me && meta.permissions().mode() & 0o077 != 0 {
+                let _ =
+                    std::fs::set_permissions(entry.path(), std::fs::Permissions::from_mode(0o600));
+            }
+        }
+    }
 }
 
 /// All services of one deployment.

@@ -58,7 +58,7 @@ pub fn deploy(config: &Path, out: &Path, sets: &[&str], timeout: Duration) -> Ou
     let start = Instant::now();
     while child.try_wait().expect("wait on deploy.sh").is_none() {
         if start.elapsed() > timeout {
-            let _ = child.kill();
+            stop_deployment(&mut child, out);
             panic!(
                 "deployment into {} did not finish within {timeout:?}",
                 out.display()
@@ -67,6 +67,31 @@ pub fn deploy(config: &Path, out: &Path, sets: &[&str], timeout: Duration) -> Ou
         std::thread::sleep(Duration::from_millis(20));
     }
     child.wait_with_output().expect("deploy output")
+}
+
+/// Ends a deployment a test gave up on, so that nothing outlives the test: SIGTERM to
+/// `deploy.sh` (it stops its processes and cleans up), then after 5 s SIGKILL to it and
+/// to every process in `OUT/pids`.
+pub fn stop_deployment(child: &mut std::process::Child, out: &Path) {
+    let _ = Command::new("kill")
+        .args(["-TERM", &child.id().to_string()])
+        .status();
+    let start = Instant::now();
+    while start.elapsed() < Duration::from_secs(5) {
+        if child.try_wait().ok().flatten().is_some() {
+            break;
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let _ = child.kill();
+    let _ = child.wait();
+    for (_, pid) in pids(out) {
+        if alive(pid) {
+            let _ = Command::new("kill")
+                .args(["-KILL", &pid.to_string()])
+                .status();
+        }
+    }
 }
 
 /// The small scripted config the tests start from.

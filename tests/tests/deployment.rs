@@ -160,6 +160,42 @@ fn a_second_deployment_into_a_running_folder_is_refused() {
         );
         std::thread::sleep(Duration::from_millis(20));
     }
+    // iceoryx2's node-counter segment of this deployment is owner-only (iceoryx2 creates
+    // it rw-rw-rw-), checked once the run steps (every process has made its node).
+    let mgmt_mode = || -> Result<u32, String> {
+        use std::os::unix::fs::PermissionsExt;
+        while !std::fs::read_to_string(out.join("arbiter.csv.partial"))
+            .is_ok_and(|s| s.lines().count() > 2)
+        {
+            if start.elapsed() > Duration::from_secs(60) {
+                return Err("the first deployment never stepped".into());
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        let prefix = protocol::services::deployment_prefix(&out);
+        let mgmt: Vec<_> = std::fs::read_dir("/dev/shm")
+            .unwrap()
+            .flatten()
+            .filter(|e| {
+                let n = e.file_name().to_string_lossy().to_string();
+                n.starts_with(&prefix) && n.ends_with(".global_mgmt")
+            })
+            .collect();
+        match mgmt.as_slice() {
+            [one] => Ok(one.metadata().unwrap().permissions().mode() & 0o777),
+            _ => Err(format!(
+                "{} global_mgmt files of this deployment",
+                mgmt.len()
+            )),
+        }
+    };
+    match mgmt_mode() {
+        Ok(0o600) => {}
+        other => {
+            stop_deployment(&mut first, &out);
+            panic!("global_mgmt: {other:?}, expected mode 600");
+        }
+    }
     let config_before = std::fs::read_to_string(out.join("config.toml")).unwrap();
     let second = deploy_command(&smoke_config(), &out, &["steps=10", "seed=99"])
         .output()

@@ -111,7 +111,9 @@ fn killed_and_resumed_run_ends_exactly_like_the_uninterrupted_one() {
     let o = deploy(&smoke_config(), &whole, &sets, Duration::from_secs(300));
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
 
-    // The same run, killed (agent-1, SIGKILL) once every process has checkpointed step 200.
+    // The same run, killed (agent-1, SIGKILL) once every process has checkpointed a
+    // common step from 200 on (not 200 itself: on a loaded machine the poll can miss it
+    // before later checkpoints prune it).
     let cut = run_dir("resume-cut");
     let mut child = deploy_command(&smoke_config(), &cut, &sets)
         .stdout(Stdio::null())
@@ -120,13 +122,19 @@ fn killed_and_resumed_run_ends_exactly_like_the_uninterrupted_one() {
         .unwrap();
     let start = Instant::now();
     let roles = ["world", "arbiter", "agent-0", "agent-1", "agent-2"];
-    while !roles
-        .iter()
-        .all(|r| protocol::runtime::checkpoint_steps(&cut, r).contains(&200))
-    {
+    let common_from_200 = || {
+        let steps: Vec<Vec<u64>> = roles
+            .iter()
+            .map(|r| protocol::runtime::checkpoint_steps(&cut, r))
+            .collect();
+        steps[0]
+            .iter()
+            .any(|s| *s >= 200 && steps.iter().all(|v| v.contains(s)))
+    };
+    while !common_from_200() {
         assert!(
             start.elapsed() < Duration::from_secs(120),
-            "no checkpoint at step 200"
+            "no common checkpoint from step 200 on"
         );
         assert!(
             child.try_wait().unwrap().is_none(),
