@@ -15,7 +15,7 @@ use protocol::config::Method;
 use protocol::config::PolicyKind;
 use protocol::limits::{MAX_CONTROL_DIM, PAYLOAD_DIM, PRIORITY_LEVELS};
 use protocol::messages::{ActionHeader, ActionRecord, DeliveryRecord};
-use protocol::peers::{Role, Waiter};
+use protocol::peers::{Role, Waiter, WAITING_DIR};
 use protocol::priority::quantise3;
 use protocol::runtime::{atomic_write, init_tracing, ProcessError, RunDir};
 use protocol::runtime::{checkpoint_path, prune_checkpoints, CsvWriter};
@@ -118,7 +118,8 @@ fn run(args: Args) -> Result<(), ProcessError> {
         .notifier_builder()
         .create()
         .map_err(|err| ServiceError::iox("arbiter notifier", err))?;
-    let waiter = Waiter::new(&node, &listener, Role::Agent(me), cfg);
+    let waiter = Waiter::new(&node, &listener, Role::Agent(me), cfg)
+        .announcing_in(&run.path.join(WAITING_DIR), Role::Agent(me));
     waiter.wait_for_deployment(&format!("agent-{me} starting"), cfg, || {
         services.all_ports_connected()
     })?;

@@ -11,7 +11,7 @@ use arbiter::{NetworkModel, RadioStats, RoundInput};
 use clap::Parser;
 use protocol::limits::MAX_AGENTS;
 use protocol::messages::StepHeader;
-use protocol::peers::{Role, Waiter};
+use protocol::peers::{Role, Waiter, WAITING_DIR};
 use protocol::runtime::{
     atomic_write, exit_with, init_tracing, read_checkpoint, write_checkpoint, CsvWriter,
     ProcessError, RunDir,
@@ -88,7 +88,8 @@ fn run(args: Args) -> Result<(), ProcessError> {
         .notifier_builder()
         .create()
         .map_err(|err| ServiceError::iox("agent notifier", err))?;
-    let waiter = Waiter::new(&node, &listener, Role::Arbiter, cfg);
+    let waiter = Waiter::new(&node, &listener, Role::Arbiter, cfg)
+        .announcing_in(&run.path.join(WAITING_DIR), Role::Arbiter);
     waiter.wait_for_deployment("arbiter starting", cfg, || services.all_ports_connected())?;
 
     let mut model = NetworkModel::new(

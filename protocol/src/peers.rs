@@ -67,14 +67,18 @@ pub enum PeerError {
         peers: Vec<(Role, PeerState)>,
     },
     #[error(
-        "{waiting} at step {step}: no message for {silence_s:.1} s from {} (alive but silent)",
-        names(peers)
+        "{waiting} at step {step}: no message for {silence_s:.1} s from {} (alive but silent){}",
+        names(peers),
+        through(via)
     )]
     Silent {
         waiting: String,
         step: u64,
         silence_s: f64,
+        /// The silent processes at the root: awaited, and not themselves waiting.
         peers: Vec<Role>,
+        /// The peers this process waited on that were themselves waiting on the root.
+        via: Vec<Role>,
     },
     #[error("{waiting}: not every process of the deployment appeared within {timeout_s:.1} s; missing: {}", list(missing))]
     Startup {
@@ -111,6 +115,14 @@ fn list(peers: &[(Role, PeerState)]) -> String {
         })
         .collect();
     parts.join(", ")
+}
+
+fn through(via: &[Role]) -> String {
+    if via.is_empty() {
+        String::new()
+    } else {
+        format!("; waited on through {}, which wait(s) on it", names(via))
+    }
 }
 
 fn names(peers: &[Role]) -> String {
@@ -175,7 +187,17 @@ pub struct Waiter<'a> {
     pub peers: Vec<Role>,
     pub liveness_poll: Duration,
     pub peer_silence: Duration,
+    /// Where long waits are announced (`DIR/ROLE`: the step and the roles awaited), so
+    /// that a process timing out on a peer that is itself waiting names the root.
+    announce: Option<(std::path::PathBuf, Role)>,
 }
+
+/// The run folder's subfolder of wait announcements (`waiting/ROLE`).
+pub const WAITING_DIR: &str = "waiting";
+
+/// A wait longer than this is announced in the waiting folder (a normal step takes
+/// microseconds to milliseconds; announcing is a file write, off the hot path).
+const ANNOUNCE_AFTER: Duration = Duration::from_secs(1);
 
 impl<'a> Waiter<'a> {
     /// The waiter of process `me`: every other process of the deployment is a peer, the
@@ -195,7 +217,73 @@ impl<'a> Waiter<'a> {
                 .collect(),
             liveness_poll: Duration::from_millis(config.timeouts.liveness_poll_ms),
             peer_silence: Duration::from_secs_f64(config.timeouts.peer_silence_s),
+            announce: None,
         }
+    }
+
+    /// Announces this process's long waits in `dir` (the run folder's `waiting/`) as
+    /// `me`, and reads the others' when it times out. Removes a stale announcement of a
+    /// previous run in the same folder.
+    pub fn announcing_in(mut self, dir: &std::path::Path, me: Role) -> Self {
+        let _ = std::fs::create_dir_all(dir);
+        let _ = std::fs::remove_file(dir.join(me.node_name()));
+        self.announce = Some((dir.to_path_buf(), me));
+        self
+    }
+
+    fn announce_wait(&self, step: u64, awaited: &[Role]) {
+        if let Some((dir, me)) = &self.announce {
+            let text = format!("{step} {}\n", names(awaited).replace(", ", " "));
+            let _ = crate::runtime::atomic_write(&dir.join(me.node_name()), text.as_bytes());
+        }
+    }
+
+    fn end_announcement(&self) {
+        if let Some((dir, me)) = &self.announce {
+            let _ = std::fs::remove_file(dir.join(me.node_name()));
+        }
+    }
+
+    /// The roles `role` announced it waits for (None: it is not waiting, or announces
+    /// nothing).
+    fn announced_wait(&self, role: Role) -> Option<Vec<Role>> {
+        let (dir, me) = self.announce.as_ref()?;
+        let text = std::fs::read_to_string(dir.join(role.node_name())).ok()?;
+        let known: Vec<Role> = self.peers.iter().copied().chain([*me]).collect();
+        Some(
+            text.split_whitespace()
+                .skip(1)
+                .filter_map(|name| known.iter().copied().find(|r| r.node_name() == name))
+                .collect(),
+        )
+    }
+
+    /// Follows the announced waits from `awaited` to the processes that are silent
+    /// without waiting on anyone: `(roots, via)`. Where every path ends in a cycle of
+    /// waits, everyone on it is named.
+    fn silent_roots(&self, awaited: Vec<Role>) -> (Vec<Role>, Vec<Role>) {
+        let me = self.announce.as_ref().map(|(_, me)| *me);
+        let (mut roots, mut via, mut seen) = (Vec::new(), Vec::new(), Vec::new());
+        let mut queue: std::collections::VecDeque<Role> = awaited.into_iter().collect();
+        while let Some(r) = queue.pop_front() {
+            if seen.contains(&r) || Some(r) == me {
+                continue;
+            }
+            seen.push(r);
+            match self.announced_wait(r) {
+                Some(next) if !next.is_empty() => {
+                    via.push(r);
+                    queue.extend(next);
+                }
+                _ => roots.push(r),
+            }
+        }
+        if roots.is_empty() {
+            return (seen, Vec::new());
+        }
+        roots.sort();
+        via.sort();
+        (roots, via)
     }
 
     /// Waits for every port of the deployment (bounded by `timeouts.startup_s`).
@@ -257,7 +345,8 @@ impl<'a> Waiter<'a> {
         }
         let start = Instant::now();
         let mut last_survey = Instant::now();
-        loop {
+        let mut announced = false;
+        let result = loop {
             if yield_only {
                 std::thread::yield_now();
             } else {
@@ -271,21 +360,32 @@ impl<'a> Waiter<'a> {
                     Err(e) => return Err(ipc(format!("listener wait: {e:?}"))),
                 }
             }
-            if ready().map_err(ipc)? {
-                return Ok(true);
+            match ready() {
+                Ok(true) => break Ok(true),
+                Ok(false) => {}
+                Err(m) => break Err(ipc(m)),
             }
             if self.node_terminated(Duration::ZERO) {
-                return Err(PeerError::Terminated {
+                break Err(PeerError::Terminated {
                     waiting: waiting.to_string(),
                     step,
                 });
             }
+            if !announced && start.elapsed() >= ANNOUNCE_AFTER {
+                self.announce_wait(step, &silent());
+                announced = true;
+            }
             if last_survey.elapsed() >= self.liveness_poll {
                 last_survey = Instant::now();
                 let awaited = silent();
-                let gone: Vec<(Role, PeerState)> = survey(self.node.config(), &self.peers)
-                    .map_err(ipc)?
-                    .into_iter()
+                let surveyed = match survey(self.node.config(), &self.peers) {
+                    Ok(s) => s,
+                    Err(m) => break Err(ipc(m)),
+                };
+                let alive = |r: &Role| surveyed.contains(&(*r, PeerState::Alive));
+                let gone: Vec<(Role, PeerState)> = surveyed
+                    .iter()
+                    .copied()
                     .filter(|&(r, s)| match s {
                         PeerState::Alive => false,
                         PeerState::Dead => true,
@@ -295,9 +395,28 @@ impl<'a> Waiter<'a> {
                     .collect();
                 if !gone.is_empty() {
                     if allow_exited && gone.iter().all(|&(_, s)| s == PeerState::Absent) {
-                        return Ok(false);
+                        break Ok(false);
                     }
-                    return Err(PeerError::Gone {
+                    // Peers that left while announcing a wait stopped for silence (or
+                    // because of it) a moment before this process would have: if their
+                    // waits lead to live processes, those are the silent ones.
+                    let left_waiting = gone
+                        .iter()
+                        .all(|&(r, s)| s == PeerState::Absent && self.announced_wait(r).is_some());
+                    if left_waiting {
+                        let (roots, via) =
+                            self.silent_roots(gone.iter().map(|&(r, _)| r).collect());
+                        if !roots.is_empty() && roots.iter().all(alive) {
+                            break Err(PeerError::Silent {
+                                waiting: waiting.to_string(),
+                                step,
+                                silence_s: start.elapsed().as_secs_f64(),
+                                peers: roots,
+                                via,
+                            });
+                        }
+                    }
+                    break Err(PeerError::Gone {
                         waiting: waiting.to_string(),
                         step,
                         peers: gone,
@@ -305,14 +424,22 @@ impl<'a> Waiter<'a> {
                 }
             }
             if start.elapsed() >= self.peer_silence {
-                return Err(PeerError::Silent {
+                let (peers, via) = self.silent_roots(silent());
+                break Err(PeerError::Silent {
                     waiting: waiting.to_string(),
                     step,
                     silence_s: self.peer_silence.as_secs_f64(),
-                    peers: silent(),
+                    peers,
+                    via,
                 });
             }
+        };
+        // A wait that ended well is news no more; a failed one stays announced, so that
+        // the others still see what this process was waiting for.
+        if announced && matches!(result, Ok(_)) {
+            self.end_announcement();
         }
+        result
     }
 
     /// Sleeps up to `sleep` on the node; true if SIGINT or SIGTERM asked this process to

@@ -164,3 +164,73 @@ fn a_peer_that_never_starts_is_named_at_startup() {
         .status();
     assert!(leftovers(&out).is_empty());
 }
+
+/// A frozen agent (SIGSTOP) is named by everyone who stops for silence, also by those
+/// that waited on it only through another process (agent-2 waits on the world, which
+/// waits on agent-1). Three times, as the fault was intermittent.
+#[test]
+fn a_frozen_agent_is_named_as_the_silent_one_by_everyone() {
+    for attempt in 0..3 {
+        let out = run_dir(&format!("frozen-agent-{attempt}"));
+        let mut child = deploy_command(
+            &smoke_config(),
+            &out,
+            &["steps=100000000", "timeouts.peer_silence_s=3"],
+        )
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+        let start = Instant::now();
+        while !std::fs::read_to_string(out.join("arbiter.csv.partial"))
+            .is_ok_and(|s| s.lines().count() > 2)
+        {
+            if start.elapsed() > Duration::from_secs(30) {
+                stop_deployment(&mut child, &out);
+                panic!("deployment did not start stepping");
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        let frozen = pids(&out)
+            .into_iter()
+            .find(|(n, _)| n == "agent-1")
+            .unwrap()
+            .1;
+        std::process::Command::new("kill")
+            .args(["-STOP", &frozen.to_string()])
+            .status()
+            .unwrap();
+        let start = Instant::now();
+        while child.try_wait().unwrap().is_none() {
+            if start.elapsed() > Duration::from_secs(30) {
+                stop_deployment(&mut child, &out);
+                panic!("the deployment did not stop for the frozen agent");
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        let _ = std::process::Command::new("kill")
+            .args(["-KILL", &frozen.to_string()])
+            .stderr(Stdio::null())
+            .status();
+        let o = child.wait_with_output().unwrap();
+        let stderr = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(1), "{stderr}");
+        let (_, procs) = read_csv(&out.join("processes.csv"));
+        for p in procs.iter().filter(|p| p[0] != "agent-1") {
+            let log = std::fs::read_to_string(out.join(format!("logs/{}.log", p[0]))).unwrap();
+            let last = log
+                .lines()
+                .rev()
+                .find(|l| l.contains("ERROR"))
+                .unwrap_or("");
+            assert!(
+                last.contains("from agent-1 (alive but silent)"),
+                "attempt {attempt}: {} (exit {}) does not name agent-1: {last}",
+                p[0],
+                p[2]
+            );
+            assert_eq!(p[2], "4", "attempt {attempt}: {} exits 4: {procs:?}", p[0]);
+        }
+        assert!(leftovers(&out).is_empty(), "{:?}", leftovers(&out));
+    }
+}

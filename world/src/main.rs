@@ -8,7 +8,7 @@ use std::time::{Duration, Instant};
 
 use clap::Parser;
 use protocol::messages::{ActionRecord, ObsRecord, StepHeader};
-use protocol::peers::{Role, Waiter};
+use protocol::peers::{Role, Waiter, WAITING_DIR};
 use protocol::runtime::{
     atomic_write, exit_with, init_tracing, read_checkpoint, write_checkpoint, CsvWriter,
     ProcessError, RunDir,
@@ -84,7 +84,8 @@ fn run(args: Args) -> Result<(), ProcessError> {
         .notifier_builder()
         .create()
         .map_err(|err| ServiceError::iox("agent notifier", err))?;
-    let waiter = Waiter::new(&node, &listener, Role::World, cfg);
+    let waiter = Waiter::new(&node, &listener, Role::World, cfg)
+        .announcing_in(&run.path.join(WAITING_DIR), Role::World);
     waiter.wait_for_deployment("world starting", cfg, || services.all_ports_connected())?;
     info!(
         env = cfg.env.name(),
