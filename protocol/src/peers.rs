@@ -436,7 +436,7 @@ impl<'a> Waiter<'a> {
         };
         // A wait that ended well is news no more; a failed one stays announced, so that
         // the others still see what this process was waiting for.
-        if announced && matches!(result, Ok(_)) {
+        if announced && result.is_ok() {
             self.end_announcement();
         }
         result
