@@ -94,6 +94,24 @@ pub fn stop_deployment(child: &mut std::process::Child, out: &Path) {
     }
 }
 
+/// Waits until the deployment into `out` steps (its arbiter has written statistics
+/// rows); past `timeout` stops it whole and fails the test.
+pub fn wait_until_stepping(child: &mut std::process::Child, out: &Path, timeout: Duration) {
+    let start = Instant::now();
+    while !std::fs::read_to_string(out.join("arbiter.csv.partial"))
+        .is_ok_and(|s| s.lines().count() > 2)
+    {
+        if start.elapsed() > timeout {
+            stop_deployment(child, out);
+            panic!(
+                "the deployment into {} did not start stepping",
+                out.display()
+            );
+        }
+        std::thread::sleep(Duration::from_millis(10));
+    }
+}
+
 /// The small scripted config the tests start from.
 pub fn smoke_config() -> PathBuf {
     root().join("launch/configs/smoke.toml")

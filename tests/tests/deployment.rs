@@ -164,14 +164,6 @@ fn a_second_deployment_into_a_running_folder_is_refused() {
     // it rw-rw-rw-), checked once the run steps (every process has made its node).
     let mgmt_mode = || -> Result<u32, String> {
         use std::os::unix::fs::PermissionsExt;
-        while !std::fs::read_to_string(out.join("arbiter.csv.partial"))
-            .is_ok_and(|s| s.lines().count() > 2)
-        {
-            if start.elapsed() > Duration::from_secs(60) {
-                return Err("the first deployment never stepped".into());
-            }
-            std::thread::sleep(Duration::from_millis(20));
-        }
         let prefix = protocol::services::deployment_prefix(&out);
         let mgmt: Vec<_> = std::fs::read_dir("/dev/shm")
             .unwrap()
@@ -189,6 +181,7 @@ fn a_second_deployment_into_a_running_folder_is_refused() {
             )),
         }
     };
+    wait_until_stepping(&mut first, &out, Duration::from_secs(60));
     match mgmt_mode() {
         Ok(0o600) => {}
         other => {

@@ -29,16 +29,7 @@ fn stopping_each_role_for_a_second_leaves_the_outputs_of_an_unpaused_run() {
         .stderr(Stdio::piped())
         .spawn()
         .unwrap();
-    let start = Instant::now();
-    while !std::fs::read_to_string(out.join("arbiter.csv.partial"))
-        .is_ok_and(|s| s.lines().count() > 2)
-    {
-        assert!(
-            start.elapsed() < Duration::from_secs(30),
-            "deployment did not start stepping"
-        );
-        std::thread::sleep(Duration::from_millis(10));
-    }
+    wait_until_stepping(&mut child, &out, Duration::from_secs(30));
     let roles = ["world", "arbiter", "agent-0", "agent-1", "agent-2"];
     let pids = pids(&out);
     let mut paused = 0;

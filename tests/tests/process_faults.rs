@@ -20,17 +20,7 @@ fn killing_an_agent_makes_the_others_exit_naming_it_within_two_seconds() {
         .stderr(Stdio::piped())
         .spawn()
         .unwrap();
-    // Wait until the run is stepping: the arbiter has written its first statistics row.
-    let start = Instant::now();
-    while !std::fs::read_to_string(out.join("arbiter.csv.partial"))
-        .is_ok_and(|s| s.lines().count() > 2)
-    {
-        assert!(
-            start.elapsed() < Duration::from_secs(30),
-            "deployment did not start stepping"
-        );
-        std::thread::sleep(Duration::from_millis(20));
-    }
+    wait_until_stepping(&mut child, &out, Duration::from_secs(30));
     let victim = pids(&out)
         .into_iter()
         .find(|(n, _)| n == "agent-1")
@@ -181,16 +171,7 @@ fn a_frozen_agent_is_named_as_the_silent_one_by_everyone() {
         .stderr(Stdio::piped())
         .spawn()
         .unwrap();
-        let start = Instant::now();
-        while !std::fs::read_to_string(out.join("arbiter.csv.partial"))
-            .is_ok_and(|s| s.lines().count() > 2)
-        {
-            if start.elapsed() > Duration::from_secs(30) {
-                stop_deployment(&mut child, &out);
-                panic!("deployment did not start stepping");
-            }
-            std::thread::sleep(Duration::from_millis(20));
-        }
+        wait_until_stepping(&mut child, &out, Duration::from_secs(30));
         let frozen = pids(&out)
             .into_iter()
             .find(|(n, _)| n == "agent-1")
