@@ -53,7 +53,7 @@ if [ "$MODE" = slurm ]; then
             echo "ids+=(\$(sbatch --parsable '$script'))"
         done
         echo "deps=\$(IFS=:; echo \"\${ids[*]}\")"
-        echo "sbatch --dependency=afterok:\$deps --job-name=pdc-$NAME-report --output='$RUNS/slurm-report-%j.out' --wrap \"cd '$ROOT' && launch/reproduce.sh --budget $BUDGET --report\""
+        echo "sbatch --dependency=afterok:\$deps --job-name=pdc-$NAME-report --output='$RUNS/slurm-report-%j.out' --wrap \"cd '$ROOT' && PDC_RUNS_ROOT='${PDC_RUNS_ROOT:-$ROOT/runs}' PDC_RESULTS='${PDC_RESULTS:-$ROOT/results}' launch/reproduce.sh --budget $BUDGET --report\""
     } >"$submit.tmp"
     chmod +x "$submit.tmp"
     mv "$submit.tmp" "$submit"

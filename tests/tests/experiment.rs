@@ -263,3 +263,65 @@ fn list_shows_each_runs_state_and_slurm_writes_one_task_per_run() {
     let stdout = String::from_utf8_lossy(&o.stdout);
     assert!(stdout.contains("smoke-s3: Finished, 4000/4000"), "{stdout}");
 }
+
+/// `launch/reproduce.sh --slurm` writes one job array per CPU count and a `submit.sh`
+/// that submits them and then the report job, dependent on all of them. Run here with a
+/// stand-in `sbatch` on PATH that records its arguments and answers job ids 101, 102, …
+#[test]
+fn reproduce_for_slurm_submits_every_array_then_a_dependent_report() {
+    let dir = run_dir("reproduce-slurm");
+    std::fs::create_dir_all(dir.join("bin")).unwrap();
+    let log = dir.join("sbatch.log");
+    let fake = dir.join("bin/sbatch");
+    std::fs::write(
+        &fake,
+        format!(
+            "#!/usr/bin/env bash\necho \"$@\" >> {log:?}\nn=$(wc -l < {log:?})\necho $((100 + n))\n"
+        ),
+    )
+    .unwrap();
+    use std::os::unix::fs::PermissionsExt;
+    std::fs::set_permissions(&fake, std::fs::Permissions::from_mode(0o755)).unwrap();
+
+    let reproduce = |args: &[&str]| {
+        Command::new(root().join("launch/reproduce.sh"))
+            .args(args)
+            .env("PDC_BIN_DIR", bin_dir())
+            .env("PDC_RUNS_ROOT", dir.join("runs"))
+            .env("PDC_RESULTS", dir.join("results"))
+            .output()
+            .unwrap()
+    };
+    let o = reproduce(&["--budget", "full", "--slurm"]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let runs = dir.join("runs/figure4");
+    // Coverage/Multiwalker-3 (5 CPUs), Multiwalker-6 (8), Formation-8 (10).
+    for cpus in [5, 8, 10] {
+        assert!(runs.join(format!("slurm-{cpus}cpu.sh")).exists(), "{cpus}");
+    }
+    let path = std::env::var("PATH").unwrap();
+    let o = Command::new(runs.join("submit.sh"))
+        .env("PATH", format!("{}:{path}", dir.join("bin").display()))
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let calls = std::fs::read_to_string(&log).unwrap();
+    let calls: Vec<&str> = calls.lines().collect();
+    assert_eq!(calls.len(), 4, "{calls:?}");
+    assert!(calls[..3].iter().all(|c| c.starts_with("--parsable ")));
+    let report = calls[3];
+    assert!(
+        report.contains("--dependency=afterok:101:102:103"),
+        "{report}"
+    );
+    assert!(
+        report.contains("launch/reproduce.sh --budget full --report"),
+        "{report}"
+    );
+    assert!(report.contains(&format!("PDC_RUNS_ROOT='{}'", dir.join("runs").display())));
+
+    // Bad arguments are refused before anything runs.
+    let o = reproduce(&["--budget", "huge"]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("--budget must be short or full"));
+}
