@@ -816,6 +816,159 @@ mod tests {
         }
     }
 
+    /// Box2D's mass of a polygon of density ρ: ρ·area; its rotational inertia about the
+    /// centroid: ρ·∫(x² + y²) over the polygon minus the parallel-axis term m·|c|²
+    /// (b2PolygonShape::ComputeMass, then b2Body::ResetMassData). Computed here from
+    /// PettingZoo's pixel constants, independently of how the bodies are built.
+    fn box2d_mass_and_inertia(poly: &[(f32, f32)], density: f64) -> (f64, f64) {
+        let (mut area, mut cx, mut cy, mut i_origin) = (0.0f64, 0.0f64, 0.0f64, 0.0f64);
+        for k in 0..poly.len() {
+            let (x0, y0) = (poly[k].0 as f64, poly[k].1 as f64);
+            let (x1, y1) = (
+                poly[(k + 1) % poly.len()].0 as f64,
+                poly[(k + 1) % poly.len()].1 as f64,
+            );
+            let cross = x0 * y1 - x1 * y0;
+            area += cross / 2.0;
+            cx += (x0 + x1) * cross / 6.0;
+            cy += (y0 + y1) * cross / 6.0;
+            i_origin += cross * (x0 * x0 + x0 * x1 + x1 * x1 + y0 * y0 + y0 * y1 + y1 * y1) / 12.0;
+        }
+        let (cx, cy) = (cx / area, cy / area);
+        let mass = density * area.abs();
+        let inertia = density * i_origin.abs() - mass * (cx * cx + cy * cy);
+        (mass, inertia)
+    }
+
+    fn rect(half_w: f32, half_h: f32) -> Vec<(f32, f32)> {
+        vec![
+            (-half_w, -half_h),
+            (half_w, -half_h),
+            (half_w, half_h),
+            (-half_w, half_h),
+        ]
+    }
+
+    #[test]
+    fn masses_and_inertias_are_box2ds_density_times_shape() {
+        let (m, _) = env(1, 3);
+        let hull: Vec<(f32, f32)> = HULL_POLY
+            .iter()
+            .map(|&(x, y)| (x / SCALE, y / SCALE))
+            .collect();
+        let expect = [
+            (
+                m.walkers[0].hull,
+                box2d_mass_and_inertia(&hull, 5.0),
+                "hull",
+            ),
+            (
+                m.walkers[0].legs[0],
+                box2d_mass_and_inertia(&rect(LEG_W / 2.0, LEG_H / 2.0), 1.0),
+                "upper leg",
+            ),
+            (
+                m.walkers[0].legs[1],
+                box2d_mass_and_inertia(&rect(0.8 * LEG_W / 2.0, LEG_H / 2.0), 1.0),
+                "lower leg",
+            ),
+            (
+                m.package,
+                box2d_mass_and_inertia(&rect(120.0 / SCALE * 3.0 / 1.75, 5.0 / SCALE), 1.0),
+                "package",
+            ),
+        ];
+        for (body, (mass, inertia), what) in expect {
+            let props = m.world.bodies[body].mass_properties();
+            let got_mass = props.local_mprops.mass() as f64;
+            let got_inertia = props.local_mprops.principal_inertia() as f64;
+            assert!(
+                (got_mass - mass).abs() / mass < 1e-4,
+                "{what}: mass {got_mass} vs {mass}"
+            );
+            assert!(
+                (got_inertia - inertia).abs() / inertia < 1e-3,
+                "{what}: inertia {got_inertia} vs {inertia}"
+            );
+        }
+        // Hand check of the hull: 64 × 17 px less the 28 × 8 px corner triangle, 976 px²,
+        // at density 5.
+        let (hull_mass, _) = box2d_mass_and_inertia(&hull, 5.0);
+        assert!(
+            (hull_mass - 5.0 * 976.0 / 900.0).abs() < 1e-4,
+            "{hull_mass}"
+        );
+    }
+
+    #[test]
+    fn a_fallen_walker_gets_minus_10_and_everyone_minus_100() {
+        let (mut m, _) = env(5, 3);
+        let a = stand(&mut m, 30);
+        let hull = m.walkers[1].hull;
+        let x = m.world.bodies[hull].translation().x;
+        m.world.bodies[hull].set_translation(Vector::new(x, TERRAIN_HEIGHT + 0.1), true);
+        // The same step with both penalties set to 0: the shaping part of each reward.
+        let mut twin = Multiwalker::new(MultiwalkerParams::paper(3));
+        twin.restore(&m.snapshot()).unwrap();
+        twin.params.fall_reward = 0.0;
+        twin.params.terminate_reward = 0.0;
+        let r = m.step_detailed(&a);
+        assert!(r.terminated && !r.finished);
+        let t = twin.step_detailed(&a);
+        assert!(t.terminated, "the twin falls too, only unpenalised");
+        let shaping = t.rewards;
+        for w in 0..3 {
+            let penalty = r.rewards[w] - shaping[w];
+            let expected = if w == 1 { -110.0 } else { -100.0 };
+            assert!((penalty - expected).abs() < 1e-3, "walker {w}: {penalty}");
+        }
+    }
+
+    #[test]
+    fn package_behind_the_start_ends_the_episode_and_the_far_end_finishes_it() {
+        let (mut m, _) = env(7, 3);
+        let a = stand(&mut m, 20);
+        let mut behind = Multiwalker::new(MultiwalkerParams::paper(3));
+        behind.restore(&m.snapshot()).unwrap();
+        let px = behind.package_position().0;
+        behind.shift_package(-px - 0.5, 0.0);
+        let r = behind.step_detailed(&a);
+        assert!(r.terminated, "package x < 0 ends the episode");
+        assert!(r.rewards.iter().all(|&x| x < -90.0), "{:?}", r.rewards);
+
+        let far_end = (TERRAIN_LENGTH - TERRAIN_GRASS) as f32 * TERRAIN_STEP;
+        // Just short of the far end, nothing ends; beyond it the episode is finished, no
+        // bonus and no penalty (only the forward shaping of the move).
+        let mut short = Multiwalker::new(MultiwalkerParams::paper(3));
+        short.restore(&m.snapshot()).unwrap();
+        let px = short.package_position().0;
+        short.shift_package(far_end - px - 0.5, 0.0);
+        let r = short.step_detailed(&a);
+        assert!(!r.finished);
+        m.shift_package(far_end - px + 0.5, 0.0);
+        let r = m.step_detailed(&a);
+        assert!(r.finished && !r.terminated, "{r:?}");
+        assert!(r.rewards.iter().all(|&x| x > 0.0), "{:?}", r.rewards);
+    }
+
+    #[test]
+    fn the_shared_reward_is_the_mean_over_walkers() {
+        let (mut a, mut rng) = env(8, 3);
+        let mut b = Multiwalker::new(MultiwalkerParams::paper(3));
+        b.restore(&a.snapshot()).unwrap();
+        let actions: Vec<f32> = (0..12).map(|k| ((k * 7) % 5) as f32 / 4.0 - 0.5).collect();
+        for _ in 0..20 {
+            let detailed = a.step_detailed(&actions);
+            let (shared, terminated) = Environment::step(&mut b, &actions, &mut rng);
+            let mean = detailed.rewards.iter().sum::<f32>() / 3.0;
+            assert!((shared - mean).abs() < 1e-5, "{shared} vs {mean}");
+            assert_eq!(terminated, detailed.terminated || detailed.finished);
+            if terminated {
+                break;
+            }
+        }
+    }
+
     #[test]
     fn hull_on_the_ground_marks_that_walker_fallen() {
         let (mut m, _) = env(5, 3);
