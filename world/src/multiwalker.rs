@@ -916,9 +916,8 @@ mod tests {
         assert!(r.terminated && !r.finished);
         let t = twin.step_detailed(&a);
         assert!(t.terminated, "the twin falls too, only unpenalised");
-        let shaping = t.rewards;
-        for w in 0..3 {
-            let penalty = r.rewards[w] - shaping[w];
+        for (w, (with, without)) in r.rewards.iter().zip(&t.rewards).enumerate() {
+            let penalty = with - without;
             let expected = if w == 1 { -110.0 } else { -100.0 };
             assert!((penalty - expected).abs() < 1e-3, "walker {w}: {penalty}");
         }
