@@ -31,7 +31,23 @@ pub fn prepare(
         .into());
     }
     let step = match checkpoint {
-        Some(s) => s,
+        // Checked here, before any process starts: a missing checkpoint is an argument
+        // error, not something each agent finds out on its own.
+        Some(s) => {
+            let agents = (0..run.config.n_agents).map(|i| format!("agent-{i}"));
+            if let Some(missing) = agents
+                .into_iter()
+                .find(|role| !protocol::runtime::checkpoint_steps(run_dir, role).contains(&s))
+            {
+                return Err(ConfigError::Invalid(format!(
+                    "{}: no checkpoint of step {s} for {missing} (--checkpoint names a step every agent checkpointed; {} lists them)",
+                    run_dir.display(),
+                    run_dir.join("checkpoints").display()
+                ))
+                .into());
+            }
+            s
+        }
         None => crate::prepare::resume_step(run_dir).map_err(|_| {
             ConfigError::Invalid(format!(
                 "{}: no checkpoint of every process to evaluate",

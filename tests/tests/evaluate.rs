@@ -177,14 +177,16 @@ fn evaluation_is_deterministic_and_reports_episodes_and_a_trace() {
 #[test]
 fn evaluating_a_missing_checkpoint_is_a_config_error() {
     let run = trained("eval-missing");
+    // Refused before any process starts (it was each agent's discovery, which under load
+    // raced with deploy.sh stopping the others: 1 failure in 20 stress runs).
     let o = evaluate(&run, &["--checkpoint", "77"]);
-    assert_eq!(
-        o.status.code(),
-        Some(1),
-        "deploy.sh reports the agents' exit 2"
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(2), "{stderr}");
+    assert!(
+        stderr.contains("no checkpoint of step 77 for agent-0"),
+        "{stderr}"
     );
-    let log = std::fs::read_to_string(run.join("eval-77/logs/agent-0.log")).unwrap();
-    assert!(log.contains("evaluate: no checkpoint"), "{log}");
+    assert!(!run.join("eval-77").exists(), "nothing written");
     // A scripted run has nothing to evaluate: refused before anything starts.
     let scripted = run_dir("eval-scripted");
     let o = deploy(
