@@ -65,7 +65,12 @@ pub fn exit_with(result: Result<(), ProcessError>) -> std::process::ExitCode {
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,
         Err(e) => {
-            tracing::error!("{e}");
+            // The process's own exit record: when it gave up, not when a supervisor
+            // reaped it (tests bound detection times with it).
+            let unix_ms = std::time::SystemTime::now()
+                .duration_since(std::time::UNIX_EPOCH)
+                .map_or(0, |d| d.as_millis() as u64);
+            tracing::error!(exit_code = e.exit_code(), unix_ms, "{e}");
             std::process::ExitCode::from(e.exit_code())
         }
     }

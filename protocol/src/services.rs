@@ -64,6 +64,11 @@ pub fn iox_config(prefix: &str) -> Result<iceoryx2::config::Config, ServiceError
     let mut config = iceoryx2::config::Config::default();
     config.global.prefix = FileName::new(prefix.as_bytes())
         .map_err(|e| ServiceError::iox(format!("prefix {prefix:?}"), e))?;
+    // A process leaving must not remove a dead peer's node: every survivor surveys the
+    // nodes to name who died, and the slower ones would find the peer gone without a
+    // trace ("exited or never started"). `deployctl clean` removes dead nodes once the
+    // deployment has stopped; a new node still cleans what a crashed run left.
+    config.global.node.cleanup_dead_nodes_on_destruction = false;
     Ok(config)
 }
 

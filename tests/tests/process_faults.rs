@@ -12,6 +12,20 @@ fn now_ms() -> u128 {
         .as_millis()
 }
 
+/// `unix_ms` of the process's exit record (its last ERROR line, written by
+/// `protocol::runtime::exit_with`).
+fn exit_record_ms(log: &str) -> Option<u128> {
+    let line = log
+        .lines()
+        .rev()
+        .find(|l| l.contains(" ERROR ") && l.contains("unix_ms="))?;
+    let rest = &line[line.find("unix_ms=")? + "unix_ms=".len()..];
+    rest.split(|c: char| !c.is_ascii_digit())
+        .next()?
+        .parse()
+        .ok()
+}
+
 #[test]
 fn killing_an_agent_makes_the_others_exit_naming_it_within_two_seconds() {
     let out = run_dir("kill-agent");
@@ -56,12 +70,20 @@ fn killing_an_agent_makes_the_others_exit_naming_it_within_two_seconds() {
             continue;
         }
         assert_eq!(code, 3, "{name} should exit with 3 (peer gone): {procs:?}");
-        assert!(
-            ended - killed_at < 2000,
-            "{name} took {} ms to notice",
-            ended - killed_at
-        );
         let log = std::fs::read_to_string(out.join(format!("logs/{name}.log"))).unwrap();
+        // Timed from the process's own exit record, not from when deploy.sh reaped it
+        // (bash's sequential `wait -n` lags on a loaded machine).
+        let gave_up =
+            exit_record_ms(&log).unwrap_or_else(|| panic!("{name}: no exit record:\n{log}"));
+        assert!(
+            gave_up <= ended + 50,
+            "{name}: record {gave_up} after reaping {ended}"
+        );
+        assert!(
+            gave_up - killed_at < 2000,
+            "{name} took {} ms to notice",
+            gave_up - killed_at
+        );
         assert!(
             log.contains("agent-1 (died)"),
             "{name}'s log does not name agent-1:\n{log}"

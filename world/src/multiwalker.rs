@@ -552,6 +552,14 @@ impl Multiwalker {
         p.set_translation(t, true);
     }
 
+    /// Sets the package's velocity, linear (m/s) and angular (rad/s), for tests that let
+    /// physics, not a teleport, bring it down.
+    pub fn push_package(&mut self, vx: f32, vy: f32, angvel: f32) {
+        let p = &mut self.world.bodies[self.package];
+        p.set_linvel(Vector::new(vx, vy), true);
+        p.set_angvel(angvel, true);
+    }
+
     /// Terrain vertices.
     pub fn terrain(&self) -> (&[f32], &[f32]) {
         (&self.terrain_x, &self.terrain_y)
@@ -814,6 +822,42 @@ mod tests {
         for (w, reward) in r.rewards.iter().enumerate() {
             assert!((*reward + 100.0).abs() < 5.0, "walker {w}: {reward}");
         }
+    }
+
+    /// The package thrown forward off the hulls (a velocity, no teleport): physics brings
+    /// its front down past the front walker; it falls, touches the terrain, and that contact (not a fallen walker) ends the
+    /// episode with −100 for everyone, as PettingZoo's contact listener does.
+    #[test]
+    fn package_thrown_off_the_hulls_falls_onto_the_terrain_and_ends_the_episode() {
+        let (mut m, _) = env(4, 3);
+        stand(&mut m, 60);
+        m.push_package(8.0, 4.0, 0.0);
+        let mut obs = [0.0f32; 17];
+        let mut a = vec![0.0f32; 12];
+        for step in 0..200 {
+            for w in 0..3 {
+                m.observe(w, &mut obs);
+                a[4 * w..4 * w + 4].copy_from_slice(&hold(&obs));
+            }
+            let r = m.step_detailed(&a);
+            if r.terminated {
+                assert!(
+                    step > 5,
+                    "it must fall, not start on the ground: step {step}"
+                );
+                assert!(m.game_over, "ended by the package's contact");
+                assert!((0..3).all(|w| !m.walker_fallen(w)), "no walker fell");
+                for (w, reward) in r.rewards.iter().enumerate() {
+                    assert!((*reward + 100.0).abs() < 5.0, "walker {w}: {reward}");
+                }
+                // The package's end is down at the terrain, well below where the hulls
+                // carried it.
+                let (_, _, angle) = m.package_position();
+                assert!(angle.abs() > 0.05, "tipped: angle {angle}");
+                return;
+            }
+        }
+        panic!("the thrown package never reached the ground");
     }
 
     /// Box2D's mass of a polygon of density ρ: ρ·area; its rotational inertia about the
