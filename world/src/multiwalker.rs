@@ -135,6 +135,9 @@ struct Walker {
     contact: [bool; 2],
     fallen: bool,
     prev_shaping: f32,
+    /// PettingZoo's random push of the hull at spawn (N), still to act: Box2D's
+    /// ApplyForceToCenter acts during the first step, so the spawn observation is at rest.
+    push: f32,
 }
 
 /// One Multiwalker instance.
@@ -329,8 +332,6 @@ impl Multiwalker {
             hull,
             &mut world.bodies,
         );
-        // Box2D ApplyForceToCenter for one 1/50 s step: an impulse of F/50.
-        world.bodies[hull].apply_impulse(Vector::new(push / FPS, 0.0), true);
 
         let mut legs = [RigidBodyHandle::invalid(); 4];
         let mut leg_colliders = [ColliderHandle::invalid(); 4];
@@ -404,6 +405,7 @@ impl Multiwalker {
             contact: [false; 2],
             fallen: false,
             prev_shaping: 0.0,
+            push,
         }
     }
 
@@ -493,6 +495,13 @@ impl Multiwalker {
     /// One step with per-walker rewards (before sharing).
     pub fn step_detailed(&mut self, actions: &[f32]) -> StepReport {
         self.apply_actions(actions);
+        for walker in &mut self.walkers {
+            if walker.push != 0.0 {
+                // A force for one 1/50 s step: an impulse of F/50.
+                let impulse = Vector::new(std::mem::take(&mut walker.push) / FPS, 0.0);
+                self.world.bodies[walker.hull].apply_impulse(impulse, true);
+            }
+        }
         self.world.step();
         self.read_contacts();
         let n = self.walkers.len();
@@ -821,6 +830,47 @@ mod tests {
         );
         for (w, reward) in r.rewards.iter().enumerate() {
             assert!((*reward + 100.0).abs() < 5.0, "walker {w}: {reward}");
+        }
+    }
+
+    /// The 17 values at spawn, as PettingZoo's `multiwalker_v9` gives them with its sensor
+    /// noise off (`world/tests/pettingzoo_spawn.py`, pettingzoo 1.24.3 on box2d-py 2.3.5,
+    /// its 31 values less lidar and neighbours): at rest, hips at their reference angle,
+    /// knees at 0 (so + 1), no ground contact, the package's centre over the middle
+    /// walker at a height of 0.0826 (N = 3) / 0.0413 (N = 6) package lengths.
+    #[test]
+    fn spawn_observation_is_pettingzoos() {
+        let pettingzoo: [(usize, &[f32]); 2] = [
+            (3, &[0.340278, 0.0, -0.340278]),
+            (
+                6,
+                &[
+                    0.425347, 0.255208, 0.085069, -0.085069, -0.255208, -0.425347,
+                ],
+            ),
+        ];
+        let package_y = [0.082639f32, 0.041319];
+        for (k, (n, package_x)) in pettingzoo.into_iter().enumerate() {
+            for seed in [1, 2] {
+                let (m, _) = env(seed, n);
+                let mut obs = [f32::NAN; 17];
+                for (w, px) in package_x.iter().enumerate() {
+                    m.observe(w, &mut obs);
+                    let mut expected = [0.0f32; 17];
+                    expected[6] = 1.0;
+                    expected[11] = 1.0;
+                    expected[14] = *px;
+                    expected[15] = package_y[k];
+                    for i in 0..17 {
+                        assert!(
+                            (obs[i] - expected[i]).abs() < 1e-5,
+                            "N = {n}, seed {seed}, walker {w}, value {i}: {} vs PettingZoo's {}",
+                            obs[i],
+                            expected[i]
+                        );
+                    }
+                }
+            }
         }
     }
 
