@@ -72,6 +72,7 @@ else
 fi
 OUT=$(cd "$OUT" && pwd)
 "$BIN/deployctl" clean --run-dir "$OUT" || exit 1 # a crashed earlier run in this folder
+IOX_CONFIG=$("$BIN/deployctl" iox-config --run-dir "$OUT") || exit 7
 : >"$OUT/pids"
 echo "name,pid,exit_code,ended_unix_ms" >"$OUT/processes.csv"
 mkdir -p "$OUT/logs"
@@ -91,6 +92,7 @@ for ((i = 0; i < N; i++)); do
     start "agent-$i" "$BIN/agent" --run-dir "$OUT" --id "$i" "${RESUME_ARGS[@]}"
 done
 echo "deploy: $((N + 2)) processes started, outputs in $OUT" >&2
+echo "deploy: observers attach with the iceoryx2 config $IOX_CONFIG (launch/observe.py $OUT)" >&2
 # Progress of a learning run: agent 0 logs a line per update; show the newest every 5 s.
 show_progress() {
     local last="" line

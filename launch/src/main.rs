@@ -4,6 +4,8 @@
 //!   prints N (the number of agents) on stdout for the script.
 //! - `deployctl resume-step --run-dir DIR`: the step `deploy.sh --resume` continues from.
 //! - `deployctl clean --run-dir DIR [--force]`: clean what the deployment left behind.
+//! - `deployctl iox-config --run-dir DIR`: write DIR/iceoryx2.toml, the deployment's
+//!   iceoryx2 config for outside observers; prints its path.
 //! - `deployctl prepare-eval RUN --episodes M [--checkpoint S] [--seed S] [--out DIR]`:
 //!   write an evaluation folder for a trained run; prints its path.
 //! - `deployctl eval-report DIR`: `eval.csv` and `trace.csv` of a finished evaluation.
@@ -55,6 +57,12 @@ enum Command {
     },
     /// Write eval.csv and trace.csv of a finished evaluation folder.
     EvalReport { dir: PathBuf },
+    /// Write DIR/iceoryx2.toml, the deployment's iceoryx2 config (its prefix) for outside
+    /// observers; prints its path.
+    IoxConfig {
+        #[arg(long)]
+        run_dir: PathBuf,
+    },
     /// Remove the deployment's stale iceoryx2 resources.
     Clean {
         #[arg(long)]
@@ -92,6 +100,8 @@ fn main() -> ExitCode {
                 dir.join("eval.csv").display()
             )
         }),
+        Command::IoxConfig { run_dir } => protocol::services::write_iox_config_file(&run_dir)
+            .map(|path| println!("{}", path.display())),
         Command::Clean { run_dir, force } => launch::clean::clean(&run_dir, force).map(|r| {
             if r.dead_nodes_cleaned > 0 || !r.leftovers_removed.is_empty() {
                 eprintln!(

@@ -7,6 +7,9 @@
 //! arbiter --Delivery(t): StepHeader      + [DeliveryRecord; E·N]  (env-major, by sender)
 //! agent i --Action(t):   ActionHeader    + [ActionRecord; E]
 //! ```
+//!
+//! Each type's iceoryx2 name is `pdc::TYPE` (not the Rust path), so a client in another
+//! language declares the same layout under the same name (`launch/observe.py`).
 
 use iceoryx2::prelude::ZeroCopySend;
 
@@ -15,6 +18,7 @@ use crate::limits::{MAX_CONTROL_DIM, MAX_OBS_DIM, PAYLOAD_DIM};
 /// Header of the world's observation sample and the arbiter's delivery sample.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, ZeroCopySend)]
 #[repr(C)]
+#[type_name("pdc::StepHeader")]
 pub struct StepHeader {
     /// The time step `t` this sample belongs to.
     pub step: u64,
@@ -27,6 +31,7 @@ pub struct StepHeader {
 /// One agent's view of one instance at step `t`, written by the world.
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
 #[repr(C)]
+#[type_name("pdc::ObsRecord")]
 pub struct ObsRecord {
     /// Local observation; the first `obs_dim` values are used, the rest are zero.
     pub obs: [f32; MAX_OBS_DIM],
@@ -65,6 +70,7 @@ impl ObsRecord {
 /// Header of an agent's action sample.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, ZeroCopySend)]
 #[repr(C)]
+#[type_name("pdc::ActionHeader")]
 pub struct ActionHeader {
     /// The time step `t` the action answers.
     pub step: u64,
@@ -78,6 +84,7 @@ pub struct ActionHeader {
 /// One agent's output for one instance at step `t`: read by world and arbiter alike.
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
 #[repr(C)]
+#[type_name("pdc::ActionRecord")]
 pub struct ActionRecord {
     /// Control action, each value in [-1, 1]; the first `control_dim` values are used.
     pub control: [f32; MAX_CONTROL_DIM],
@@ -105,6 +112,7 @@ impl ActionRecord {
     Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, serde::Serialize, serde::Deserialize,
 )]
 #[repr(C)]
+#[type_name("pdc::DeliveryRecord")]
 pub struct DeliveryRecord {
     /// The sender's absolute x, y, vx, vy at transmission.
     pub payload: [f32; PAYLOAD_DIM],

@@ -115,6 +115,30 @@ fn restrict_global_mgmt(iox: &iceoryx2::config::Config) {
     }
 }
 
+/// Outside observers the services leave room for (nodes and subscribers of every
+/// publish-subscribe service): monitors such as `launch/observe.py`, which poll and never
+/// publish. A slow one cannot stall the deployment: a subscriber's full buffer drops its
+/// oldest sample (iceoryx2's safe overflow), it does not block the publisher.
+pub const OBSERVERS: usize = 4;
+
+/// The deployment's iceoryx2 config in its run folder, for outside clients
+/// (`iceoryx2.config.from_file` in Python, `Config::from_file` in Rust).
+pub const IOX_CONFIG_FILE: &str = "iceoryx2.toml";
+
+/// Writes the iceoryx2 config of the deployment in `run_dir` to `run_dir/iceoryx2.toml`
+/// (atomically): exactly the config its processes use.
+pub fn write_iox_config_file(
+    run_dir: &Path,
+) -> Result<std::path::PathBuf, crate::runtime::ProcessError> {
+    let config = iox_config(&deployment_prefix(run_dir))?;
+    let text = toml::to_string(&config).map_err(|e| {
+        crate::runtime::ProcessError::Protocol(format!("iceoryx2 config as TOML: {e}"))
+    })?;
+    let path = run_dir.join(IOX_CONFIG_FILE);
+    crate::runtime::atomic_write(&path, text.as_bytes())?;
+    Ok(path)
+}
+
 /// All services of one deployment.
 pub struct Services {
     pub obs: ObsService,
@@ -156,15 +180,16 @@ impl Services {
     /// Opens (or creates) every service, sized for the config's N agents and E instances.
     pub fn open(node: &Node<Ipc>, config: &Config) -> Result<Self, ServiceError> {
         let n = config.n_agents;
-        // Room for every process of the deployment plus one observer (a monitor tool).
-        let max_nodes = n + 3;
+        let observers = OBSERVERS;
+        // Room for every process of the deployment plus the observers.
+        let max_nodes = n + 2 + observers;
         let obs = open_retrying("service pdc/obs", || {
             Ok(node
                 .service_builder(&name("pdc/obs")?)
                 .publish_subscribe::<[ObsRecord]>()
                 .user_header::<StepHeader>()
                 .max_publishers(1) // the world
-                .max_subscribers(n + 2) // N agents, the arbiter, one observer
+                .max_subscribers(n + 1 + observers) // N agents, the arbiter, observers
                 .subscriber_max_buffer_size(3) // agents hold at most Obs(t); the arbiter Obs(t) and Obs(t+1)
                 .history_size(0)
                 .max_nodes(max_nodes)
@@ -176,7 +201,7 @@ impl Services {
                 .publish_subscribe::<[ActionRecord]>()
                 .user_header::<ActionHeader>()
                 .max_publishers(n) // one per agent
-                .max_subscribers(3) // world, arbiter, one observer
+                .max_subscribers(2 + observers) // world, arbiter, observers
                 .subscriber_max_buffer_size(2 * n) // at most one step of N samples is unread
                 .history_size(0)
                 .max_nodes(max_nodes)
@@ -188,7 +213,7 @@ impl Services {
                 .publish_subscribe::<[DeliveryRecord]>()
                 .user_header::<StepHeader>()
                 .max_publishers(1) // the arbiter
-                .max_subscribers(n + 1) // N agents, one observer
+                .max_subscribers(n + observers) // N agents, observers
                 .subscriber_max_buffer_size(2) // the arbiter publishes t+1 only after all acted on t
                 .history_size(0)
                 .max_nodes(max_nodes)
@@ -275,6 +300,20 @@ fn name(s: &str) -> Result<ServiceName, ServiceError> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_config_file_loads_back_as_the_deployments_config() {
+        let dir = std::env::temp_dir().join(format!("pdc-iox-config-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = write_iox_config_file(&dir).unwrap();
+        let file = iceoryx2::config::Config::from_file(
+            &iceoryx2::prelude::FilePath::new(path.to_string_lossy().as_bytes()).unwrap(),
+        )
+        .unwrap();
+        assert_eq!(file, iox_config(&deployment_prefix(&dir)).unwrap());
+        assert!(!file.global.node.cleanup_dead_nodes_on_destruction);
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
 
     #[test]
     fn prefix_is_stable_per_folder_and_differs_between_folders() {

@@ -1,0 +1,114 @@
+//! Outside observers: `launch/observe.py` (iceoryx2's PyPI client) attaches to a running
+//! deployment through the run folder's `iceoryx2.toml`, four at once, prints what the
+//! wire carries, and leaves the run's outputs exactly those of an unobserved run.
+
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+use tests::*;
+
+const SETS: &[&str] = &["steps=40000", "seed=3"];
+const OBSERVERS: usize = 4; // protocol::services::OBSERVERS
+
+fn python() -> std::path::PathBuf {
+    std::env::var_os("PDC_PYTHON")
+        .map(Into::into)
+        .unwrap_or_else(|| root().join(".venv/bin/python"))
+}
+
+/// One `observe.py` line: `step S: levels [l0 l1 l2] delivered ...`.
+fn parse(line: &str) -> Option<(u64, Vec<u8>)> {
+    let rest = line.strip_prefix("step ")?;
+    let (step, rest) = rest.split_once(": levels [")?;
+    let (levels, _) = rest.split_once(']')?;
+    let levels = levels
+        .split(' ')
+        .map(|l| l.parse().ok())
+        .collect::<Option<Vec<u8>>>()?;
+    Some((step.parse().ok()?, levels))
+}
+
+#[test]
+fn four_observers_print_the_wire_and_do_not_change_the_run() {
+    let reference = run_dir("observe-reference");
+    let o = deploy(&smoke_config(), &reference, SETS, Duration::from_secs(180));
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+
+    let out = run_dir("observe-observed");
+    let mut child = deploy_command(&smoke_config(), &out, SETS)
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    wait_until_stepping(&mut child, &out, Duration::from_secs(30));
+    let observers: Vec<_> = (0..OBSERVERS)
+        .map(|_| {
+            Command::new(python())
+                .arg(root().join("launch/observe.py"))
+                .arg(&out)
+                .args(["--every", "50", "--lines", "5", "--wait-s", "20"])
+                .stdout(Stdio::piped())
+                .stderr(Stdio::piped())
+                .spawn()
+                .expect("python with iceoryx2 (launch/setup.sh installs it)")
+        })
+        .collect();
+    for observer in observers {
+        let o = observer.wait_with_output().unwrap();
+        let stdout = String::from_utf8_lossy(&o.stdout);
+        assert!(
+            o.status.success(),
+            "observer failed: {stdout}{}",
+            String::from_utf8_lossy(&o.stderr)
+        );
+        assert!(stdout.contains("attached to"), "{stdout}");
+        let lines: Vec<(u64, Vec<u8>)> = stdout.lines().filter_map(parse).collect();
+        assert_eq!(lines.len(), 5, "{stdout}");
+        for w in lines.windows(2) {
+            assert!(w[0].0 < w[1].0, "steps increase: {stdout}");
+        }
+        for (step, levels) in &lines {
+            assert_eq!(step % 50, 0, "{stdout}");
+            assert_eq!(levels.len(), 3, "one level per agent: {stdout}");
+            assert!(levels.iter().all(|&l| l <= 7), "3-bit levels: {stdout}");
+        }
+    }
+
+    let start = Instant::now();
+    while child.try_wait().unwrap().is_none() {
+        assert!(
+            start.elapsed() < Duration::from_secs(180),
+            "the observed run did not end"
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let o = child.wait_with_output().unwrap();
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    assert!(o.status.success(), "observed run failed: {stderr}");
+    assert!(
+        stderr.contains(&format!("{}", out.join("iceoryx2.toml").display())),
+        "deploy.sh says where the iceoryx2 config is: {stderr}"
+    );
+    for file in ["episodes.csv", "arbiter.csv"] {
+        assert_eq!(
+            read_csv(&reference.join(file)),
+            read_csv(&out.join(file)),
+            "{file}"
+        );
+    }
+    assert!(leftovers(&out).is_empty(), "{:?}", leftovers(&out));
+}
+
+#[test]
+fn an_observer_of_a_folder_without_a_deployment_exits_2_naming_it() {
+    let out = run_dir("observe-nothing");
+    let o = Command::new(python())
+        .arg(root().join("launch/observe.py"))
+        .arg(&out)
+        .args(["--wait-s", "0.5"])
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(2), "{stderr}");
+    assert!(stderr.contains("iceoryx2.toml: not found"), "{stderr}");
+}
