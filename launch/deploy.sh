@@ -7,6 +7,9 @@
 # Logs go to DIR/logs/<process>.log; DIR/processes.csv records each process's exit
 # code. If any process fails, the others get PDC_GRACE_S seconds (default 3) to notice
 # and exit on their own (each names the peer it lost), then the rest are stopped.
+# With supervise.restarts = K in the config, a failure instead stops the rest and
+# restarts the deployment from the last common checkpoint, up to K times (each logged to
+# stderr and DIR/restarts.csv with its cause and the steps lost).
 # Ctrl-C stops everything. Nothing is left running and no shared memory is left behind.
 # Exit status: 0 all processes succeeded; 1 a process failed; 2 bad arguments or
 # config; 130 interrupted.
@@ -76,6 +79,8 @@ IOX_CONFIG=$("$BIN/deployctl" iox-config --run-dir "$OUT") || exit 7
 : >"$OUT/pids"
 echo "name,pid,exit_code,ended_unix_ms" >"$OUT/processes.csv"
 mkdir -p "$OUT/logs"
+RESTARTS=$(sed -n '/^\[supervise\]/,/^\[/s/^restarts = \([0-9]*\)$/\1/p' "$OUT/config.toml")
+RESTARTS=${RESTARTS:-0}
 
 declare -A NAME_OF=()
 start() {
@@ -86,12 +91,21 @@ start() {
     echo "$name $!" >>"$OUT/pids"
 }
 
-start world "$BIN/world" --run-dir "$OUT" "${RESUME_ARGS[@]}"
-start arbiter "$BIN/arbiter" --run-dir "$OUT" "${RESUME_ARGS[@]}"
-for ((i = 0; i < N; i++)); do
-    start "agent-$i" "$BIN/agent" --run-dir "$OUT" --id "$i" "${RESUME_ARGS[@]}"
-done
-echo "deploy: $((N + 2)) processes started, outputs in $OUT" >&2
+# Starts world, arbiter and the N agents (from RESUME_ARGS' step, if any); each log gets
+# a marker line first, so that a restart reads only this attempt's exit records.
+start_processes() {
+    local name
+    for name in world arbiter $(seq -f "agent-%g" 0 $((N - 1))); do
+        echo "deploy: attempt $1 $(date -u +%Y-%m-%dT%H:%M:%SZ)" >>"$OUT/logs/$name.log"
+    done
+    start world "$BIN/world" --run-dir "$OUT" "${RESUME_ARGS[@]}"
+    start arbiter "$BIN/arbiter" --run-dir "$OUT" "${RESUME_ARGS[@]}"
+    for ((i = 0; i < N; i++)); do
+        start "agent-$i" "$BIN/agent" --run-dir "$OUT" --id "$i" "${RESUME_ARGS[@]}"
+    done
+    echo "deploy: $((N + 2)) processes started, outputs in $OUT" >&2
+}
+start_processes 1
 echo "deploy: observers attach with the iceoryx2 config $IOX_CONFIG (launch/observe.py $OUT)" >&2
 # Progress of a learning run: agent 0 logs a line per update; show the newest every 5 s.
 show_progress() {
@@ -123,6 +137,8 @@ interrupted=0
 trap 'interrupted=1' INT TERM
 failed=()
 watchdog=""
+attempt=1
+while :; do
 while [ ${#NAME_OF[@]} -gt 0 ]; do
     pid=""
     wait -n -p pid "${!NAME_OF[@]}"
@@ -171,6 +187,30 @@ while [ ${#NAME_OF[@]} -gt 0 ]; do
     fi
 done
 [ -n "$watchdog" ] && kill "$watchdog" 2>/dev/null && wait "$watchdog" 2>/dev/null
+watchdog=""
+# Supervised restart (supervise.restarts): after a failure, everything has stopped;
+# clean the deployment's iceoryx2 resources and start it again from the last step at
+# which every process checkpointed (the resumed run is bit-identical to an
+# uninterrupted one). Each restart is logged with its cause and the steps lost.
+[ $interrupted -eq 0 ] && [ ${#failed[@]} -gt 0 ] && [ $((attempt - 1)) -lt "$RESTARTS" ] || break
+"$BIN/deployctl" clean --run-dir "$OUT" --force
+# The step the failure came at: the largest "at step S" of this attempt's exit records.
+failed_at=$(for f in "$OUT"/logs/*.log; do awk '/^deploy: attempt /{s=""} /ERROR/ && match($0, /at step [0-9]+/){s=substr($0, RSTART + 8, RLENGTH - 8)} END{if (s != "") print s}' "$f"; done | sort -n | tail -n 1)
+if STEP=$("$BIN/deployctl" resume-step --run-dir "$OUT" 2>/dev/null); then
+    RESUME_ARGS=(--resume-step "$STEP")
+else
+    STEP=0
+    RESUME_ARGS=()
+fi
+lost=$([ -n "$failed_at" ] && echo $((failed_at - STEP)) || echo "?")
+cause="${failed[0]} $(grep "^${failed[0]}," "$OUT/processes.csv" | tail -n 1 | cut -d, -f3 | sed 's/^/exit code /')"
+[ -f "$OUT/restarts.csv" ] || echo "restart,cause,failed_at_step,resumed_from_step,steps_lost,unix_ms" >"$OUT/restarts.csv"
+echo "$attempt,$cause,${failed_at:-},$STEP,$lost,$(date +%s%3N)" >>"$OUT/restarts.csv"
+echo "deploy: restart $attempt/$RESTARTS after $cause (failed: ${failed[*]}): resuming from step $STEP, $lost step(s) lost" >&2
+failed=()
+attempt=$((attempt + 1))
+start_processes "$attempt"
+done
 kill "$PROGRESS" 2>/dev/null; wait "$PROGRESS" 2>/dev/null
 
 "$BIN/deployctl" clean --run-dir "$OUT" --force

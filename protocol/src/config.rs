@@ -357,6 +357,20 @@ impl Default for OutputConfig {
     }
 }
 
+/// `[supervise]`: what `deploy.sh` does when a process fails.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SuperviseConfig {
+    /// Restarts after a failure, each from the last step at which every process
+    /// checkpointed (from step 0 if there is none), before `deploy.sh` gives up.
+    /// Default 0: a failure ends the deployment.
+    #[serde(default)]
+    pub restarts: u32,
+}
+
+/// Most restarts a config may ask for (a run failing more often is broken, not unlucky).
+pub const MAX_RESTARTS: u32 = 100;
+
 /// One deployment: world, arbiter and N agents.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -405,6 +419,8 @@ pub struct Config {
     pub timeouts: Timeouts,
     #[serde(default)]
     pub output: OutputConfig,
+    #[serde(default)]
+    pub supervise: SuperviseConfig,
     /// Present in an evaluation run (`launch/evaluate.sh` writes it): every agent loads
     /// its checkpoint from the trained run and acts with the mean action; nothing
     /// learns or checkpoints; the processes write traces of instance 0's first episode.
@@ -615,6 +631,12 @@ impl Config {
         self.check_learn()?;
         if self.output.stats_every == 0 {
             return bad("output.stats_every = 0: must be at least 1".into());
+        }
+        if self.supervise.restarts > MAX_RESTARTS {
+            return bad(format!(
+                "supervise.restarts = {}: must be at most {MAX_RESTARTS}",
+                self.supervise.restarts
+            ));
         }
         Ok(())
     }
@@ -1113,6 +1135,7 @@ mod tests {
                 "timeouts.liveness_poll_ms = 0",
             ),
             (&["output.stats_every=0"], "output.stats_every = 0"),
+            (&["supervise.restarts=101"], "supervise.restarts = 101"),
         ];
         for (sets, expected) in cases {
             let m = message(sets);

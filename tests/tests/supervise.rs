@@ -1,0 +1,159 @@
+//! Supervised restart (`supervise.restarts`): a learning run whose agent is killed with
+//! SIGKILL twice restarts itself from the last common checkpoint each time, finishes,
+//! and its outputs equal an uninterrupted run's bit for bit.
+
+use std::path::Path;
+use std::process::Stdio;
+use std::time::{Duration, Instant};
+
+use tests::*;
+
+const SETS: &[&str] = &[
+    "policy.kind=\"learned\"",
+    "n_envs=4",
+    "learn.hidden=16",
+    "learn.rollout_steps=50",
+    "learn.epochs=2",
+    "learn.minibatches=2",
+    "learn.checkpoint_every=2",
+    "steps=20000",
+    "seed=11",
+];
+const ROLES: [&str; 5] = ["world", "arbiter", "agent-0", "agent-1", "agent-2"];
+
+/// The newest step every process has a checkpoint of.
+fn common_checkpoint(out: &Path) -> Option<u64> {
+    let steps: Vec<Vec<u64>> = ROLES
+        .iter()
+        .map(|r| protocol::runtime::checkpoint_steps(out, r))
+        .collect();
+    steps[0]
+        .iter()
+        .copied()
+        .filter(|s| steps.iter().all(|v| v.contains(s)))
+        .max()
+}
+
+/// The pid of the newest `name` process (restarts append to `pids`).
+fn newest_pid(out: &Path, name: &str) -> u32 {
+    pids(out)
+        .into_iter()
+        .rev()
+        .find(|(n, _)| n == name)
+        .expect("a pid")
+        .1
+}
+
+#[test]
+fn an_agent_killed_twice_is_restarted_from_checkpoints_and_the_run_ends_as_if_uninterrupted() {
+    let whole = run_dir("supervise-whole");
+    let o = deploy(&smoke_config(), &whole, SETS, Duration::from_secs(300));
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+
+    let out = run_dir("supervise-killed");
+    let sets: Vec<&str> = SETS
+        .iter()
+        .copied()
+        .chain(["supervise.restarts=2"])
+        .collect();
+    let mut child = deploy_command(&smoke_config(), &out, &sets)
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let start = Instant::now();
+    let mut after = 0; // each kill waits for a common checkpoint past the last restart
+    for kill in 0..2 {
+        loop {
+            assert!(
+                start.elapsed() < Duration::from_secs(240),
+                "kill {kill}: no new common checkpoint"
+            );
+            assert!(
+                child.try_wait().unwrap().is_none(),
+                "the run ended before kill {kill}: it needs more steps"
+            );
+            let restarted =
+                kill == 0 || pids(&out).iter().filter(|(n, _)| n == "agent-1").count() > kill;
+            if restarted && common_checkpoint(&out).is_some_and(|s| s >= after + 200) {
+                break;
+            }
+            std::thread::sleep(Duration::from_millis(5));
+        }
+        let victim = newest_pid(&out, "agent-1");
+        assert!(std::process::Command::new("kill")
+            .args(["-KILL", &victim.to_string()])
+            .status()
+            .unwrap()
+            .success());
+        after = common_checkpoint(&out).unwrap();
+    }
+    while child.try_wait().unwrap().is_none() {
+        assert!(
+            start.elapsed() < Duration::from_secs(300),
+            "the supervised run did not end"
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let o = child.wait_with_output().unwrap();
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    assert!(o.status.success(), "{stderr}");
+    assert!(
+        stderr.contains("restart 1/2 after agent-1 exit code 137"),
+        "{stderr}"
+    );
+    assert!(
+        stderr.contains("restart 2/2 after agent-1 exit code 137"),
+        "{stderr}"
+    );
+
+    // Each restart logged with its cause and the steps lost: at most two checkpoint
+    // intervals (2 updates of 50 steps) behind the failure.
+    let (header, rows) = read_csv(&out.join("restarts.csv"));
+    assert_eq!(rows.len(), 2, "{rows:?}");
+    for r in &rows {
+        assert_eq!(r[1], "agent-1 exit code 137", "{header:?} {r:?}");
+        let (at, from, lost): (u64, u64, u64) = (
+            r[2].parse().unwrap(),
+            r[3].parse().unwrap(),
+            r[4].parse().unwrap(),
+        );
+        assert_eq!(at - from, lost, "{r:?}");
+        assert!(from > 0 && lost < 200, "{r:?}");
+    }
+
+    assert_eq!(
+        read_csv(&whole.join("episodes.csv")),
+        read_csv(&out.join("episodes.csv"))
+    );
+    assert_eq!(
+        read_csv(&whole.join("arbiter.csv")),
+        read_csv(&out.join("arbiter.csv"))
+    );
+    for agent in 0..3 {
+        let file = format!("metrics-agent-{agent}.csv");
+        assert_eq!(
+            without_timing(read_csv(&whole.join(&file)).1),
+            without_timing(read_csv(&out.join(&file)).1),
+            "agent {agent}"
+        );
+    }
+    for (name, pid) in pids(&out) {
+        assert!(!alive(pid), "{name} (pid {pid}) still running");
+    }
+    assert!(leftovers(&out).is_empty(), "{:?}", leftovers(&out));
+}
+
+#[test]
+fn restarts_beyond_the_limit_are_refused_by_the_config() {
+    let out = run_dir("supervise-bad");
+    let o = deploy(
+        &smoke_config(),
+        &out,
+        &["supervise.restarts=101"],
+        Duration::from_secs(30),
+    );
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(2), "{stderr}");
+    assert!(stderr.contains("supervise.restarts = 101"), "{stderr}");
+}
