@@ -13,3 +13,4 @@ pub mod evaluate;
 pub mod experiment;
 pub mod prepare;
 pub mod results;
+pub mod supervisor;

@@ -1,5 +1,7 @@
 //! `deployctl`: the small Rust helper of the launcher scripts.
 //!
+//! - `deployctl run CONFIG [--out DIR] [--set k=v ...]` / `deployctl run --resume DIR`:
+//!   supervise one deployment (what `launch/deploy.sh` runs; see `launch::supervisor`).
 //! - `deployctl prepare CONFIG --out DIR [--set k=v ...]`: validate and write DIR/config.toml;
 //!   prints N (the number of agents) on stdout for the script.
 //! - `deployctl resume-step --run-dir DIR`: the step `deploy.sh --resume` continues from.
@@ -27,6 +29,18 @@ struct Args {
 
 #[derive(Subcommand)]
 enum Command {
+    /// Start, watch and stop one deployment (launch/deploy.sh's arguments).
+    Run {
+        config: Option<PathBuf>,
+        #[arg(long)]
+        out: Option<PathBuf>,
+        /// key=value overrides, e.g. network.p_loss=0.5 (repeatable).
+        #[arg(long = "set")]
+        overrides: Vec<String>,
+        /// Continue the run in DIR from the last step every process checkpointed.
+        #[arg(long, conflicts_with_all = ["config", "out"])]
+        resume: Option<PathBuf>,
+    },
     /// Validate CONFIG (with overrides) and write the run folder.
     Prepare {
         config: PathBuf,
@@ -76,6 +90,23 @@ enum Command {
 fn main() -> ExitCode {
     init_tracing();
     let result = match Args::parse().command {
+        Command::Run {
+            config,
+            out,
+            overrides,
+            resume,
+        } => {
+            if config.is_none() && resume.is_none() {
+                eprintln!("deploy: usage: launch/deploy.sh CONFIG [--out DIR] [--set key=value ...] | --resume DIR");
+                return ExitCode::from(2);
+            }
+            return ExitCode::from(launch::supervisor::run(launch::supervisor::RunRequest {
+                config,
+                out: resume.clone().or(out),
+                overrides,
+                resume: resume.is_some(),
+            }));
+        }
         Command::Prepare {
             config,
             out,

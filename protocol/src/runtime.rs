@@ -62,6 +62,7 @@ pub fn read_checkpoint<T: serde::de::DeserializeOwned>(
 
 /// The `main` of every binary: logs the error and exits with its documented code.
 pub fn exit_with(result: Result<(), ProcessError>) -> std::process::ExitCode {
+    crate::services::clean_up_if_orphaned();
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,
         Err(e) => {

@@ -82,7 +82,55 @@ pub fn create_node(iox: &iceoryx2::config::Config, name: &str) -> Result<Node<Ip
         .create::<Ipc>()
         .map_err(|e| ServiceError::iox(format!("create node {name}"), e))?;
     restrict_global_mgmt(iox);
+    let _ = ORPHAN_WATCH.set((iox.clone(), parent_pid()));
     Ok(node)
+}
+
+/// This process's iceoryx2 config and its parent at node creation, for
+/// [`clean_up_if_orphaned`].
+static ORPHAN_WATCH: std::sync::OnceLock<(iceoryx2::config::Config, u32)> =
+    std::sync::OnceLock::new();
+
+fn parent_pid() -> u32 {
+    std::os::unix::process::parent_id()
+}
+
+/// Called as a process exits, after its node is gone. When its supervisor died before it
+/// (its parent changed), nobody else will clean the deployment: the last process to
+/// leave removes dead nodes' resources and iceoryx2's node-counter file (`…global_mgmt`,
+/// which iceoryx2 keeps for the next node). Waits up to 0.5 s for peers that are leaving
+/// at the same moment (they all got the kernel's SIGTERM together).
+pub fn clean_up_if_orphaned() {
+    let Some((iox, parent)) = ORPHAN_WATCH.get() else {
+        return;
+    };
+    if parent_pid() == *parent {
+        return; // the supervisor is there and cleans at the end
+    }
+    for _ in 0..10 {
+        let mut alive = 0;
+        let _ = Node::<Ipc>::list(iox, |node| {
+            if matches!(node, iceoryx2::node::NodeState::Alive(_)) {
+                alive += 1;
+            }
+            CallbackProgression::Continue
+        });
+        if alive == 0 {
+            let _ = crate::peers::clean_dead_nodes(iox);
+            let prefix = iox.global.prefix.to_string();
+            if let Ok(entries) = std::fs::read_dir("/dev/shm") {
+                for entry in entries.flatten() {
+                    let name = entry.file_name();
+                    let name = name.to_string_lossy();
+                    if name.starts_with(&prefix) && name.ends_with(".global_mgmt") {
+                        let _ = std::fs::remove_file(entry.path());
+                    }
+                }
+            }
+            return;
+        }
+        std::thread::sleep(std::time::Duration::from_millis(50));
+    }
 }
 
 /// iceoryx2 0.10 creates its node-counter segment (`PREFIX…global_mgmt` in /dev/shm)

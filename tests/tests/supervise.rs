@@ -157,3 +157,109 @@ fn restarts_beyond_the_limit_are_refused_by_the_config() {
     assert_eq!(o.status.code(), Some(2), "{stderr}");
     assert!(stderr.contains("supervise.restarts = 101"), "{stderr}");
 }
+
+/// The supervisor's pid: deploy.sh execs `deployctl run`, which writes it in the lock.
+fn supervisor_pid(out: &Path) -> u32 {
+    std::fs::read_to_string(out.join(".deploy.lock"))
+        .unwrap()
+        .trim()
+        .parse()
+        .unwrap()
+}
+
+/// Waits until no process of the deployment runs (zombies count as gone); returns how
+/// long that took.
+fn all_gone_within(out: &Path, bound: Duration) -> Duration {
+    let start = Instant::now();
+    while pids(out).iter().any(|(_, pid)| alive(*pid)) {
+        assert!(
+            start.elapsed() < bound,
+            "still running after {bound:?}: {:?}",
+            pids(out)
+                .into_iter()
+                .filter(|(_, p)| alive(*p))
+                .collect::<Vec<_>>()
+        );
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    start.elapsed()
+}
+
+#[test]
+fn killing_the_supervisor_stops_every_process_and_frees_the_folder() {
+    let out = run_dir("supervise-supervisor-killed");
+    let mut child = deploy_command(&smoke_config(), &out, &["steps=100000000"])
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    wait_until_stepping(&mut child, &out, Duration::from_secs(30));
+    let supervisor = supervisor_pid(&out);
+    assert_eq!(supervisor, child.id(), "deploy.sh is the supervisor (exec)");
+    std::process::Command::new("kill")
+        .args(["-KILL", &supervisor.to_string()])
+        .status()
+        .unwrap();
+    let _ = child.wait();
+    all_gone_within(&out, Duration::from_secs(5));
+    for (name, _) in pids(&out) {
+        let log = std::fs::read_to_string(out.join(format!("logs/{name}.log"))).unwrap();
+        assert!(
+            log.contains("termination requested") && log.contains("exit_code=130"),
+            "{name} stopped on the kernel's SIGTERM:\n{log}"
+        );
+    }
+    // Nothing left: the last process to leave, orphaned, cleaned the deployment.
+    assert!(leftovers(&out).is_empty(), "{:?}", leftovers(&out));
+    // The lock went with the processes: the folder takes a new deployment.
+    let o = deploy(
+        &smoke_config(),
+        &out,
+        &["steps=200"],
+        Duration::from_secs(60),
+    );
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert!(leftovers(&out).is_empty(), "{:?}", leftovers(&out));
+}
+
+#[test]
+fn sigint_stops_a_deployment_started_with_sigint_ignored() {
+    let out = run_dir("supervise-sigint-ignored");
+    let mut cmd = deploy_command(&smoke_config(), &out, &["steps=100000000"]);
+    // As `deploy.sh &` from a non-interactive script starts it.
+    // SAFETY: signal() is async-signal-safe; nothing else runs between fork and exec.
+    unsafe {
+        use std::os::unix::process::CommandExt;
+        cmd.pre_exec(|| {
+            libc::signal(libc::SIGINT, libc::SIG_IGN);
+            Ok(())
+        });
+    }
+    let mut child = cmd
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    wait_until_stepping(&mut child, &out, Duration::from_secs(30));
+    std::process::Command::new("kill")
+        .args(["-INT", &child.id().to_string()])
+        .status()
+        .unwrap();
+    let start = Instant::now();
+    while child.try_wait().unwrap().is_none() {
+        assert!(
+            start.elapsed() < Duration::from_secs(20),
+            "SIGINT did not stop it"
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let o = child.wait_with_output().unwrap();
+    assert_eq!(
+        o.status.code(),
+        Some(130),
+        "{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    all_gone_within(&out, Duration::from_secs(1));
+    assert!(leftovers(&out).is_empty(), "{:?}", leftovers(&out));
+}
