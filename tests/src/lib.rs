@@ -45,17 +45,8 @@ pub fn deploy_command(config: &Path, out: &Path, sets: &[&str]) -> Command {
         cmd.arg("--set").arg(s);
     }
     cmd.env("PDC_BIN_DIR", bin_dir());
-    // A test harness started in the background of a non-interactive shell inherits
-    // SIGINT as ignored, and bash cannot trap a signal ignored at its start: give
-    // deploy.sh the default disposition, as a terminal's Ctrl-C finds it.
-    // SAFETY: signal() is async-signal-safe; nothing else runs between fork and exec.
-    unsafe {
-        use std::os::unix::process::CommandExt;
-        cmd.pre_exec(|| {
-            libc::signal(libc::SIGINT, libc::SIG_DFL);
-            Ok(())
-        });
-    }
+    // No signal set-up: the supervisor installs its own SIGINT/SIGTERM handlers, so a
+    // harness started in the background (SIGINT ignored) can still interrupt it.
     cmd
 }
 
