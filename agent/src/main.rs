@@ -192,13 +192,9 @@ fn run(args: Args) -> Result<(), ProcessError> {
         Brain::Learned(_) if !evaluating => Some(CsvWriter::resume(
             run.file(&format!("metrics-{role}.csv")),
             METRICS_HEADER,
-            |row| {
-                // Rows of updates before the checkpoint stay; later ones are redone.
-                row.split(',')
-                    .nth(1)
-                    .and_then(|s| s.parse::<u64>().ok())
-                    .is_some_and(|s| s < first_step)
-            },
+            // Rows of updates before the checkpoint stay; later ones are redone.
+            "steps",
+            |steps| steps < first_step,
         )?),
         _ => None,
     };

@@ -9,7 +9,7 @@ use std::process::ExitCode;
 use arbiter::stats::CSV_HEADER;
 use arbiter::{NetworkModel, RadioStats, RoundInput};
 use clap::Parser;
-use protocol::limits::MAX_AGENTS;
+use protocol::limits::{MAX_AGENTS, PRIORITY_LEVELS};
 use protocol::messages::StepHeader;
 use protocol::peers::{Role, Waiter, WAITING_DIR};
 use protocol::runtime::{
@@ -110,11 +110,8 @@ fn run(args: Args) -> Result<(), ProcessError> {
         (window, total, window_start) = (ckpt.window, ckpt.total, ckpt.window_start);
         info!(step, "arbiter resumed from its checkpoint");
     }
-    let mut csv = CsvWriter::resume(run.file("arbiter.csv"), CSV_HEADER, |row| {
-        row.split(',')
-            .nth(1)
-            .and_then(|s| s.parse::<u64>().ok())
-            .is_some_and(|s| s <= first_step)
+    let mut csv = CsvWriter::resume(run.file("arbiter.csv"), CSV_HEADER, "step_to", |to| {
+        to <= first_step
     })?;
     // inputs[env][agent]: what each agent handed the radio this round.
     let inputs = RefCell::new(vec![[RoundInput::default(); MAX_AGENTS]; e]);
@@ -183,7 +180,7 @@ fn run(args: Args) -> Result<(), ProcessError> {
                     }
                     let mut inputs = inputs.borrow_mut();
                     for (env, r) in s.payload().iter().enumerate() {
-                        if r.priority > 7 {
+                        if r.priority >= PRIORITY_LEVELS {
                             return Err(format!(
                                 "agent {agent} sent priority {} (3 bits: 0..=7)",
                                 r.priority

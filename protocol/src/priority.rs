@@ -14,11 +14,6 @@ pub fn quantise3(a_p: f32) -> u8 {
     }
 }
 
-/// Centre of a level's bin, the inverse of [`quantise3`] up to the bin width.
-pub fn level_centre(level: u8) -> f32 {
-    (level.min(PRIORITY_LEVELS - 1) as f32 + 0.5) / PRIORITY_LEVELS as f32
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -29,7 +24,7 @@ mod tests {
             let lo = level as f32 / 8.0;
             assert_eq!(quantise3(lo + 1e-4), level);
             assert_eq!(quantise3(lo + 0.125 - 1e-4), level);
-            assert_eq!(quantise3(level_centre(level)), level);
+            assert_eq!(quantise3(lo + 0.0625), level);
         }
     }
 

@@ -213,22 +213,39 @@ impl CsvWriter {
     }
 
     /// Continues a CSV of an interrupted run: keeps the existing rows (from `NAME` or
-    /// `NAME.partial`) for which `keep(row)` holds and appends after them.
+    /// `NAME.partial`) whose integer column `column` (found by name in the existing
+    /// file's header) satisfies `keep`, and appends after them. Rows to keep under
+    /// another header (another version wrote them) are an error, not a silent mix of
+    /// layouts; a file with nothing to keep is simply started anew.
     pub fn resume(
         path: PathBuf,
         header: &str,
-        keep: impl Fn(&str) -> bool,
+        column: &str,
+        keep: impl Fn(u64) -> bool,
     ) -> Result<Self, ProcessError> {
         let tmp = tmp_path(&path);
         let existing = fs::read_to_string(&path)
             .or_else(|_| fs::read_to_string(&tmp))
             .unwrap_or_default();
+        let mut lines = existing.lines();
+        let found = lines.next().unwrap_or(header);
+        let index = found.split(',').position(|c| c == column);
+        let kept: Vec<&str> = lines
+            .filter(|l| {
+                index
+                    .and_then(|i| l.split(',').nth(i))
+                    .and_then(|v| v.parse::<u64>().ok())
+                    .is_some_and(&keep)
+            })
+            .collect();
+        if found != header && !kept.is_empty() {
+            return Err(ProcessError::Protocol(format!(
+                "{}: written with another header, cannot continue it:\n  found    {found}\n  expected {header}",
+                path.display()
+            )));
+        }
         let mut w = Self::create(path, header)?;
-        for line in existing
-            .lines()
-            .skip(1)
-            .filter(|l| !l.is_empty() && keep(l))
-        {
+        for line in kept {
             w.row(line)?;
         }
         Ok(w)
@@ -258,6 +275,37 @@ impl CsvWriter {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_resumed_csv_keeps_rows_by_the_named_column_and_refuses_another_layout() {
+        let dir = std::env::temp_dir().join(format!("pdc-csv-resume-{}", std::process::id()));
+        fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("m.csv");
+        fs::write(
+            tmp_path(&path),
+            "update,steps,x\n1,50,a\n2,100,b\n3,150,c\n",
+        )
+        .unwrap();
+        let mut w =
+            CsvWriter::resume(path.clone(), "update,steps,x", "steps", |s| s < 120).unwrap();
+        w.row("3,150,C").unwrap();
+        w.finish().unwrap();
+        assert_eq!(
+            fs::read_to_string(&path).unwrap(),
+            "update,steps,x\n1,50,a\n2,100,b\n3,150,C\n"
+        );
+        // Rows to keep under another header: an error naming both headers.
+        let Err(e) = CsvWriter::resume(path.clone(), "update,steps,x,y", "steps", |s| s < 120)
+        else {
+            panic!("another layout was continued")
+        };
+        assert!(e.to_string().contains("another header"), "{e}");
+        // Nothing to keep: started anew under the new header.
+        let w = CsvWriter::resume(path.clone(), "update,steps,x,y", "steps", |s| s < 10).unwrap();
+        w.finish().unwrap();
+        assert_eq!(fs::read_to_string(&path).unwrap(), "update,steps,x,y\n");
+        fs::remove_dir_all(&dir).unwrap();
+    }
 
     #[test]
     fn atomic_write_leaves_no_partial_file() {

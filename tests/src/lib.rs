@@ -52,11 +52,17 @@ pub fn deploy_command(config: &Path, out: &Path, sets: &[&str]) -> Command {
 
 /// Runs a deployment to its end (bounded by `timeout`).
 pub fn deploy(config: &Path, out: &Path, sets: &[&str], timeout: Duration) -> Output {
-    let mut child = deploy_command(config, out, sets)
+    let child = deploy_command(config, out, sets)
         .stdout(std::process::Stdio::piped())
         .stderr(std::process::Stdio::piped())
         .spawn()
         .expect("launch/deploy.sh starts");
+    wait_for_end(child, out, timeout)
+}
+
+/// Waits for a started deployment to end and returns its output; past `timeout` stops
+/// it whole and fails the test.
+pub fn wait_for_end(mut child: std::process::Child, out: &Path, timeout: Duration) -> Output {
     let start = Instant::now();
     while child.try_wait().expect("wait on deploy.sh").is_none() {
         if start.elapsed() > timeout {
@@ -69,6 +75,23 @@ pub fn deploy(config: &Path, out: &Path, sets: &[&str], timeout: Duration) -> Ou
         std::thread::sleep(Duration::from_millis(20));
     }
     child.wait_with_output().expect("deploy output")
+}
+
+/// Asserts that two runs of `n_agents` agents wrote the same episodes, radio statistics
+/// and (learning runs) metrics, timings aside: bit for bit.
+pub fn assert_same_outputs(a: &Path, b: &Path, n_agents: usize) {
+    for file in ["episodes.csv", "arbiter.csv"] {
+        assert_eq!(read_csv(&a.join(file)), read_csv(&b.join(file)), "{file}");
+    }
+    for agent in 0..n_agents {
+        let file = a.join(format!("metrics-agent-{agent}.csv"));
+        if file.exists() {
+            let (ha, ra) = read_csv(&file);
+            let (hb, rb) = read_csv(&b.join(format!("metrics-agent-{agent}.csv")));
+            assert_eq!(ha, hb);
+            assert_eq!(without_timing(ra), without_timing(rb), "agent {agent}");
+        }
+    }
 }
 
 /// Ends a deployment a test gave up on, so that nothing outlives the test: SIGTERM to

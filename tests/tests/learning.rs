@@ -174,21 +174,10 @@ fn killed_and_resumed_run_ends_exactly_like_the_uninterrupted_one() {
     assert!(stderr.contains("resuming"), "{stderr}");
 
     // Same episodes, same radio, same learning: bit for bit.
-    assert_eq!(
-        read_csv(&whole.join("episodes.csv")),
-        read_csv(&cut.join("episodes.csv"))
-    );
-    assert_eq!(
-        read_csv(&whole.join("arbiter.csv")),
-        read_csv(&cut.join("arbiter.csv"))
-    );
+    assert_same_outputs(&whole, &cut, 3);
     for agent in 0..3 {
-        let file = format!("metrics-agent-{agent}.csv");
-        let (ha, ra) = read_csv(&whole.join(&file));
-        let (hb, rb) = read_csv(&cut.join(&file));
-        assert_eq!(ha, hb);
-        assert_eq!(ra.len(), 1500 / 50 - 1);
-        assert_eq!(without_timing(ra), without_timing(rb), "agent {agent}");
+        let (_, rows) = read_csv(&cut.join(format!("metrics-agent-{agent}.csv")));
+        assert_eq!(rows.len(), 1500 / 50 - 1);
         let summary = format!("agent-{agent}_summary.toml");
         assert_eq!(
             read_toml(&whole.join(&summary)),

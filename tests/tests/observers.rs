@@ -3,7 +3,7 @@
 //! wire carries, and leaves the run's outputs exactly those of an unobserved run.
 
 use std::process::{Command, Stdio};
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 use tests::*;
 
@@ -74,28 +74,14 @@ fn four_observers_print_the_wire_and_do_not_change_the_run() {
         }
     }
 
-    let start = Instant::now();
-    while child.try_wait().unwrap().is_none() {
-        assert!(
-            start.elapsed() < Duration::from_secs(180),
-            "the observed run did not end"
-        );
-        std::thread::sleep(Duration::from_millis(20));
-    }
-    let o = child.wait_with_output().unwrap();
+    let o = wait_for_end(child, &out, Duration::from_secs(180));
     let stderr = String::from_utf8_lossy(&o.stderr);
     assert!(o.status.success(), "observed run failed: {stderr}");
     assert!(
         stderr.contains(&format!("{}", out.join("iceoryx2.toml").display())),
         "deploy.sh says where the iceoryx2 config is: {stderr}"
     );
-    for file in ["episodes.csv", "arbiter.csv"] {
-        assert_eq!(
-            read_csv(&reference.join(file)),
-            read_csv(&out.join(file)),
-            "{file}"
-        );
-    }
+    assert_same_outputs(&reference, &out, 3);
     assert!(leftovers(&out).is_empty(), "{:?}", leftovers(&out));
 }
 

@@ -3,7 +3,7 @@
 //! continued; the run ends normally with the outputs of an unpaused run.
 
 use std::process::{Command, Stdio};
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 use tests::*;
 
@@ -44,15 +44,7 @@ fn stopping_each_role_for_a_second_leaves_the_outputs_of_an_unpaused_run() {
         paused += 1;
         std::thread::sleep(Duration::from_millis(50));
     }
-    let start = Instant::now();
-    while child.try_wait().unwrap().is_none() {
-        assert!(
-            start.elapsed() < Duration::from_secs(120),
-            "the paused run did not end"
-        );
-        std::thread::sleep(Duration::from_millis(20));
-    }
-    let o = child.wait_with_output().unwrap();
+    let o = wait_for_end(child, &out, Duration::from_secs(120));
     assert!(
         o.status.success(),
         "paused run failed: {}",
@@ -63,12 +55,6 @@ fn stopping_each_role_for_a_second_leaves_the_outputs_of_an_unpaused_run() {
         roles.len(),
         "every role was paused while the run stepped"
     );
-    for file in ["episodes.csv", "arbiter.csv"] {
-        assert_eq!(
-            read_csv(&reference.join(file)),
-            read_csv(&out.join(file)),
-            "{file}"
-        );
-    }
+    assert_same_outputs(&reference, &out, 3);
     assert!(leftovers(&out).is_empty(), "{:?}", leftovers(&out));
 }

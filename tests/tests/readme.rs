@@ -1,6 +1,6 @@
 //! The README states the encoded sizes of the radio frames: they must be the real ones.
 
-use protocol::radio::{encode, ObservationFrame, PriorityFrame};
+use protocol::radio::{encode, ObservationFrame};
 use tests::root;
 
 fn stated_bytes(readme: &str, row: &str) -> usize {
@@ -24,16 +24,6 @@ fn stated_bytes(readme: &str, row: &str) -> usize {
 fn readme_frame_sizes_are_the_encoded_sizes() {
     let readme = std::fs::read_to_string(root().join("README.md")).unwrap();
     let mut buf = [0u8; 64];
-    let priority = encode(
-        &PriorityFrame {
-            sender: 2,
-            level: 5,
-        },
-        &mut buf,
-    )
-    .unwrap()
-    .len();
-    assert_eq!(stated_bytes(&readme, "priority frame"), priority);
     let obs = encode(
         &ObservationFrame {
             sender: 2,

@@ -88,14 +88,7 @@ fn an_agent_killed_twice_is_restarted_from_checkpoints_and_the_run_ends_as_if_un
             .success());
         after = common_checkpoint(&out).unwrap();
     }
-    while child.try_wait().unwrap().is_none() {
-        assert!(
-            start.elapsed() < Duration::from_secs(300),
-            "the supervised run did not end"
-        );
-        std::thread::sleep(Duration::from_millis(20));
-    }
-    let o = child.wait_with_output().unwrap();
+    let o = wait_for_end(child, &out, Duration::from_secs(300));
     let stderr = String::from_utf8_lossy(&o.stderr);
     assert!(o.status.success(), "{stderr}");
     assert!(
@@ -122,22 +115,7 @@ fn an_agent_killed_twice_is_restarted_from_checkpoints_and_the_run_ends_as_if_un
         assert!(from > 0 && lost < 200, "{r:?}");
     }
 
-    assert_eq!(
-        read_csv(&whole.join("episodes.csv")),
-        read_csv(&out.join("episodes.csv"))
-    );
-    assert_eq!(
-        read_csv(&whole.join("arbiter.csv")),
-        read_csv(&out.join("arbiter.csv"))
-    );
-    for agent in 0..3 {
-        let file = format!("metrics-agent-{agent}.csv");
-        assert_eq!(
-            without_timing(read_csv(&whole.join(&file)).1),
-            without_timing(read_csv(&out.join(&file)).1),
-            "agent {agent}"
-        );
-    }
+    assert_same_outputs(&whole, &out, 3);
     for (name, pid) in pids(&out) {
         assert!(!alive(pid), "{name} (pid {pid}) still running");
     }
@@ -245,15 +223,7 @@ fn sigint_stops_a_deployment_started_with_sigint_ignored() {
         .args(["-INT", &child.id().to_string()])
         .status()
         .unwrap();
-    let start = Instant::now();
-    while child.try_wait().unwrap().is_none() {
-        assert!(
-            start.elapsed() < Duration::from_secs(20),
-            "SIGINT did not stop it"
-        );
-        std::thread::sleep(Duration::from_millis(20));
-    }
-    let o = child.wait_with_output().unwrap();
+    let o = wait_for_end(child, &out, Duration::from_secs(20));
     assert_eq!(
         o.status.code(),
         Some(130),

@@ -107,12 +107,8 @@ fn run(args: Args) -> Result<(), ProcessError> {
     let mut episodes = CsvWriter::resume(
         run.file("episodes.csv"),
         "env,episode,end_step,length,return,terminated,displacement,fallen",
-        |row| {
-            row.split(',')
-                .nth(2)
-                .and_then(|s| s.parse::<u64>().ok())
-                .is_some_and(|s| s <= first_step)
-        },
+        "end_step",
+        |end| end <= first_step,
     )?;
     // Evaluation: instance 0's positions per step of its first episode.
     let mut trace = match cfg.evaluate {
