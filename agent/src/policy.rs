@@ -1,8 +1,16 @@
-//! Policies: the decision of one agent for all E instances at once.
+//! Policies: the decision of one agent for all E instances at once. Scripted ones
+//! (random, and a heuristic per particle task: baselines and test oracles) and the
+//! learner, in training or evaluated, are all behind [`Policy`].
 
-use protocol::config::{Config, EnvKind, PolicyKind};
+use std::path::Path;
+
+use learner::{Learner, UpdateStats};
+use protocol::config::{Config, EnvKind, Method, PolicyKind};
+use protocol::runtime::{checkpoint_path, ProcessError};
+use protocol::ConfigError;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
+use tracing::info;
 
 /// Decides control and priority for a batch of E policy inputs.
 pub trait Policy {
@@ -12,6 +20,34 @@ pub trait Policy {
 
     /// What followed the last action: shared reward and episode ends per instance.
     fn observe(&mut self, _rewards: &[f32], _terminated: &[bool], _truncated: &[bool]) {}
+
+    /// Whether it learns: it then has a state to checkpoint and updates to report.
+    fn learns(&self) -> bool {
+        false
+    }
+
+    /// The update the last [`Policy::act`] finished, if it finished one.
+    fn take_update(&mut self) -> Option<UpdateStats> {
+        None
+    }
+
+    /// Saves its state with `extra` (the agent's own counters) beside it.
+    fn save(&self, path: &Path, _extra: &[u8]) -> Result<(), ProcessError> {
+        Err(ConfigError::Invalid(format!(
+            "{}: only learned policies checkpoint",
+            path.display()
+        ))
+        .into())
+    }
+
+    /// Restores a state written by [`Policy::save`]; returns its `extra`.
+    fn load(&mut self, path: &Path) -> Result<Vec<u8>, ProcessError> {
+        Err(ConfigError::Invalid(format!(
+            "--resume-step ({}): only learned policies checkpoint",
+            path.display()
+        ))
+        .into())
+    }
 }
 
 /// Layout facts the scripted policies read their inputs by.
@@ -40,19 +76,96 @@ impl Layout {
     }
 }
 
-/// Builds agent `agent`'s scripted policy (`random` or `heuristic`; a learned policy
-/// is the `learner` crate's, built by the agent binary).
-pub fn make_policy(config: &Config, agent: usize) -> Box<dyn Policy> {
+/// Builds agent `agent`'s policy: a scripted one, a learner to train, or (with
+/// `[evaluate]`) the trained learner of the checkpoint it names, acting on its mean.
+pub fn make_policy(config: &Config, agent: usize) -> Result<Box<dyn Policy>, ProcessError> {
     let layout = Layout::of(config);
     let seed = protocol::seeds::derive(
         config.seed,
         protocol::seeds::Stream::ScriptedPolicy,
         agent as u64,
     );
-    match config.policy.kind {
+    Ok(match config.policy.kind {
         PolicyKind::Random => Box::new(RandomPolicy::new(layout, seed)),
         PolicyKind::Heuristic => Box::new(Heuristic::new(layout)),
-        PolicyKind::Learned => panic!("make_policy builds scripted policies only"),
+        PolicyKind::Learned => learned(config, agent)?,
+    })
+}
+
+fn learned(config: &Config, agent: usize) -> Result<Box<dyn Policy>, ProcessError> {
+    tch::set_num_threads(1); // N agents share the machine's cores
+    let _ = learner::alloc::keep_freed_memory();
+    let role = format!("agent-{agent}");
+    let shape = learner::Shape {
+        n_envs: config.n_envs,
+        input_dim: config.policy_input_dim(),
+        control_dim: config.control_dim(),
+        with_priority: config.method == Method::Priority,
+    };
+    let mut l = Learner::new(&config.learn, shape, config.steps, config.seed, agent)
+        .map_err(|err| ConfigError::Invalid(err.to_string()))?;
+    match l.cpu_fallback() {
+        Some(why) => tracing::warn!("{role}: learn.device = \"cuda\" runs on the CPU: {why}"),
+        None => info!("{role}: networks on {:?}", l.device()),
+    }
+    let Some(ev) = &config.evaluate else {
+        return Ok(Box::new(Training(l, None)));
+    };
+    // A trained agent's checkpoint that is missing is the caller's error.
+    let path = checkpoint_path(&ev.run_dir, &role, ev.checkpoint);
+    if !path.exists() {
+        return Err(ConfigError::Invalid(format!(
+            "evaluate: no checkpoint {} (evaluate.checkpoint = {})",
+            path.display(),
+            ev.checkpoint
+        ))
+        .into());
+    }
+    l.load(&path)
+        .map_err(|err| ProcessError::undecodable(&path, err))?;
+    info!("{role} evaluates {}", path.display());
+    Ok(Box::new(Evaluated(l)))
+}
+
+/// A learner in training: samples its actions, updates every rollout.
+struct Training(Learner, Option<UpdateStats>);
+
+impl Policy for Training {
+    fn act(&mut self, inputs: &[f32], controls: &mut [f32], priorities: &mut [f32]) {
+        self.1 = self.0.act(inputs, controls, priorities);
+    }
+
+    fn observe(&mut self, rewards: &[f32], terminated: &[bool], truncated: &[bool]) {
+        self.0.observe(rewards, terminated, truncated);
+    }
+
+    fn learns(&self) -> bool {
+        true
+    }
+
+    fn take_update(&mut self) -> Option<UpdateStats> {
+        self.1.take()
+    }
+
+    fn save(&self, path: &Path, extra: &[u8]) -> Result<(), ProcessError> {
+        self.0
+            .save(path, extra)
+            .map_err(|err| ProcessError::write(path, std::io::Error::other(err.to_string())))
+    }
+
+    fn load(&mut self, path: &Path) -> Result<Vec<u8>, ProcessError> {
+        self.0
+            .load(path)
+            .map_err(|err| ProcessError::undecodable(path, err))
+    }
+}
+
+/// A trained learner evaluated: acts on its mean action, learns nothing.
+struct Evaluated(Learner);
+
+impl Policy for Evaluated {
+    fn act(&mut self, inputs: &[f32], controls: &mut [f32], priorities: &mut [f32]) {
+        self.0.act_mean(inputs, controls, priorities);
     }
 }
 

@@ -55,7 +55,7 @@ pub fn prepare(
             ))
         })?,
     };
-    let abs = std::fs::canonicalize(run_dir).map_err(|e| ProcessError::io(run_dir, e))?;
+    let abs = std::fs::canonicalize(run_dir).map_err(|e| ProcessError::read(run_dir, e))?;
     let per_instance = episodes.div_ceil(cfg.n_envs as u64);
     cfg.steps = per_instance * cfg.episode_steps() as u64;
     if let Some(s) = seed {
@@ -70,7 +70,7 @@ pub fn prepare(
     let out = out
         .map(Path::to_path_buf)
         .unwrap_or_else(|| run_dir.join(format!("eval-{step}")));
-    std::fs::create_dir_all(out.join("logs")).map_err(|e| ProcessError::io(&out, e))?;
+    std::fs::create_dir_all(out.join("logs")).map_err(|e| ProcessError::write(&out, e))?;
     atomic_write(&out.join(CONFIG_FILE), cfg.to_toml().as_bytes())?;
     Ok(out)
 }
@@ -79,10 +79,10 @@ type Table = (Vec<String>, Vec<Vec<String>>);
 
 fn read(path: &Path) -> Result<Table, ProcessError> {
     let mut r = csv::Reader::from_path(path)
-        .map_err(|e| ProcessError::io(path, std::io::Error::other(e.to_string())))?;
+        .map_err(|e| ProcessError::read(path, std::io::Error::other(e.to_string())))?;
     let header = r
         .headers()
-        .map_err(|e| ProcessError::io(path, std::io::Error::other(e.to_string())))?
+        .map_err(|e| ProcessError::read(path, std::io::Error::other(e.to_string())))?
         .iter()
         .map(str::to_string)
         .collect();
@@ -90,7 +90,7 @@ fn read(path: &Path) -> Result<Table, ProcessError> {
         .records()
         .map(|rec| rec.map(|r| r.iter().map(str::to_string).collect()))
         .collect::<Result<_, _>>()
-        .map_err(|e| ProcessError::io(path, std::io::Error::other(e.to_string())))?;
+        .map_err(|e| ProcessError::read(path, std::io::Error::other(e.to_string())))?;
     Ok((header, rows))
 }
 

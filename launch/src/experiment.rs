@@ -207,19 +207,20 @@ pub fn env_steps_done(run: &RunSpec, state: &RunState) -> u64 {
         return run.env_steps();
     }
     let file = run.dir.join("metrics-agent-0.csv");
-    let text = std::fs::read_to_string(&file)
-        .or_else(|_| std::fs::read_to_string(run.dir.join("metrics-agent-0.csv.partial")))
-        .unwrap_or_default();
-    let mut lines = text.lines();
-    let Some(col) = lines
-        .next()
-        .and_then(|h| h.split(',').position(|c| c == "env_steps"))
+    let partial = run.dir.join("metrics-agent-0.csv.partial");
+    let Some(Ok((header, rows))) = [file, partial]
+        .iter()
+        .find(|p| p.exists())
+        .map(|p| protocol::runtime::read_csv(p))
     else {
         return 0;
     };
-    lines
+    let Some(col) = header.iter().position(|c| c == "env_steps") else {
+        return 0;
+    };
+    rows.iter()
         .rev()
-        .find_map(|l| l.split(',').nth(col)?.parse::<u64>().ok())
+        .find_map(|r| r.get(col)?.parse::<u64>().ok())
         .unwrap_or(0)
         .min(run.env_steps())
 }

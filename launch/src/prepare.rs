@@ -14,7 +14,7 @@ pub fn prepare(
     overrides: &[String],
 ) -> Result<Config, ProcessError> {
     let config = Config::load(config_path, overrides)?;
-    std::fs::create_dir_all(out.join("logs")).map_err(|e| ProcessError::io(out, e))?;
+    std::fs::create_dir_all(out.join("logs")).map_err(|e| ProcessError::write(out, e))?;
     atomic_write(&out.join(CONFIG_FILE), config.to_toml().as_bytes())?;
     Ok(config)
 }

@@ -524,13 +524,15 @@ async fn supervise(request: RunRequest) -> Result<u8, Exit> {
         let step = crate::prepare::resume_step(out).ok();
         let from = step.unwrap_or(0);
         let lost = failed_at.map_or("?".to_string(), |at| at.saturating_sub(from).to_string());
-        let code = std::fs::read_to_string(out.join("processes.csv"))
+        let code = protocol::runtime::read_csv(&out.join("processes.csv"))
             .ok()
-            .and_then(|t| {
-                t.lines()
+            .and_then(|(header, rows)| {
+                let col = header.iter().position(|c| c == "exit_code")?;
+                let row = rows
+                    .iter()
                     .rev()
-                    .find(|l| l.starts_with(&format!("{},", failed[0])))
-                    .and_then(|l| l.split(',').nth(2).map(str::to_string))
+                    .find(|r| r.get(0) == Some(failed[0].as_str()))?;
+                row.get(col).map(str::to_string)
             })
             .unwrap_or_else(|| "?".into());
         let cause = format!("{} exit code {code}", failed[0]);

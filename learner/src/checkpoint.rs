@@ -68,7 +68,7 @@ impl Learner {
             .map_err(|e| err(path, e))?;
         bytes.extend_from_slice(&meta);
         bytes.extend_from_slice(&tensors);
-        protocol::runtime::atomic_write(path, &bytes).map_err(|e| err(path, e))
+        write_atomically(path, &bytes).map_err(|e| err(path, e))
     }
 
     /// Restores a checkpoint written by [`Learner::save`] into this learner (built with
@@ -148,4 +148,15 @@ impl Learner {
         self.rollout = meta.rollout;
         Ok(meta.extra)
     }
+}
+
+/// Writes `bytes` to `path` atomically: a temporary file in the same folder (`tempfile`),
+/// synced, then renamed over the target. A checkpoint under its final name is complete.
+fn write_atomically(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
+    let dir = path.parent().unwrap_or(Path::new("."));
+    let mut file = tempfile::NamedTempFile::new_in(dir)?;
+    file.write_all(bytes)?;
+    file.as_file().sync_all()?;
+    file.persist(path).map_err(|e| e.error)?;
+    Ok(())
 }

@@ -8,6 +8,7 @@
 //! - [`priority`]: 3-bit quantisation of the continuous priority `a_p`.
 //! - [`radio`]: the frames that would go on air, encoded with postcard, and their sizes.
 //! - [`peers`]: bounded, event-driven waiting that names a dead or silent peer.
+//! - [`ports`]: every port a role opens, and the checked receive of each sample kind.
 //! - [`runtime`]: run folder, logging, atomic result files, exit codes.
 //! - [`seeds`]: every random stream's seed, from (master seed, stream, index).
 
@@ -15,6 +16,7 @@ pub mod config;
 pub mod limits;
 pub mod messages;
 pub mod peers;
+pub mod ports;
 pub mod priority;
 pub mod radio;
 pub mod runtime;

@@ -10,6 +10,42 @@
 //!
 //! Each type's iceoryx2 name is `pdc::TYPE` (not the Rust path), so a client in another
 //! language declares the same layout under the same name (`launch/observe.py`).
+//!
+//! ## One step t < steps
+//!
+//! ```text
+//! world     publish Obs(t) ──────────────────────────────► agents, arbiter  (wakes agents)
+//! arbiter   publish Delivery(t) = round t-d ─────────────► agents           (wakes agents)
+//! agent i   wait Obs(t) + Delivery(t), act,
+//!           publish Action(t) ───────────────────────────► world, arbiter   (wakes both)
+//! world     wait N × Action(t), step the physics          → Obs(t+1)
+//! arbiter   wait N × Action(t), read Obs(t)'s episode ends, run round t → Delivery(t+1)
+//! ```
+//!
+//! Nothing else orders the processes: each waits only for the samples it reads, so the
+//! world's physics and the arbiter's Delivery(t+1) run side by side.
+//!
+//! ## The end of a run (t = steps): the handshake, written once
+//!
+//! ```text
+//! world     publish Obs(steps) (it carries r(steps-1) and the last episode ends)
+//! arbiter   publishes no Delivery(steps)
+//! agent i   wait Obs(steps) only, hand r(steps-1) to its policy, then publish its
+//!           acknowledgement: ActionHeader { step: steps, last: 1 }, no action read;
+//!           write its outputs and exit
+//! world     wait N acknowledgements, write its outputs, exit
+//! arbiter   wait N acknowledgements, write its outputs, exit
+//! ```
+//!
+//! - The acknowledgement is what lets world and arbiter finish their files knowing every
+//!   agent saw the end; it is the only sample with `last` = 1, and `last` = 1 on any other
+//!   step is a protocol violation (`ports::check_action_sample`).
+//! - Samples of different publishers are not ordered: the arbiter may read an agent's
+//!   acknowledgement while it still waits for another agent's Action(steps-1), so it
+//!   accepts acknowledgements early and counts them apart (`ArbiterPorts::receive_action`).
+//! - An agent that sent its acknowledgement may be gone before world or arbiter read it:
+//!   in the last wait a peer that left cleanly is not an error (`Waiter::wait_until` with
+//!   `allow_exited`); one that died still is.
 
 use iceoryx2::prelude::ZeroCopySend;
 

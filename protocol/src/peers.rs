@@ -13,6 +13,7 @@ use iceoryx2::node::{Node, NodeState, NodeView, NodeWaitFailure};
 use iceoryx2::port::listener::{Listener, ListenerWaitError};
 use iceoryx2::prelude::CallbackProgression;
 
+use crate::ports::WireError;
 use crate::services::Ipc;
 
 /// A process of a deployment, named as its iceoryx2 node is.
@@ -90,6 +91,12 @@ pub enum PeerError {
     Terminated { waiting: String, step: u64 },
     #[error("{waiting}: {message}")]
     Ipc { waiting: String, message: String },
+    #[error("{waiting} at step {step}: protocol violation: {error}")]
+    Malformed {
+        waiting: String,
+        step: u64,
+        error: WireError,
+    },
 }
 
 impl PeerError {
@@ -101,6 +108,7 @@ impl PeerError {
             PeerError::Startup { .. } => 5,
             PeerError::Terminated { .. } => 130,
             PeerError::Ipc { .. } => 6,
+            PeerError::Malformed { error, .. } => error.exit_code() as i32,
         }
     }
 }
@@ -180,9 +188,9 @@ pub fn clean_dead_nodes(config: &iceoryx2::config::Config) -> Result<u64, String
 }
 
 /// One process's bounded waits on its wake-up listener.
-pub struct Waiter<'a> {
-    pub node: &'a Node<Ipc>,
-    pub listener: &'a Listener<Ipc>,
+pub struct Waiter {
+    pub node: Node<Ipc>,
+    pub listener: Listener<Ipc>,
     /// Every other process of the deployment.
     pub peers: Vec<Role>,
     pub liveness_poll: Duration,
@@ -199,15 +207,10 @@ pub const WAITING_DIR: &str = "waiting";
 /// microseconds to milliseconds; announcing is a file write, off the hot path).
 const ANNOUNCE_AFTER: Duration = Duration::from_secs(1);
 
-impl<'a> Waiter<'a> {
+impl Waiter {
     /// The waiter of process `me`: every other process of the deployment is a peer, the
     /// bounds come from `[timeouts]`.
-    pub fn new(
-        node: &'a Node<Ipc>,
-        listener: &'a Listener<Ipc>,
-        me: Role,
-        config: &crate::Config,
-    ) -> Self {
+    pub fn new(node: Node<Ipc>, listener: Listener<Ipc>, me: Role, config: &crate::Config) -> Self {
         Self {
             node,
             listener,
@@ -307,7 +310,7 @@ impl<'a> Waiter<'a> {
         &self,
         waiting: &str,
         step: u64,
-        ready: impl FnMut() -> Result<bool, String>,
+        ready: impl FnMut() -> Result<bool, WireError>,
         silent: impl Fn() -> Vec<Role>,
         allow_exited: bool,
     ) -> Result<bool, PeerError> {
@@ -321,7 +324,7 @@ impl<'a> Waiter<'a> {
         &self,
         waiting: &str,
         step: u64,
-        ready: impl FnMut() -> Result<bool, String>,
+        ready: impl FnMut() -> Result<bool, WireError>,
         silent: impl Fn() -> Vec<Role>,
     ) -> Result<bool, PeerError> {
         self.wait_impl(waiting, step, ready, silent, false, true)
@@ -331,7 +334,7 @@ impl<'a> Waiter<'a> {
         &self,
         waiting: &str,
         step: u64,
-        mut ready: impl FnMut() -> Result<bool, String>,
+        mut ready: impl FnMut() -> Result<bool, WireError>,
         silent: impl Fn() -> Vec<Role>,
         allow_exited: bool,
         yield_only: bool,
@@ -340,7 +343,15 @@ impl<'a> Waiter<'a> {
             waiting: waiting.to_string(),
             message,
         };
-        if ready().map_err(ipc)? {
+        let malformed = |error: WireError| match error {
+            WireError::Receive { .. } => ipc(error.to_string()),
+            error => PeerError::Malformed {
+                waiting: waiting.to_string(),
+                step,
+                error,
+            },
+        };
+        if ready().map_err(malformed)? {
             return Ok(true);
         }
         let start = Instant::now();
@@ -363,7 +374,7 @@ impl<'a> Waiter<'a> {
             match ready() {
                 Ok(true) => break Ok(true),
                 Ok(false) => {}
-                Err(m) => break Err(ipc(m)),
+                Err(error) => break Err(malformed(error)),
             }
             if self.node_terminated(Duration::ZERO) {
                 break Err(PeerError::Terminated {

@@ -48,16 +48,29 @@ pub fn prune_checkpoints(run_dir: &Path, role: &str, keep: usize) {
     }
 }
 
+/// The checkpoint of `role` at `step` that `--resume-step` names: a missing one is the
+/// caller's error (exit 2), not a failure of the run.
+pub fn resume_checkpoint(run_dir: &Path, role: &str, step: u64) -> Result<PathBuf, ProcessError> {
+    let path = checkpoint_path(run_dir, role, step);
+    if !path.exists() {
+        return Err(ConfigError::Invalid(format!(
+            "--resume-step {step}: {role} has no checkpoint {}",
+            path.display()
+        ))
+        .into());
+    }
+    Ok(path)
+}
+
 /// Reads the postcard checkpoint of `role` at `step` written by [`write_checkpoint`].
 pub fn read_checkpoint<T: serde::de::DeserializeOwned>(
     run_dir: &Path,
     role: &str,
     step: u64,
 ) -> Result<T, ProcessError> {
-    let path = checkpoint_path(run_dir, role, step);
-    let bytes = fs::read(&path).map_err(|e| ProcessError::io(&path, e))?;
-    postcard::from_bytes(&bytes)
-        .map_err(|e| ProcessError::Protocol(format!("{}: {e}", path.display())))
+    let path = resume_checkpoint(run_dir, role, step)?;
+    let bytes = fs::read(&path).map_err(|e| ProcessError::read(&path, e))?;
+    postcard::from_bytes(&bytes).map_err(|e| ProcessError::undecodable(&path, e))
 }
 
 /// The `main` of every binary: logs the error and exits with its documented code.
@@ -77,18 +90,26 @@ pub fn exit_with(result: Result<(), ProcessError>) -> std::process::ExitCode {
     }
 }
 
-/// Writes a checkpoint atomically into the run folder and prunes old ones.
+/// Writes `state` (postcard) as `role`'s checkpoint at `step`, atomically, and prunes
+/// old ones.
 pub fn write_checkpoint(
     run_dir: &Path,
     role: &str,
     step: u64,
-    bytes: &[u8],
+    state: &impl serde::Serialize,
 ) -> Result<(), ProcessError> {
     let dir = run_dir.join(CHECKPOINT_DIR);
-    fs::create_dir_all(&dir).map_err(|e| ProcessError::io(&dir, e))?;
-    atomic_write(&checkpoint_path(run_dir, role, step), bytes)?;
+    fs::create_dir_all(&dir).map_err(|e| ProcessError::write(&dir, e))?;
+    let bytes = postcard::to_allocvec(state).expect("a checkpoint serialises");
+    atomic_write(&checkpoint_path(run_dir, role, step), &bytes)?;
     prune_checkpoints(run_dir, role, 2);
     Ok(())
+}
+
+/// Writes `value` as TOML to `path` atomically (a process's summary).
+pub fn write_toml(path: &Path, value: &impl serde::Serialize) -> Result<(), ProcessError> {
+    let text = toml::to_string(value).expect("a summary serialises");
+    atomic_write(path, text.as_bytes())
 }
 
 /// Any failure of a deployment process.
@@ -100,8 +121,13 @@ pub enum ProcessError {
     Peer(#[from] PeerError),
     #[error(transparent)]
     Service(#[from] ServiceError),
+    #[error("cannot read {path}: {source}")]
+    Read {
+        path: String,
+        source: std::io::Error,
+    },
     #[error("cannot write {path}: {source}")]
-    Io {
+    Write {
         path: String,
         source: std::io::Error,
     },
@@ -110,20 +136,38 @@ pub enum ProcessError {
 }
 
 impl ProcessError {
-    /// Exit codes: 2 config, 3 a peer died or left, 4 a peer went silent, 5 start-up
-    /// incomplete, 6 iceoryx2 failure, 7 I/O, 8 protocol violation, 130 terminated.
+    /// Exit codes: 2 config or arguments, 3 a peer died or left, 4 a peer went silent,
+    /// 5 start-up incomplete, 6 iceoryx2 failure, 7 reading or writing a file,
+    /// 8 protocol violation (a malformed sample), 130 terminated.
     pub fn exit_code(&self) -> u8 {
         match self {
             ProcessError::Config(_) => 2,
             ProcessError::Peer(p) => p.exit_code() as u8,
             ProcessError::Service(_) => 6,
-            ProcessError::Io { .. } => 7,
+            ProcessError::Read { .. } | ProcessError::Write { .. } => 7,
             ProcessError::Protocol(_) => 8,
         }
     }
 
-    pub fn io(path: &Path, source: std::io::Error) -> Self {
-        ProcessError::Io {
+    /// Reading `path` failed.
+    pub fn read(path: &Path, source: std::io::Error) -> Self {
+        ProcessError::Read {
+            path: path.display().to_string(),
+            source,
+        }
+    }
+
+    /// `path` was read but does not decode (a checkpoint of another version, truncated).
+    pub fn undecodable(path: &Path, what: impl std::fmt::Display) -> Self {
+        Self::read(
+            path,
+            std::io::Error::new(std::io::ErrorKind::InvalidData, what.to_string()),
+        )
+    }
+
+    /// Writing `path` failed.
+    pub fn write(path: &Path, source: std::io::Error) -> Self {
+        ProcessError::Write {
             path: path.display().to_string(),
             source,
         }
@@ -182,13 +226,32 @@ pub fn atomic_write(path: &Path, contents: &[u8]) -> Result<(), ProcessError> {
         f.sync_all()?;
         fs::rename(&tmp, path)
     })();
-    result.map_err(|e| ProcessError::io(path, e))
+    result.map_err(|e| ProcessError::write(path, e))
 }
 
 fn tmp_path(path: &Path) -> PathBuf {
     let mut name = path.file_name().unwrap_or_default().to_os_string();
     name.push(".partial");
     path.with_file_name(name)
+}
+
+/// One row of a CSV file, read.
+pub type CsvRecord = csv::StringRecord;
+
+/// Reads a CSV file (the `csv` crate): its header and its rows. Rows may be short or
+/// long (an interrupted write leaves a short last row); the caller checks what it uses.
+pub fn read_csv(path: &Path) -> Result<(CsvRecord, Vec<CsvRecord>), ProcessError> {
+    let undecodable = |e: csv::Error| ProcessError::undecodable(path, e);
+    let mut reader = csv::ReaderBuilder::new()
+        .flexible(true)
+        .from_path(path)
+        .map_err(undecodable)?;
+    let header = reader.headers().map_err(undecodable)?.clone();
+    let rows = reader
+        .records()
+        .collect::<Result<Vec<_>, _>>()
+        .map_err(undecodable)?;
+    Ok((header, rows))
 }
 
 /// A CSV file written row by row under `NAME.partial` and renamed to `NAME` when
@@ -202,7 +265,7 @@ pub struct CsvWriter {
 impl CsvWriter {
     pub fn create(path: PathBuf, header: &str) -> Result<Self, ProcessError> {
         let tmp = tmp_path(&path);
-        let file = File::create(&tmp).map_err(|e| ProcessError::io(&tmp, e))?;
+        let file = File::create(&tmp).map_err(|e| ProcessError::write(&tmp, e))?;
         let mut w = Self {
             path,
             tmp,
@@ -224,51 +287,58 @@ impl CsvWriter {
         keep: impl Fn(u64) -> bool,
     ) -> Result<Self, ProcessError> {
         let tmp = tmp_path(&path);
-        let existing = fs::read_to_string(&path)
-            .or_else(|_| fs::read_to_string(&tmp))
-            .unwrap_or_default();
-        let mut lines = existing.lines();
-        let found = lines.next().unwrap_or(header);
-        let index = found.split(',').position(|c| c == column);
-        let kept: Vec<&str> = lines
-            .filter(|l| {
-                index
-                    .and_then(|i| l.split(',').nth(i))
-                    .and_then(|v| v.parse::<u64>().ok())
-                    .is_some_and(&keep)
-            })
-            .collect();
+        let (found, kept) = match [&path, &tmp].into_iter().find(|p| p.is_file()) {
+            Some(existing) => {
+                let (found, rows) = read_csv(existing)?;
+                let index = found.iter().position(|c| c == column);
+                let kept: Vec<String> = rows
+                    .iter()
+                    .filter(|row| {
+                        index
+                            .and_then(|i| row.get(i))
+                            .and_then(|v| v.parse::<u64>().ok())
+                            .is_some_and(&keep)
+                    })
+                    .map(|row| row.iter().collect::<Vec<_>>().join(","))
+                    .collect();
+                (found.iter().collect::<Vec<_>>().join(","), kept)
+            }
+            None => (header.to_string(), Vec::new()),
+        };
         if found != header && !kept.is_empty() {
-            return Err(ProcessError::Protocol(format!(
+            return Err(ConfigError::Invalid(format!(
                 "{}: written with another header, cannot continue it:\n  found    {found}\n  expected {header}",
                 path.display()
-            )));
+            ))
+            .into());
         }
         let mut w = Self::create(path, header)?;
         for line in kept {
-            w.row(line)?;
+            w.row(&line)?;
         }
         Ok(w)
     }
 
     pub fn row(&mut self, line: &str) -> Result<(), ProcessError> {
-        writeln!(self.out, "{line}").map_err(|e| ProcessError::io(&self.tmp, e))
+        writeln!(self.out, "{line}").map_err(|e| ProcessError::write(&self.tmp, e))
     }
 
     /// Flushes buffered rows to the `.partial` file (before a checkpoint).
     pub fn flush(&mut self) -> Result<(), ProcessError> {
-        self.out.flush().map_err(|e| ProcessError::io(&self.tmp, e))
+        self.out
+            .flush()
+            .map_err(|e| ProcessError::write(&self.tmp, e))
     }
 
     /// Flushes, syncs and renames the file to its final name.
     pub fn finish(mut self) -> Result<(), ProcessError> {
         let tmp = self.tmp.clone();
-        self.out.flush().map_err(|e| ProcessError::io(&tmp, e))?;
+        self.out.flush().map_err(|e| ProcessError::write(&tmp, e))?;
         self.out
             .get_ref()
             .sync_all()
-            .map_err(|e| ProcessError::io(&tmp, e))?;
-        fs::rename(&self.tmp, &self.path).map_err(|e| ProcessError::io(&self.path, e))
+            .map_err(|e| ProcessError::write(&tmp, e))?;
+        fs::rename(&self.tmp, &self.path).map_err(|e| ProcessError::write(&self.path, e))
     }
 }
 

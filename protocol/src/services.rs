@@ -15,7 +15,6 @@
 use std::path::Path;
 
 use iceoryx2::node::Node;
-use iceoryx2::port::publisher::Publisher;
 use iceoryx2::prelude::*;
 use iceoryx2::service::port_factory::{event, publish_subscribe};
 
@@ -196,7 +195,6 @@ pub struct Services {
     pub wake_world: WakeService,
     pub wake_arbiter: WakeService,
     n_agents: usize,
-    n_envs: usize,
 }
 
 /// Opens a service, retrying for up to 10 s while another process of the deployment is
@@ -286,39 +284,7 @@ impl Services {
             wake_world: wake("pdc/wake/world", n, 1)?,   // N agents wake the world
             wake_arbiter: wake("pdc/wake/arbiter", n, 1)?, // N agents wake the arbiter
             n_agents: n,
-            n_envs: config.n_envs,
         })
-    }
-
-    /// The world's observation publisher, sized for E·N records.
-    pub fn obs_publisher(&self) -> Result<Publisher<Ipc, [ObsRecord], StepHeader>, ServiceError> {
-        self.obs
-            .publisher_builder()
-            .initial_max_slice_len(self.n_envs * self.n_agents)
-            .create()
-            .map_err(|e| ServiceError::iox("obs publisher", e))
-    }
-
-    /// An agent's action publisher, sized for E records.
-    pub fn action_publisher(
-        &self,
-    ) -> Result<Publisher<Ipc, [ActionRecord], ActionHeader>, ServiceError> {
-        self.actions
-            .publisher_builder()
-            .initial_max_slice_len(self.n_envs)
-            .create()
-            .map_err(|e| ServiceError::iox("action publisher", e))
-    }
-
-    /// The arbiter's delivery publisher, sized for E·N records.
-    pub fn delivery_publisher(
-        &self,
-    ) -> Result<Publisher<Ipc, [DeliveryRecord], StepHeader>, ServiceError> {
-        self.delivery
-            .publisher_builder()
-            .initial_max_slice_len(self.n_envs * self.n_agents)
-            .create()
-            .map_err(|e| ServiceError::iox("delivery publisher", e))
     }
 
     /// Whether every port of a full deployment is connected: each process waits for this

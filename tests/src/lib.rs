@@ -149,22 +149,12 @@ pub fn read_toml(path: &Path) -> toml::Table {
         .unwrap_or_else(|e| panic!("{}: {e}", path.display()))
 }
 
-/// Rows of a CSV output (header dropped), each split on commas.
+/// A CSV output: its header and its rows (read with the `csv` crate).
 pub fn read_csv(path: &Path) -> (Vec<String>, Vec<Vec<String>>) {
-    let text = std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
-    let mut lines = text.lines();
-    let header = lines
-        .next()
-        .expect("a header")
-        .split(',')
-        .map(str::to_string)
-        .collect();
-    (
-        header,
-        lines
-            .map(|l| l.split(',').map(str::to_string).collect())
-            .collect(),
-    )
+    let (header, rows) =
+        protocol::runtime::read_csv(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    let strings = |r: &protocol::runtime::CsvRecord| r.iter().map(str::to_string).collect();
+    (strings(&header), rows.iter().map(strings).collect())
 }
 
 /// Column `name` of CSV rows as f64.

@@ -6,8 +6,9 @@
 //! - [`formation`]: Formation Control.
 //! - [`multiwalker`]: Multiwalker on rapier2d (PettingZoo multiwalker_v9, the paper's variant).
 //! - [`vec_env`]: E instances with auto-reset, episode bookkeeping and the shared reward.
+//! - [`process`]: the world process: its work per step, and its step loop over the ports.
 //!
-//! The `world` binary (src/main.rs) serves a [`vec_env::VecEnv`] to the deployment.
+//! The `world` binary (src/main.rs) runs a [`process::World`].
 
 pub mod controllers;
 pub mod coverage;
@@ -15,6 +16,7 @@ pub mod env;
 pub mod formation;
 pub mod multiwalker;
 pub mod particle;
+pub mod process;
 pub mod render;
 pub mod vec_env;
 

@@ -1,8 +1,9 @@
 //! `pdc-bench [--steps S]`: throughput of whole deployments, and the per-step cost of the
 //! IPC round, measured in one run.
 //!
-//! For each case it runs (1) the same per-step work in one process with no IPC (E
-//! instances stepped, N random policies, inputs assembled, the network model's rounds)
+//! For each case it runs (1) the same per-step work in one process with no IPC (the
+//! processes' own step code: E instances stepped, N random policies acting on their
+//! assembled inputs, the network model's deliveries and rounds)
 //! and (2) a real deployment through `launch/deploy.sh` (N + 2 processes), and reports
 //! both rates and the difference per step: the cost of the IPC round (publish, wake-ups,
 //! waits, and the scheduling of N + 2 processes on this machine's cores).
@@ -11,15 +12,13 @@ use std::path::PathBuf;
 use std::process::Command;
 use std::time::Instant;
 
-use agent::input::assemble;
-use agent::policy::{Layout, Policy, RandomPolicy};
-use arbiter::{NetworkModel, RoundInput};
+use agent::policy::make_policy;
+use agent::process::AgentStep;
+use arbiter::process::RadioStep;
 use clap::Parser;
 use protocol::config::Config;
-use protocol::limits::MAX_AGENTS;
-use protocol::messages::DeliveryRecord;
-use protocol::priority::quantise3;
-use world::VecEnv;
+use protocol::messages::{ActionRecord, DeliveryRecord, ObsRecord};
+use world::process::WorldStep;
 
 #[derive(Parser)]
 struct Args {
@@ -110,64 +109,38 @@ fn main() {
     }
 }
 
-/// Steps per second of the deployment's per-step work done in one process.
+/// Steps per second of the deployment's per-step work done in one process: the real
+/// step code of world, arbiter and agents (`process::WorldStep`, `RadioStep`,
+/// `AgentStep`), in the order of the step protocol, with the samples in plain buffers.
 fn in_process_rate(config: &Config) -> f64 {
     let (n, e) = (config.n_agents, config.n_envs);
-    let layout = Layout::of(config);
-    let (obs_dim, ctrl, in_dim) = (layout.obs_dim, layout.control_dim, layout.input_dim());
-    let mut envs = VecEnv::new(config);
-    let mut policies: Vec<RandomPolicy> = (0..n)
-        .map(|i| RandomPolicy::new(layout, i as u64))
+    let mut world = WorldStep::new(config);
+    let mut radio = RadioStep::new(config);
+    let mut agents: Vec<AgentStep> = (0..n)
+        .map(|i| AgentStep::new(config, i, make_policy(config, i).expect("scripted policy")))
         .collect();
-    let mut model = NetworkModel::new(
-        n,
-        e,
-        config.method,
-        config.slots,
-        config.network_schedule(),
-        7,
-    );
-    let mut delivered = vec![DeliveryRecord::default(); e * n];
-    let mut inputs = vec![0.0f32; e * in_dim];
-    let mut obs = vec![0.0f32; obs_dim];
-    let mut controls_one = vec![0.0f32; e * ctrl];
-    let mut priorities = vec![0.0f32; e];
-    let mut controls = vec![0.0f32; e * n * ctrl];
-    let mut rounds = vec![[RoundInput::default(); MAX_AGENTS]; e];
+    let mut obs = vec![ObsRecord::default(); e * n];
+    let mut delivery = vec![DeliveryRecord::default(); e * n];
+    let mut actions = vec![ActionRecord::default(); e];
     let start = Instant::now();
     for t in 0..config.steps {
-        for (env, chunk) in delivered.chunks_mut(n).enumerate() {
-            if envs.results()[env].terminated || envs.results()[env].truncated {
-                model.reset(env);
+        world.observe(&mut obs);
+        radio.deliver(t, &mut delivery);
+        for (i, agent) in agents.iter_mut().enumerate() {
+            agent.take_observation(&obs);
+            agent.take_delivery(&delivery);
+            if agent.begin_step(t, false) {
+                agent.observe();
             }
-            model.deliver(t, env, chunk);
+            agent.act(&mut actions);
+            world.take_controls(i, &actions);
+            radio.take_action(i, &actions);
         }
-        for (i, policy) in policies.iter_mut().enumerate() {
-            for env in 0..e {
-                let instance = envs.instance(env);
-                instance.observe(i, &mut obs);
-                assemble(
-                    i,
-                    &obs,
-                    &instance.payload(i),
-                    &delivered[env * n..(env + 1) * n],
-                    &mut inputs[env * in_dim..(env + 1) * in_dim],
-                );
-            }
-            policy.act(&inputs, &mut controls_one, &mut priorities);
-            for env in 0..e {
-                controls[(env * n + i) * ctrl..(env * n + i + 1) * ctrl]
-                    .copy_from_slice(&controls_one[env * ctrl..(env + 1) * ctrl]);
-                rounds[env][i] = RoundInput {
-                    level: quantise3(priorities[env]),
-                    payload: envs.instance(env).payload(i),
-                };
-            }
-        }
-        for (env, r) in rounds.iter().enumerate() {
-            model.transmit(t, env, &r[..n]);
-        }
-        envs.step(&controls, |_| {});
+        radio.end_episodes(&obs);
+        radio
+            .round(t, |_, _, _| Ok(()))
+            .expect("no report to write");
+        world.step(|_| {});
     }
     config.steps as f64 / start.elapsed().as_secs_f64()
 }

@@ -1,0 +1,235 @@
+//! `[learn]`: each agent's PPO learner, its defaults, the paper's settings as
+//! overrides, and the checks of its values.
+
+use serde::{Deserialize, Serialize};
+
+use super::{Config, ConfigError};
+
+/// Hidden-layer activation of the actor and critic.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Activation {
+    Tanh,
+    Relu,
+}
+
+/// `[learn]`: each agent's PPO learner (used when `policy.kind = "learned"`). Defaults
+/// are this project's; the paper's configuration is [`PAPER_LEARN_OVERRIDES`].
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct LearnConfig {
+    /// Width of each hidden layer. Default 64 (paper: 256).
+    pub hidden: usize,
+    /// Hidden layers of actor and critic each. Default 2.
+    pub layers: usize,
+    /// Hidden activation. Default tanh (paper: relu).
+    pub activation: Activation,
+    /// LayerNorm on the network input. Default false (paper: true).
+    pub input_layer_norm: bool,
+    /// Actor learning rate (Adam). Default 3e-4 (paper: 7e-4).
+    pub lr_actor: f64,
+    /// Critic learning rate (Adam). Default 1e-3 (paper: 7e-4).
+    pub lr_critic: f64,
+    /// Anneal both learning rates linearly to 0 over the run. Default true (paper:
+    /// false): without it the late updates of a 10 M-step Multiwalker run stop being
+    /// small steps (README, Learning health).
+    pub anneal_lr: bool,
+    /// Discount γ. Default 0.99.
+    pub gamma: f64,
+    /// GAE λ. Default 0.95.
+    pub gae_lambda: f64,
+    /// T, steps per rollout (each of the E instances). Default 100 (paper: 375).
+    pub rollout_steps: usize,
+    /// K, epochs per update. Default 10 (paper: 15).
+    pub epochs: usize,
+    /// M, minibatches per epoch. Default 4 (paper: 1).
+    pub minibatches: usize,
+    /// PPO ratio clip ε. Default 0.2.
+    pub clip: f64,
+    /// Value clip ε; 0 disables value clipping. Default 0.2.
+    pub value_clip: f64,
+    /// Entropy bonus coefficient. Default 0.005 (paper: 0.015).
+    pub entropy_coef: f64,
+    /// Stop the update's epochs at the first minibatch whose approximate KL (measured
+    /// before its step) exceeds this; 0 disables the limit. Default 0.03 (paper: none).
+    pub target_kl: f64,
+    /// Value-loss coefficient. Default 0.5.
+    pub value_coef: f64,
+    /// Huber instead of squared value loss. Default false (paper: true).
+    pub huber_value_loss: bool,
+    /// Global gradient-norm clip. Default 0.5.
+    pub max_grad_norm: f64,
+    /// Initial log standard deviation of every action dimension. Default -0.5.
+    pub log_std_init: f64,
+    /// Bounds of the control dimensions' log-std, enforced after every Adam step.
+    /// Default [-2.5, 0]: the world clips controls to [-1, 1], so a spread above 1 only
+    /// saturates them, and below e^-2.5 the ratio of a tiny step explodes.
+    pub log_std_min: f64,
+    pub log_std_max: f64,
+    /// Bounds of the priority dimension's log-std (in z-space, before the logistic
+    /// squash). Default [-2.5, 0.5]: with a wider z the 3-bit levels pile up at 0 and 7
+    /// while the z-space entropy bonus keeps rewarding the spread.
+    pub priority_log_std_min: f64,
+    pub priority_log_std_max: f64,
+    /// ξ, the penalty per unit of continuous priority a_p. Default 0.05.
+    pub xi: f64,
+    /// Running normalisation of the policy input. Default true.
+    pub normalize_obs: bool,
+    /// Reward scaling by the running std of the discounted return. Default true.
+    pub scale_rewards: bool,
+    /// Checkpoint every this many updates (and at the end). Default 10.
+    pub checkpoint_every: usize,
+    /// `cpu`, or `cuda`: GPU 0 where libtorch sees one, the CPU otherwise. Default cpu.
+    pub device: String,
+}
+
+/// The paper's learning configuration (EXPERIMENTS.md) as `--set` overrides of this
+/// project's defaults, except its GRU layer (not implemented): what an experiment file
+/// with `learning = "paper"` applies to each of its runs, and what the benchmarks apply
+/// to any config. The paper's code has no annealing, KL limit or log-std bounds.
+pub const PAPER_LEARN_OVERRIDES: &[&str] = &[
+    "learn.hidden=256",
+    "learn.activation=\"relu\"",
+    "learn.input_layer_norm=true",
+    "learn.lr_actor=7e-4",
+    "learn.lr_critic=7e-4",
+    "learn.rollout_steps=375",
+    "learn.epochs=15",
+    "learn.minibatches=1",
+    "learn.entropy_coef=0.015",
+    "learn.huber_value_loss=true",
+    "learn.anneal_lr=false",
+    "learn.target_kl=0",
+    "learn.log_std_min=-20",
+    "learn.log_std_max=2",
+    "learn.priority_log_std_min=-20",
+    "learn.priority_log_std_max=2",
+];
+
+impl Default for LearnConfig {
+    fn default() -> Self {
+        Self {
+            hidden: 64,
+            layers: 2,
+            activation: Activation::Tanh,
+            input_layer_norm: false,
+            lr_actor: 3e-4,
+            lr_critic: 1e-3,
+            anneal_lr: true,
+            gamma: 0.99,
+            gae_lambda: 0.95,
+            rollout_steps: 100,
+            epochs: 10,
+            minibatches: 4,
+            clip: 0.2,
+            value_clip: 0.2,
+            entropy_coef: 0.005,
+            target_kl: 0.03,
+            value_coef: 0.5,
+            huber_value_loss: false,
+            max_grad_norm: 0.5,
+            log_std_init: -0.5,
+            log_std_min: -2.5,
+            log_std_max: 0.0,
+            priority_log_std_min: -2.5,
+            priority_log_std_max: 0.5,
+            xi: 0.05,
+            normalize_obs: true,
+            scale_rewards: true,
+            checkpoint_every: 10,
+            device: "cpu".to_string(),
+        }
+    }
+}
+
+impl Config {
+    pub(super) fn check_learn(&self) -> Result<(), ConfigError> {
+        let l = &self.learn;
+        let bad = |m: String| Err(ConfigError::Invalid(m));
+        for (name, v) in [
+            ("hidden", l.hidden),
+            ("layers", l.layers),
+            ("rollout_steps", l.rollout_steps),
+            ("epochs", l.epochs),
+            ("minibatches", l.minibatches),
+            ("checkpoint_every", l.checkpoint_every),
+        ] {
+            if v == 0 {
+                return bad(format!("learn.{name} = 0: must be at least 1"));
+            }
+        }
+        if l.hidden > 4096 || l.layers > 8 {
+            return bad(format!(
+                "learn.hidden = {} / learn.layers = {}: at most 4096 wide and 8 deep",
+                l.hidden, l.layers
+            ));
+        }
+        // Advantages are normalised per minibatch: one sample has no spread (NaN).
+        if 2 * l.minibatches > l.rollout_steps * self.n_envs {
+            return bad(format!(
+                "learn.minibatches = {}: each minibatch needs at least 2 of the {} samples of a rollout",
+                l.minibatches,
+                l.rollout_steps * self.n_envs
+            ));
+        }
+        for (name, v) in [
+            ("lr_actor", l.lr_actor),
+            ("lr_critic", l.lr_critic),
+            ("max_grad_norm", l.max_grad_norm),
+        ] {
+            if !(v.is_finite() && v > 0.0) {
+                return bad(format!("learn.{name} = {v}: must be positive"));
+            }
+        }
+        for (name, v) in [
+            ("gamma", l.gamma),
+            ("gae_lambda", l.gae_lambda),
+            ("clip", l.clip),
+        ] {
+            if !(v > 0.0 && v <= 1.0) {
+                return bad(format!("learn.{name} = {v}: must be in (0, 1]"));
+            }
+        }
+        for (name, v) in [
+            ("value_clip", l.value_clip),
+            ("entropy_coef", l.entropy_coef),
+            ("value_coef", l.value_coef),
+            ("target_kl", l.target_kl),
+            ("xi", l.xi),
+        ] {
+            if !(v.is_finite() && v >= 0.0) {
+                return bad(format!("learn.{name} = {v}: must be a non-negative number"));
+            }
+        }
+        if !(l.log_std_init.is_finite() && (-5.0..=2.0).contains(&l.log_std_init)) {
+            return bad(format!(
+                "learn.log_std_init = {}: must be in [-5, 2]",
+                l.log_std_init
+            ));
+        }
+        for (name, lo, hi) in [
+            ("", l.log_std_min, l.log_std_max),
+            ("priority_", l.priority_log_std_min, l.priority_log_std_max),
+        ] {
+            let range = -20.0..=2.0;
+            if !(range.contains(&lo) && range.contains(&hi) && lo < hi) {
+                return bad(format!(
+                    "learn.{name}log_std_min = {lo} / learn.{name}log_std_max = {hi}: need -20 <= min < max <= 2"
+                ));
+            }
+            if !(lo..=hi).contains(&l.log_std_init) {
+                return bad(format!(
+                    "learn.log_std_init = {}: outside learn.{name}log_std_min..max = [{lo}, {hi}]",
+                    l.log_std_init
+                ));
+            }
+        }
+        if l.device != "cpu" && l.device != "cuda" {
+            return bad(format!(
+                "learn.device = {:?}: must be \"cpu\" or \"cuda\"",
+                l.device
+            ));
+        }
+        Ok(())
+    }
+}

@@ -1,0 +1,117 @@
+//! The checks of a whole config: every value against the others and against
+//! [`crate::limits`], before anything starts. The `[learn]` and `[network]` sections'
+//! own checks are beside their schemas.
+
+use super::{Config, ConfigError, EnvKind, PolicyKind, MAX_RESTARTS};
+use crate::limits::{MAX_AGENTS, MAX_CONTROL_DIM, MAX_ENVS, MAX_OBS_DIM};
+
+impl Config {
+    /// Checks every value; the message names the offending key.
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        let bad = |m: String| Err(ConfigError::Invalid(m));
+        let n = self.n_agents;
+        if let Some(ev) = &self.evaluate {
+            if self.policy.kind != PolicyKind::Learned {
+                return bad(
+                    "[evaluate] needs policy.kind = \"learned\": it loads trained agents".into(),
+                );
+            }
+            if ev.episodes == 0 {
+                return bad("evaluate.episodes = 0: must be at least 1".into());
+            }
+        }
+        if !(2..=MAX_AGENTS).contains(&n) {
+            return bad(format!(
+                "n_agents = {n}: must be in 2..={MAX_AGENTS} (the supported maximum)"
+            ));
+        }
+        if self.world_threads > 64 {
+            return bad(format!(
+                "world_threads = {}: at most 64 (0 picks one per core for Multiwalker)",
+                self.world_threads
+            ));
+        }
+        if !(1..=MAX_ENVS).contains(&self.n_envs) {
+            return bad(format!(
+                "n_envs = {}: must be in 1..={MAX_ENVS}",
+                self.n_envs
+            ));
+        }
+        if self.slots == 0 || self.slots >= n {
+            return bad(format!(
+                "slots = {}: must be at least 1 and less than n_agents = {n} (with L >= N every agent always broadcasts and there is nothing to schedule)",
+                self.slots
+            ));
+        }
+        if self.steps == 0 || self.steps > u32::MAX as u64 {
+            return bad(format!(
+                "steps = {}: must be in 1..={}",
+                self.steps,
+                u32::MAX
+            ));
+        }
+        if self.env == EnvKind::Multiwalker && self.policy.kind == PolicyKind::Heuristic {
+            return bad("policy.kind = \"heuristic\" with env = \"multiwalker\": there is no scripted multiwalker heuristic; use \"random\" or \"learned\"".into());
+        }
+        if !(self.forward_reward.is_finite() && self.forward_reward >= 0.0) {
+            return bad(format!(
+                "forward_reward = {}: must be a non-negative number",
+                self.forward_reward
+            ));
+        }
+        if let Some(0) = self.episode_steps {
+            return bad("episode_steps = 0: an episode needs at least one step".into());
+        }
+        if let Some(m) = self.landmarks {
+            if self.env != EnvKind::Coverage {
+                return bad(format!(
+                    "landmarks = {m}: only the coverage environment has a landmark count"
+                ));
+            }
+            if m == 0 || self.obs_dim() > MAX_OBS_DIM {
+                return bad(format!(
+                    "landmarks = {m}: must be at least 1 and at most {} (the observation holds {MAX_OBS_DIM} values)",
+                    (MAX_OBS_DIM - 4) / 2
+                ));
+            }
+        }
+        if self.obs_dim() > MAX_OBS_DIM {
+            return bad(format!(
+                "{} with {} landmarks has {}-value observations, more than the {MAX_OBS_DIM} supported",
+                self.env.name(),
+                self.n_landmarks(),
+                self.obs_dim()
+            ));
+        }
+        debug_assert!(self.control_dim() <= MAX_CONTROL_DIM);
+        self.check_networks()?;
+        let t = &self.timeouts;
+        for (name, v) in [
+            ("timeouts.startup_s", t.startup_s),
+            ("timeouts.peer_silence_s", t.peer_silence_s),
+        ] {
+            if !(v.is_finite() && v > 0.0 && v <= 86_400.0) {
+                return bad(format!(
+                    "{name} = {v}: must be a positive number of seconds, at most a day"
+                ));
+            }
+        }
+        if !(1..=10_000).contains(&t.liveness_poll_ms) {
+            return bad(format!(
+                "timeouts.liveness_poll_ms = {}: must be in 1..=10000",
+                t.liveness_poll_ms
+            ));
+        }
+        self.check_learn()?;
+        if self.output.stats_every == 0 {
+            return bad("output.stats_every = 0: must be at least 1".into());
+        }
+        if self.supervise.restarts > MAX_RESTARTS {
+            return bad(format!(
+                "supervise.restarts = {}: must be at most {MAX_RESTARTS}",
+                self.supervise.restarts
+            ));
+        }
+        Ok(())
+    }
+}

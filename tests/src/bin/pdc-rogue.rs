@@ -1,0 +1,92 @@
+//! `pdc-rogue --run-dir DIR --id I --fault F`: a misbehaving peer for the exit-code
+//! tests, a real process on the deployment's real services.
+//!
+//! - `nan`: joins as agent I with every port an agent has, waits for Obs(0) and
+//!   Delivery(0), and sends an Action(0) whose first control is NaN.
+//! - `step`: the same, but its Action(0) says step 5.
+//! - `service`: before anyone else, creates `pdc/obs` with another payload type and holds
+//!   it, so the world cannot open the service.
+//!
+//! It then stays for `--hold-s` seconds (the test stops the deployment around it).
+
+use std::path::PathBuf;
+use std::time::{Duration, Instant};
+
+use iceoryx2::prelude::*;
+use protocol::limits::MAX_CONTROL_DIM;
+use protocol::messages::{ActionHeader, ActionRecord};
+use protocol::peers::Role;
+use protocol::runtime::RunDir;
+use protocol::services::{create_node, Services};
+
+fn main() {
+    let args: Vec<String> = std::env::args().collect();
+    let arg = |name: &str| {
+        let i = args
+            .iter()
+            .position(|a| a == name)
+            .unwrap_or_else(|| panic!("{name} missing"));
+        args[i + 1].clone()
+    };
+    let run = RunDir::open(&PathBuf::from(arg("--run-dir"))).expect("run folder");
+    let id: usize = arg("--id").parse().expect("--id");
+    let fault = arg("--fault");
+    let hold = Duration::from_secs_f64(arg("--hold-s").parse().expect("--hold-s"));
+    let iox = run.iox_config().expect("iceoryx2 config");
+    let node = create_node(&iox, &Role::Agent(id).node_name()).expect("node");
+    if fault == "service" {
+        let name: ServiceName = "pdc/obs".try_into().unwrap();
+        let _service = node
+            .service_builder(&name)
+            .publish_subscribe::<[u8]>()
+            .create()
+            .expect("conflicting service");
+        eprintln!("rogue: holds pdc/obs with payload [u8]");
+        std::thread::sleep(hold);
+        return;
+    }
+    let services = Services::open(&node, &run.config).expect("services");
+    let publisher = services
+        .actions
+        .publisher_builder()
+        .initial_max_slice_len(run.config.n_envs)
+        .create()
+        .expect("action publisher");
+    let observations = services.obs.subscriber_builder().create().unwrap();
+    let deliveries = services.delivery.subscriber_builder().create().unwrap();
+    let _listener = services.wake_agents.listener_builder().create().unwrap();
+    let wake_world = services.wake_world.notifier_builder().create().unwrap();
+    let wake_arbiter = services.wake_arbiter.notifier_builder().create().unwrap();
+    let deadline = Instant::now() + Duration::from_secs(20);
+    while !services.all_ports_connected() {
+        assert!(Instant::now() < deadline, "the deployment never formed");
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    // Like a real agent, Obs(0) and Delivery(0): then world and arbiter are both past
+    // their start-up and waiting for actions.
+    let (mut have_obs, mut have_delivery) = (false, false);
+    while !(have_obs && have_delivery) {
+        assert!(Instant::now() < deadline, "no Obs(0) and Delivery(0)");
+        have_obs |= observations.receive().unwrap().is_some();
+        have_delivery |= deliveries.receive().unwrap().is_some();
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    let mut sample = publisher.loan_slice(run.config.n_envs).unwrap();
+    *sample.user_header_mut() = ActionHeader {
+        step: if fault == "step" { 5 } else { 0 },
+        agent: id as u32,
+        last: 0,
+    };
+    let mut control = [0.0f32; MAX_CONTROL_DIM];
+    if fault == "nan" {
+        control[0] = f32::NAN;
+    }
+    for r in sample.payload_mut() {
+        *r = ActionRecord::new(control, [0.0; 4], 3);
+    }
+    sample.send().unwrap();
+    wake_world.notify().unwrap();
+    wake_arbiter.notify().unwrap();
+    eprintln!("rogue: sent its {fault} action");
+    std::thread::sleep(hold);
+}
