@@ -41,6 +41,14 @@ class StepHeader(ctypes.Structure):
         return "pdc::StepHeader"
 
 
+class ObsHeader(ctypes.Structure):
+    _fields_ = [("step", StepHeader), ("obs_dim", ctypes.c_uint32), ("control_dim", ctypes.c_uint32)]
+
+    @staticmethod
+    def type_name():
+        return "pdc::ObsHeader"
+
+
 class ObsRecord(ctypes.Structure):
     _fields_ = [
         ("obs", ctypes.c_float * MAX_OBS_DIM),
@@ -97,7 +105,7 @@ def fail(code, message):
 def open_services(node, wait_s):
     """Opens the three publish-subscribe services, waiting up to wait_s for them."""
     specs = [
-        ("pdc/obs", ObsRecord, StepHeader),
+        ("pdc/obs", ObsRecord, ObsHeader),
         ("pdc/actions", ActionRecord, ActionHeader),
         ("pdc/delivery", DeliveryRecord, StepHeader),
     ]
@@ -174,7 +182,7 @@ def main():
             deliveries[h.step] = [(s, records[s].receivers, records[s].round) for s in range(n) if records[s].receivers]
         while (sample := obs_sub.receive()) is not None:
             got = True
-            h = sample.user_header().contents
+            h = sample.user_header().contents.step
             r = sample.payload()[0]
             rewards[h.step] = (r.reward, bool(r.terminated or r.truncated))
         now = time.monotonic()

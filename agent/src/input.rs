@@ -11,6 +11,11 @@
 use protocol::limits::PAYLOAD_DIM;
 use protocol::messages::DeliveryRecord;
 
+/// Length of the policy input for `obs_dim`-value observations and N agents.
+pub const fn input_dim(obs_dim: usize, n_agents: usize) -> usize {
+    obs_dim + 5 * n_agents
+}
+
 /// Writes one instance's policy input into `out` (`obs.len() + 5·N` values).
 /// `delivered` holds one record per sender (N); `own` is agent `me`'s own payload.
 pub fn assemble(

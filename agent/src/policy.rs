@@ -62,17 +62,18 @@ pub struct Layout {
 
 impl Layout {
     pub fn of(config: &Config) -> Self {
+        let dims = world::env::dims(config);
         Self {
             env: config.env,
             n_agents: config.n_agents,
-            obs_dim: config.obs_dim(),
-            control_dim: config.control_dim(),
+            obs_dim: dims.obs,
+            control_dim: dims.control,
             n_landmarks: config.n_landmarks(),
         }
     }
 
     pub fn input_dim(&self) -> usize {
-        self.obs_dim + 5 * self.n_agents
+        crate::input::input_dim(self.obs_dim, self.n_agents)
     }
 }
 
@@ -96,10 +97,11 @@ fn learned(config: &Config, agent: usize) -> Result<Box<dyn Policy>, ProcessErro
     tch::set_num_threads(1); // N agents share the machine's cores
     let _ = learner::alloc::keep_freed_memory();
     let role = format!("agent-{agent}");
+    let layout = Layout::of(config);
     let shape = learner::Shape {
         n_envs: config.n_envs,
-        input_dim: config.policy_input_dim(),
-        control_dim: config.control_dim(),
+        input_dim: layout.input_dim(),
+        control_dim: layout.control_dim,
         with_priority: config.method == Method::Priority,
     };
     let mut l = Learner::new(&config.learn, shape, config.steps, config.seed, agent)

@@ -12,14 +12,14 @@ use std::time::Instant;
 use learner::{UpdateStats, METRICS_HEADER};
 use protocol::config::{LearnConfig, Method};
 use protocol::limits::{MAX_CONTROL_DIM, PAYLOAD_DIM, PRIORITY_LEVELS};
-use protocol::messages::{ActionRecord, DeliveryRecord, ObsRecord};
+use protocol::messages::{ActionRecord, DeliveryRecord, Dims, ObsRecord};
 use protocol::peers::Role;
 use protocol::ports::AgentPorts;
 use protocol::priority::quantise3;
 use protocol::runtime::{
-    checkpoint_path, prune_checkpoints, resume_checkpoint, write_toml, CsvWriter, ProcessError,
-    RunDir,
+    checkpoint_path, prune_checkpoints, resume_checkpoint, write_toml, ProcessError, RunDir,
 };
+use protocol::tables::CsvWriter;
 use protocol::{Config, ConfigError};
 use tracing::info;
 
@@ -67,8 +67,11 @@ pub struct AgentStep {
 impl AgentStep {
     pub fn new(config: &Config, me: usize, policy: Box<dyn Policy>) -> Self {
         let (n, e) = (config.n_agents, config.n_envs);
-        let (obs_dim, control_dim) = (config.obs_dim(), config.control_dim());
-        let input_dim = config.policy_input_dim();
+        let Dims {
+            obs: obs_dim,
+            control: control_dim,
+        } = world::env::dims(config);
+        let input_dim = crate::input::input_dim(obs_dim, n);
         Self {
             me,
             policy,
@@ -95,6 +98,14 @@ impl AgentStep {
             controls: vec![0.0; e * control_dim],
             priorities: vec![0.5; e],
             heard0: 0,
+        }
+    }
+
+    /// The environment dimensions this agent was built for.
+    pub fn dims(&self) -> Dims {
+        Dims {
+            obs: self.obs_dim,
+            control: self.control_dim,
         }
     }
 
@@ -238,7 +249,7 @@ impl Agent {
         let metrics = match work.policy.learns() {
             true => Some(CsvWriter::resume(
                 run.file(&format!("metrics-{role}.csv")),
-                METRICS_HEADER,
+                &METRICS_HEADER,
                 // Rows of updates before the checkpoint stay; later ones are redone.
                 "steps",
                 |steps| steps < first_step,
@@ -251,7 +262,7 @@ impl Agent {
         };
         // Local files first, so that a run folder that cannot be written stops this
         // process before it joins the deployment.
-        let ports = AgentPorts::open(&run, me)?;
+        let ports = AgentPorts::open(&run, me, work.dims())?;
         Ok(Self {
             run,
             ports,
@@ -292,7 +303,7 @@ impl Agent {
                 work.act(records);
                 if let Some(stats) = work.policy.take_update() {
                     if let Some(m) = metrics.as_mut() {
-                        m.row(&stats.csv_row())?;
+                        m.write(&stats)?;
                     }
                     if me == 0 {
                         report_progress(&stats, &cfg.learn, t, steps, first_step, started);
@@ -428,11 +439,11 @@ impl Evaluation {
         Ok(Self {
             episodes: CsvWriter::create(
                 run.file(&format!("episodes-{role}.csv")),
-                "env,episode,return,penalty",
+                &["env", "episode", "return", "penalty"],
             )?,
             trace: CsvWriter::create(
                 run.file(&format!("trace-{role}.csv")),
-                "step,a_p,level,heard,x,y",
+                &["step", "a_p", "level", "heard", "x", "y"],
             )?,
             tracing: true,
             returns: vec![0.0; e],
@@ -449,9 +460,11 @@ impl Evaluation {
             self.returns[env] += work.rewards[env] as f64 - penalty;
             self.penalties[env] += penalty;
             if work.terminated[env] || work.truncated[env] {
-                self.episodes.row(&format!(
-                    "{env},{},{:.6},{:.6}",
-                    self.counts[env], self.returns[env], self.penalties[env]
+                self.episodes.write(&(
+                    env,
+                    self.counts[env],
+                    self.returns[env],
+                    self.penalties[env],
                 ))?;
                 self.counts[env] += 1;
                 self.returns[env] = 0.0;
@@ -468,13 +481,13 @@ impl Evaluation {
     fn trace(&mut self, t: u64, work: &AgentStep) -> Result<(), ProcessError> {
         if self.tracing {
             let own = &work.own[0];
-            self.trace.row(&format!(
-                "{t},{:.5},{},{},{:.4},{:.4}",
+            self.trace.write(&(
+                t,
                 work.priorities[0],
                 work.level(0),
                 work.heard0,
                 own[0],
-                own[1]
+                own[1],
             ))?;
         }
         Ok(())

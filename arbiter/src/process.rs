@@ -13,12 +13,13 @@ use protocol::messages::{ActionRecord, DeliveryRecord, ObsRecord};
 use protocol::peers::Role;
 use protocol::ports::ArbiterPorts;
 use protocol::runtime::{
-    checkpoint_path, read_checkpoint, write_checkpoint, write_toml, CsvWriter, ProcessError, RunDir,
+    checkpoint_path, read_checkpoint, write_checkpoint, write_toml, ProcessError, RunDir,
 };
 use tracing::info;
 
 use crate::stats::CSV_HEADER;
 use crate::{NetworkModel, RadioStats, RoundInput, RoundReport};
+use protocol::tables::CsvWriter;
 
 /// The arbiter's work per step: the network model and what each agent handed it.
 pub struct RadioStep {
@@ -142,13 +143,13 @@ impl Arbiter {
             (window, total, window_start) = (ckpt.window, ckpt.total, ckpt.window_start);
             info!(step, "arbiter resumed from its checkpoint");
         }
-        let csv = CsvWriter::resume(run.file("arbiter.csv"), CSV_HEADER, "step_to", |to| {
+        let csv = CsvWriter::resume(run.file("arbiter.csv"), &CSV_HEADER, "step_to", |to| {
             to <= first_step
         })?;
         let trace = match cfg.evaluate {
             Some(_) => Some(CsvWriter::create(
                 run.file("trace-arbiter.csv"),
-                "step,agent,level_sent,slot,fallback",
+                &["step", "agent", "level_sent", "slot", "fallback"],
             )?),
             None => None,
         };
@@ -250,11 +251,12 @@ impl Arbiter {
                 if env == 0 && tracing_episode {
                     if let Some(w) = trace.as_mut() {
                         for (agent, input) in inputs.iter().enumerate() {
-                            w.row(&format!(
-                                "{t},{agent},{},{},{}",
+                            w.write(&(
+                                t,
+                                agent,
                                 input.level,
                                 (report.selected >> agent) & 1,
-                                report.fallback as u8
+                                report.fallback as u8,
                             ))?;
                         }
                     }
@@ -263,7 +265,7 @@ impl Arbiter {
                 Ok(())
             })?;
             if (t + 1) % stats_every == 0 || t + 1 == steps {
-                self.csv.row(&self.window.csv_row(
+                self.csv.write(&self.window.csv_row(
                     self.window_start,
                     t + 1,
                     self.run.config.n_envs,

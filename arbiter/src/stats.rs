@@ -2,8 +2,51 @@
 
 use crate::model::RoundReport;
 
-/// Column names of the arbiter's statistics CSV, in order.
-pub const CSV_HEADER: &str = "step_from,step_to,rounds,priority_sent,priority_lost,obs_sent,obs_lost,obs_delivered,receptions,slots_used,fallbacks,bytes,bytes_per_step,full_bytes_per_step,saving_vs_full,priority_loss_rate,obs_loss_rate,obs_superseded";
+/// Column names of the arbiter's statistics CSV (`arbiter.csv`), in order: the fields
+/// of [`StatsRow`].
+pub const CSV_HEADER: [&str; 18] = [
+    "step_from",
+    "step_to",
+    "rounds",
+    "priority_sent",
+    "priority_lost",
+    "obs_sent",
+    "obs_lost",
+    "obs_delivered",
+    "receptions",
+    "slots_used",
+    "fallbacks",
+    "bytes",
+    "bytes_per_step",
+    "full_bytes_per_step",
+    "saving_vs_full",
+    "priority_loss_rate",
+    "obs_loss_rate",
+    "obs_superseded",
+];
+
+/// One row of `arbiter.csv`: a window of steps `[step_from, step_to)`.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+pub struct StatsRow {
+    pub step_from: u64,
+    pub step_to: u64,
+    pub rounds: u64,
+    pub priority_sent: u64,
+    pub priority_lost: u64,
+    pub obs_sent: u64,
+    pub obs_lost: u64,
+    pub obs_delivered: u64,
+    pub receptions: u64,
+    pub slots_used: u64,
+    pub fallbacks: u64,
+    pub bytes: f64,
+    pub bytes_per_step: f64,
+    pub full_bytes_per_step: f64,
+    pub saving_vs_full: f64,
+    pub priority_loss_rate: f64,
+    pub obs_loss_rate: f64,
+    pub obs_superseded: u64,
+}
 
 /// Sums of [`RoundReport`]s over a window of steps.
 #[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -65,28 +108,30 @@ impl RadioStats {
         1.0 - Self::ratio(self.bits, self.rounds * full_bits_per_round)
     }
 
-    /// One CSV row for the steps `[from, to)`; `n_envs` rounds make one step.
-    pub fn csv_row(&self, from: u64, to: u64, n_envs: usize, full_bits_per_round: u64) -> String {
+    /// The CSV row of the steps `[from, to)`; `n_envs` rounds make one step.
+    pub fn csv_row(&self, from: u64, to: u64, n_envs: usize, full_bits_per_round: u64) -> StatsRow {
         let steps = (to - from).max(1);
         let bytes = self.bits as f64 / 8.0;
-        format!(
-            "{from},{to},{},{},{},{},{},{},{},{},{},{bytes:.3},{:.3},{:.3},{:.5},{:.5},{:.5},{}",
-            self.rounds,
-            self.priority_sent,
-            self.priority_lost,
-            self.obs_sent,
-            self.obs_lost,
-            self.obs_sent - self.obs_lost - self.obs_superseded,
-            self.receptions,
-            self.slots_used,
-            self.fallbacks,
-            bytes / steps as f64,
-            (full_bits_per_round as f64 / 8.0) * n_envs as f64,
-            self.saving_vs_full(full_bits_per_round),
-            Self::ratio(self.priority_lost, self.priority_sent),
-            Self::ratio(self.obs_lost, self.obs_sent),
-            self.obs_superseded,
-        )
+        StatsRow {
+            step_from: from,
+            step_to: to,
+            rounds: self.rounds,
+            priority_sent: self.priority_sent,
+            priority_lost: self.priority_lost,
+            obs_sent: self.obs_sent,
+            obs_lost: self.obs_lost,
+            obs_delivered: self.obs_sent - self.obs_lost - self.obs_superseded,
+            receptions: self.receptions,
+            slots_used: self.slots_used,
+            fallbacks: self.fallbacks,
+            bytes,
+            bytes_per_step: bytes / steps as f64,
+            full_bytes_per_step: (full_bits_per_round as f64 / 8.0) * n_envs as f64,
+            saving_vs_full: self.saving_vs_full(full_bits_per_round),
+            priority_loss_rate: Self::ratio(self.priority_lost, self.priority_sent),
+            obs_loss_rate: Self::ratio(self.obs_lost, self.obs_sent),
+            obs_superseded: self.obs_superseded,
+        }
     }
 }
 
@@ -109,6 +154,7 @@ mod tests {
         let full = 3 * 17 * 8;
         assert!((s.saving_vs_full(full) - (1.0 - 145.0 / 408.0)).abs() < 1e-12);
         let row = s.csv_row(0, 1, 1, full);
-        assert_eq!(row.split(',').count(), CSV_HEADER.split(',').count());
+        assert_eq!(row.bytes_per_step, 145.0 / 8.0);
+        assert_eq!(protocol::tables::field_names(&row).unwrap(), CSV_HEADER);
     }
 }

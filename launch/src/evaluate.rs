@@ -9,6 +9,7 @@ use std::path::{Path, PathBuf};
 
 use protocol::config::EvaluateConfig;
 use protocol::runtime::{atomic_write, ProcessError, RunDir, CONFIG_FILE};
+use protocol::tables::{csv_bytes, read_csv, CsvRecord};
 use protocol::ConfigError;
 
 /// Writes the evaluation folder of `run_dir` at `checkpoint` (default: the last step at
@@ -75,29 +76,48 @@ pub fn prepare(
     Ok(out)
 }
 
-type Table = (Vec<String>, Vec<Vec<String>>);
-
-fn read(path: &Path) -> Result<Table, ProcessError> {
-    let mut r = csv::Reader::from_path(path)
-        .map_err(|e| ProcessError::read(path, std::io::Error::other(e.to_string())))?;
-    let header = r
-        .headers()
-        .map_err(|e| ProcessError::read(path, std::io::Error::other(e.to_string())))?
-        .iter()
-        .map(str::to_string)
-        .collect();
-    let rows = r
-        .records()
-        .map(|rec| rec.map(|r| r.iter().map(str::to_string).collect()))
-        .collect::<Result<_, _>>()
-        .map_err(|e| ProcessError::read(path, std::io::Error::other(e.to_string())))?;
-    Ok((header, rows))
+/// A CSV file read: its header and rows, and where it came from (for errors).
+struct Table {
+    path: PathBuf,
+    header: CsvRecord,
+    rows: Vec<CsvRecord>,
 }
 
-fn col(t: &Table, name: &str, path: &Path) -> Result<usize, ProcessError> {
-    t.0.iter()
-        .position(|h| h == name)
-        .ok_or_else(|| ProcessError::Protocol(format!("{}: no column {name}", path.display())))
+impl Table {
+    fn read(path: PathBuf) -> Result<Self, ProcessError> {
+        let (header, rows) = read_csv(&path)?;
+        Ok(Self { path, header, rows })
+    }
+
+    /// The index of column `name`; a file without it is malformed.
+    fn col(&self, name: &str) -> Result<usize, ProcessError> {
+        self.header.iter().position(|h| h == name).ok_or_else(|| {
+            ProcessError::Protocol(format!("{}: no column {name}", self.path.display()))
+        })
+    }
+
+    /// The indices of `names`, in order.
+    fn cols<const K: usize>(&self, names: [&str; K]) -> Result<[usize; K], ProcessError> {
+        let mut out = [0; K];
+        for (o, name) in out.iter_mut().zip(names) {
+            *o = self.col(name)?;
+        }
+        Ok(out)
+    }
+}
+
+/// Field `i` of `row`, empty where an interrupted write left the row short.
+fn field(row: &CsvRecord, i: usize) -> &str {
+    row.get(i).unwrap_or("")
+}
+
+fn write_table<S: AsRef<str>, R: serde::Serialize>(
+    path: &Path,
+    header: &[S],
+    rows: impl IntoIterator<Item = R>,
+) -> Result<(), ProcessError> {
+    let bytes = csv_bytes(header, rows).map_err(|e| ProcessError::write(path, e.into()))?;
+    atomic_write(path, &bytes)
 }
 
 /// Writes `eval.csv` and `trace.csv` of a finished evaluation folder. Returns the
@@ -115,9 +135,8 @@ pub fn report(dir: &Path) -> Result<(usize, f64), ProcessError> {
 
     // Episodes: the world's (control return, length, how it ended, displacement,
     // fallen) with the agents' penalty-included returns, averaged over agents.
-    let world_path = dir.join("episodes.csv");
-    let world = read(&world_path)?;
-    let [w_env, w_ep, w_len, w_ret, w_term, w_disp, w_fallen] = [
+    let world = Table::read(dir.join("episodes.csv"))?;
+    let [w_env, w_ep, w_len, w_ret, w_term, w_disp, w_fallen] = world.cols([
         "env",
         "episode",
         "length",
@@ -125,35 +144,27 @@ pub fn report(dir: &Path) -> Result<(usize, f64), ProcessError> {
         "terminated",
         "displacement",
         "fallen",
-    ]
-    .map(|c| col(&world, c, &world_path));
-    let (w_env, w_ep, w_len, w_ret, w_term, w_disp, w_fallen) =
-        (w_env?, w_ep?, w_len?, w_ret?, w_term?, w_disp?, w_fallen?);
+    ])?;
     let mut learned: BTreeMap<(String, String), (f64, usize)> = BTreeMap::new();
     for i in 0..n {
-        let path = dir.join(format!("episodes-agent-{i}.csv"));
-        let t = read(&path)?;
-        let (e, k, r) = (
-            col(&t, "env", &path)?,
-            col(&t, "episode", &path)?,
-            col(&t, "return", &path)?,
-        );
-        for row in &t.1 {
-            let v: f64 = row[r].parse().unwrap_or(f64::NAN);
+        let t = Table::read(dir.join(format!("episodes-agent-{i}.csv")))?;
+        let [e, k, r] = t.cols(["env", "episode", "return"])?;
+        for row in &t.rows {
+            let v: f64 = field(row, r).parse().unwrap_or(f64::NAN);
             let entry = learned
-                .entry((row[e].clone(), row[k].clone()))
+                .entry((field(row, e).to_string(), field(row, k).to_string()))
                 .or_insert((0.0, 0));
             entry.0 += v;
             entry.1 += 1;
         }
     }
-    let mut rows: Vec<(u64, usize, &Vec<String>)> = world
-        .1
+    let mut rows: Vec<(u64, usize, &CsvRecord)> = world
+        .rows
         .iter()
         .filter_map(|r| {
             Some((
-                r[w_ep].parse::<u64>().ok()?,
-                r[w_env].parse::<usize>().ok()?,
+                field(r, w_ep).parse::<u64>().ok()?,
+                field(r, w_env).parse::<usize>().ok()?,
                 r,
             ))
         })
@@ -161,10 +172,8 @@ pub fn report(dir: &Path) -> Result<(usize, f64), ProcessError> {
         .collect();
     rows.sort_by_key(|(ep, env, _)| (*ep, *env));
     rows.truncate(ev.episodes as usize);
-    let mut eval = String::from(
-        "episode,env,env_episode,length,return,control_return,ended,displacement,fallen\n",
-    );
     let mut sum = 0.0;
+    let mut eval = Vec::with_capacity(rows.len());
     for (i, (ep, env, r)) in rows.iter().enumerate() {
         let ret = learned
             .get(&(env.to_string(), ep.to_string()))
@@ -172,77 +181,110 @@ pub fn report(dir: &Path) -> Result<(usize, f64), ProcessError> {
             .map(|(s, k)| s / *k as f64)
             .unwrap_or(f64::NAN);
         sum += ret;
-        let length: u32 = r[w_len].parse().unwrap_or(0);
-        let ended = if r[w_term] == "1" {
-            "terminated"
-        } else {
-            "time_limit"
+        let length: u32 = field(r, w_len).parse().unwrap_or(0);
+        let ended = match field(r, w_term) {
+            "1" => "terminated",
+            _ => "time_limit",
         };
-        eval.push_str(&format!(
-            "{i},{env},{ep},{length},{ret:.6},{},{ended},{},{}\n",
-            r[w_ret], r[w_disp], r[w_fallen]
+        eval.push((
+            i,
+            env,
+            ep,
+            length,
+            ret,
+            field(r, w_ret),
+            ended,
+            field(r, w_disp),
+            field(r, w_fallen),
         ));
     }
-    atomic_write(&dir.join("eval.csv"), eval.as_bytes())?;
+    write_table(
+        &dir.join("eval.csv"),
+        &[
+            "episode",
+            "env",
+            "env_episode",
+            "length",
+            "return",
+            "control_return",
+            "ended",
+            "displacement",
+            "fallen",
+        ],
+        eval,
+    )?;
 
     // Trace: one row per step and agent, joined on the step (and agent).
-    let wt_path = dir.join("trace-world.csv");
-    let world_trace = read(&wt_path)?;
-    let by_step: BTreeMap<&str, &Vec<String>> =
-        world_trace.1.iter().map(|r| (r[0].as_str(), r)).collect();
-    let package = col(&world_trace, "package_x", &wt_path).ok();
-    let at_path = dir.join("trace-arbiter.csv");
-    let arbiter = read(&at_path)?;
-    let (a_step, a_agent, a_slot) = (
-        col(&arbiter, "step", &at_path)?,
-        col(&arbiter, "agent", &at_path)?,
-        col(&arbiter, "slot", &at_path)?,
-    );
-    let slots: BTreeMap<(&str, &str), &str> = arbiter
-        .1
+    let world_trace = Table::read(dir.join("trace-world.csv"))?;
+    let w_step = world_trace.col("step")?;
+    let by_step: BTreeMap<&str, &CsvRecord> = world_trace
+        .rows
         .iter()
-        .map(|r| {
-            (
-                (r[a_step].as_str(), r[a_agent].as_str()),
-                r[a_slot].as_str(),
-            )
-        })
+        .map(|r| (field(r, w_step), r))
         .collect();
-    let mut trace = String::from("step,agent,a_p,level,slot,heard,x,y,package_x,hull_x\n");
-    let mut agent_rows: Vec<(u64, usize, Vec<String>)> = Vec::new();
-    for i in 0..n {
-        let path = dir.join(format!("trace-agent-{i}.csv"));
-        let t = read(&path)?;
-        for r in t.1 {
-            agent_rows.push((r[0].parse().unwrap_or(0), i, r));
+    let package = world_trace.col("package_x").ok();
+    let arbiter = Table::read(dir.join("trace-arbiter.csv"))?;
+    let [a_step, a_agent, a_slot] = arbiter.cols(["step", "agent", "slot"])?;
+    let slots: BTreeMap<(&str, &str), &str> = arbiter
+        .rows
+        .iter()
+        .map(|r| ((field(r, a_step), field(r, a_agent)), field(r, a_slot)))
+        .collect();
+    let agent_traces = (0..n)
+        .map(|i| Table::read(dir.join(format!("trace-agent-{i}.csv"))))
+        .collect::<Result<Vec<_>, _>>()?;
+    let mut agent_rows: Vec<(u64, usize, [&str; 5])> = Vec::new();
+    for (i, t) in agent_traces.iter().enumerate() {
+        let [step, a_p, level, heard, x, y] =
+            t.cols(["step", "a_p", "level", "heard", "x", "y"])?;
+        for r in &t.rows {
+            let values = [a_p, level, heard, x, y].map(|c| field(r, c));
+            agent_rows.push((field(r, step).parse().unwrap_or(0), i, values));
         }
     }
     agent_rows.sort_by_key(|(s, i, _)| (*s, *i));
-    for (step, i, r) in &agent_rows {
+    let mut trace = Vec::with_capacity(agent_rows.len());
+    for (step, i, [a_p, level, heard, x, y]) in &agent_rows {
         let s = step.to_string();
         let slot = slots
             .get(&(s.as_str(), i.to_string().as_str()))
             .copied()
             .unwrap_or("");
         let w = by_step.get(s.as_str());
-        let pick = |c: Option<usize>| w.and_then(|w| c.map(|c| w[c].clone())).unwrap_or_default();
+        let pick = |c: Option<usize>| w.and_then(|w| c.map(|c| field(w, c))).unwrap_or("");
         let hull = world_trace
-            .0
+            .header
             .iter()
-            .position(|h| *h == format!("hull_x{i}"));
-        // step,a_p,level,heard,x,y from the agent.
-        trace.push_str(&format!(
-            "{step},{i},{},{},{slot},{},{},{},{},{}\n",
-            r[1],
-            r[2],
-            r[3],
-            r[4],
-            r[5],
+            .position(|h| h == format!("hull_x{i}"));
+        trace.push((
+            step,
+            i,
+            *a_p,
+            *level,
+            slot,
+            *heard,
+            *x,
+            *y,
             pick(package),
-            pick(hull)
+            pick(hull),
         ));
     }
-    atomic_write(&dir.join("trace.csv"), trace.as_bytes())?;
+    write_table(
+        &dir.join("trace.csv"),
+        &[
+            "step",
+            "agent",
+            "a_p",
+            "level",
+            "slot",
+            "heard",
+            "x",
+            "y",
+            "package_x",
+            "hull_x",
+        ],
+        trace,
+    )?;
     let mean = if rows.is_empty() {
         f64::NAN
     } else {

@@ -211,7 +211,7 @@ pub fn env_steps_done(run: &RunSpec, state: &RunState) -> u64 {
     let Some(Ok((header, rows))) = [file, partial]
         .iter()
         .find(|p| p.exists())
-        .map(|p| protocol::runtime::read_csv(p))
+        .map(|p| protocol::tables::read_csv(p))
     else {
         return 0;
     };

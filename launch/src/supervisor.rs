@@ -28,6 +28,7 @@ use tokio::signal::unix::{signal, SignalKind};
 use tokio::task::JoinSet;
 
 use protocol::runtime::{ProcessError, RunDir};
+use protocol::tables::csv_bytes;
 
 /// What `deployctl run` was asked to do (the arguments of `deploy.sh`).
 #[derive(Debug, Clone)]
@@ -42,6 +43,8 @@ pub struct RunRequest {
 
 /// The lock file in every run folder (holds the supervisor's pid).
 pub const LOCK_FILE: &str = ".deploy.lock";
+/// Columns of `processes.csv`: a row per process that ended.
+const PROCESSES_HEADER: [&str; 4] = ["name", "pid", "exit_code", "ended_unix_ms"];
 
 fn now_ms() -> u128 {
     SystemTime::now()
@@ -192,6 +195,17 @@ struct Deployment {
 }
 
 impl Deployment {
+    /// Appends a row to the CSV `file` of the run folder (its header first, if new).
+    fn append_row(
+        &self,
+        file: &str,
+        header: &[&str],
+        row: &impl serde::Serialize,
+    ) -> Result<(), Exit> {
+        let path = self.out.join(file);
+        protocol::tables::append_csv_row(&path, header, row).map_err(|e| Exit(7, e.to_string()))
+    }
+
     fn append(&self, file: &str, line: &str) -> Result<(), Exit> {
         let path = self.out.join(file);
         OpenOptions::new()
@@ -306,7 +320,7 @@ impl Deployment {
                         Ok(s) => exit_code_of(s),
                         Err(_) => 1,
                     };
-                    self.append("processes.csv", &format!("{},{},{code},{}", child.name, child.pid, now_ms()))?;
+                    self.append_row("processes.csv", &PROCESSES_HEADER, &(&child.name, child.pid, code, now_ms()))?;
                     if code != 0 && !interrupted {
                         if code > 128 {
                             say(format!("{} (pid {}) was killed by signal {}", child.name, child.pid, code - 128));
@@ -491,11 +505,10 @@ async fn supervise(request: RunRequest) -> Result<u8, Exit> {
     crate::clean::clean(out, false).map_err(|e| Exit(1, e.to_string()))?;
     let iox_config = protocol::services::write_iox_config_file(out)?;
     std::fs::write(out.join("pids"), "").map_err(|e| Exit(7, format!("pids: {e}")))?;
-    std::fs::write(
-        out.join("processes.csv"),
-        "name,pid,exit_code,ended_unix_ms\n",
-    )
-    .map_err(|e| Exit(7, format!("processes.csv: {e}")))?;
+    let processes = out.join("processes.csv");
+    let header = csv_bytes(&PROCESSES_HEADER, std::iter::empty::<()>())
+        .map_err(|e| Exit(7, format!("processes.csv: {e}")))?;
+    std::fs::write(&processes, header).map_err(|e| Exit(7, format!("processes.csv: {e}")))?;
     std::fs::create_dir_all(out.join("logs")).map_err(|e| Exit(7, format!("logs: {e}")))?;
 
     let restarts = config.supervise.restarts;
@@ -524,7 +537,7 @@ async fn supervise(request: RunRequest) -> Result<u8, Exit> {
         let step = crate::prepare::resume_step(out).ok();
         let from = step.unwrap_or(0);
         let lost = failed_at.map_or("?".to_string(), |at| at.saturating_sub(from).to_string());
-        let code = protocol::runtime::read_csv(&out.join("processes.csv"))
+        let code = protocol::tables::read_csv(&out.join("processes.csv"))
             .ok()
             .and_then(|(header, rows)| {
                 let col = header.iter().position(|c| c == "exit_code")?;
@@ -536,19 +549,17 @@ async fn supervise(request: RunRequest) -> Result<u8, Exit> {
             })
             .unwrap_or_else(|| "?".into());
         let cause = format!("{} exit code {code}", failed[0]);
-        if !out.join("restarts.csv").exists() {
-            deployment.append(
-                "restarts.csv",
-                "restart,cause,failed_at_step,resumed_from_step,steps_lost,unix_ms",
-            )?;
-        }
-        deployment.append(
+        deployment.append_row(
             "restarts.csv",
-            &format!(
-                "{attempt},{cause},{},{from},{lost},{}",
-                failed_at.map_or(String::new(), |s| s.to_string()),
-                now_ms()
-            ),
+            &[
+                "restart",
+                "cause",
+                "failed_at_step",
+                "resumed_from_step",
+                "steps_lost",
+                "unix_ms",
+            ],
+            &(attempt, &cause, failed_at, from, &lost, now_ms()),
         )?;
         say(format!(
             "restart {attempt}/{restarts} after {cause} (failed: {}): resuming from step {from}, {lost} step(s) lost",

@@ -70,8 +70,9 @@ fn sets_owned(sets: &[&str]) -> Vec<String> {
 fn bench_case(name: &str, cfg: &Config, updates: usize) {
     let shape = Shape {
         n_envs: cfg.n_envs,
-        input_dim: cfg.policy_input_dim(),
-        control_dim: cfg.control_dim(),
+        // The agent's input: local observation, 4 relative values and a mask bit per agent.
+        input_dim: world::env::dims(cfg).obs + 5 * cfg.n_agents,
+        control_dim: world::env::dims(cfg).control,
         with_priority: true,
     };
     let t = cfg.learn.rollout_steps;

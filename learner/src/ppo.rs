@@ -31,7 +31,9 @@ pub enum LearnError {
 }
 
 /// What one update did: one row of an agent's metrics CSV.
-#[derive(Debug, Clone, Default, PartialEq)]
+/// One update's figures: a row of the agent's `metrics-agent-I.csv`, its fields in the
+/// order of [`METRICS_HEADER`] (arrays give one column per element).
+#[derive(Debug, Clone, Default, PartialEq, serde::Serialize)]
 pub struct UpdateStats {
     pub update: u64,
     /// Steps of each instance so far (the deployment's step).
@@ -53,8 +55,6 @@ pub struct UpdateStats {
     pub mean_priority: f64,
     /// How often each 3-bit level was chosen in the rollout.
     pub levels: [u64; 8],
-    pub rollout_s: f64,
-    pub update_s: f64,
     /// Mean reward per step over the whole rollout (all instances and steps, resets
     /// included), penalty included: the paper's plotted quantity divided by its rollout
     /// length (it plots 375 × this).
@@ -75,48 +75,52 @@ pub struct UpdateStats {
     pub explained_variance: f64,
     /// The actor's learning rate this update (annealed or not).
     pub lr_actor: f64,
+    /// Seconds of the rollout and of the update: last, as they alone differ between a
+    /// run and its exact replay.
+    pub rollout_s: f64,
+    pub update_s: f64,
 }
 
-/// Column names of [`UpdateStats::csv_row`]; the two timings last (they alone differ
-/// between a run and its exact replay).
-pub const METRICS_HEADER: &str = "update,steps,env_steps,episodes,mean_return,mean_return_control,policy_loss,value_loss,entropy,approx_kl,clip_frac,mean_priority,level0,level1,level2,level3,level4,level5,level6,level7,step_reward,step_reward_control,log_std_c0,log_std_c1,log_std_c2,log_std_c3,log_std_priority,ratio_mean,ratio_max,epochs_run,explained_variance,lr_actor,rollout_s,update_s";
+/// Column names of a metrics row ([`UpdateStats`], serialised): `levelK` per 3-bit
+/// level, `log_std_cK` per control dimension up to `MAX_CONTROL_DIM`.
+pub const METRICS_HEADER: [&str; 34] = [
+    "update",
+    "steps",
+    "env_steps",
+    "episodes",
+    "mean_return",
+    "mean_return_control",
+    "policy_loss",
+    "value_loss",
+    "entropy",
+    "approx_kl",
+    "clip_frac",
+    "mean_priority",
+    "level0",
+    "level1",
+    "level2",
+    "level3",
+    "level4",
+    "level5",
+    "level6",
+    "level7",
+    "step_reward",
+    "step_reward_control",
+    "log_std_c0",
+    "log_std_c1",
+    "log_std_c2",
+    "log_std_c3",
+    "log_std_priority",
+    "ratio_mean",
+    "ratio_max",
+    "epochs_run",
+    "explained_variance",
+    "lr_actor",
+    "rollout_s",
+    "update_s",
+];
 
 impl UpdateStats {
-    pub fn csv_row(&self) -> String {
-        let levels: Vec<String> = self.levels.iter().map(|l| l.to_string()).collect();
-        format!(
-            "{},{},{},{},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{},{:.6},{:.6},{},{:.4},{:.5},{:.5},{:.3},{:.4},{:.3e},{:.4},{:.4}",
-            self.update,
-            self.steps,
-            self.env_steps,
-            self.episodes,
-            self.mean_return,
-            self.mean_return_control,
-            self.policy_loss,
-            self.value_loss,
-            self.entropy,
-            self.approx_kl,
-            self.clip_frac,
-            self.mean_priority,
-            levels.join(","),
-            self.step_reward,
-            self.step_reward_control,
-            self.log_std_control
-                .iter()
-                .map(|v| format!("{v:.4}"))
-                .collect::<Vec<_>>()
-                .join(","),
-            self.log_std_priority,
-            self.ratio_mean,
-            self.ratio_max,
-            self.epochs_run,
-            self.explained_variance,
-            self.lr_actor,
-            self.rollout_s,
-            self.update_s,
-        )
-    }
-
     /// Why this update looks unhealthy, if it does: an approximate KL or clip fraction
     /// outside the range of a small PPO step, or a log-std pinned at its bound.
     pub fn health_warning(&self, cfg: &LearnConfig) -> Option<String> {

@@ -162,7 +162,7 @@ fn the_ceilings_hold_under_an_entropy_bonus_that_pushes_them_up() {
 #[test]
 fn metrics_rows_carry_every_column() {
     let (_, stats) = train(&config(), 2, precise);
-    let header: Vec<&str> = METRICS_HEADER.split(',').collect();
+    let header = METRICS_HEADER;
     for name in [
         "step_reward",
         "step_reward_control",
@@ -177,10 +177,10 @@ fn metrics_rows_carry_every_column() {
     ] {
         assert!(header.contains(&name), "{name}");
     }
-    for s in &stats {
-        let row = s.csv_row();
-        assert_eq!(row.split(',').count(), header.len(), "{row}");
-    }
+    // The csv writer refuses a row whose field count differs from the header's.
+    let bytes = protocol::tables::csv_bytes(&header, &stats).unwrap();
+    let lines = String::from_utf8(bytes).unwrap().lines().count();
+    assert_eq!(lines, 1 + stats.len());
 }
 
 /// The paper's quantity and the ξ·a_p penalty, through the learner: the rollout's mean

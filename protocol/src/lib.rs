@@ -10,6 +10,7 @@
 //! - [`peers`]: bounded, event-driven waiting that names a dead or silent peer.
 //! - [`ports`]: every port a role opens, and the checked receive of each sample kind.
 //! - [`runtime`]: run folder, logging, atomic result files, exit codes.
+//! - [`tables`]: CSV files read and written with the `csv` crate (serde rows).
 //! - [`seeds`]: every random stream's seed, from (master seed, stream, index).
 
 pub mod config;
@@ -22,6 +23,7 @@ pub mod radio;
 pub mod runtime;
 pub mod seeds;
 pub mod services;
+pub mod tables;
 
 pub use config::{Config, ConfigError, EnvKind, Method, PolicyKind};
 pub use peers::{PeerError, Role};

@@ -3,7 +3,7 @@
 //! `#[repr(C)]`, so it lives in shared memory as is.
 //!
 //! ```text
-//! world   --Obs(t):      StepHeader      + [ObsRecord; E·N]       (env-major)
+//! world   --Obs(t):      ObsHeader       + [ObsRecord; E·N]       (env-major)
 //! arbiter --Delivery(t): StepHeader      + [DeliveryRecord; E·N]  (env-major, by sender)
 //! agent i --Action(t):   ActionHeader    + [ActionRecord; E]
 //! ```
@@ -51,7 +51,8 @@ use iceoryx2::prelude::ZeroCopySend;
 
 use crate::limits::{MAX_CONTROL_DIM, MAX_OBS_DIM, PAYLOAD_DIM};
 
-/// Header of the world's observation sample and the arbiter's delivery sample.
+/// Header of the arbiter's delivery sample, and the first part of the world's
+/// [`ObsHeader`].
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, ZeroCopySend)]
 #[repr(C)]
 #[type_name("pdc::StepHeader")]
@@ -62,6 +63,38 @@ pub struct StepHeader {
     pub n_envs: u32,
     /// N, the number of agents in the slice.
     pub n_agents: u32,
+}
+
+/// An environment's dimensions: the length of one agent's observation and of its
+/// control action. The world's environments state them (`world::env::dims`); every
+/// observation sample carries them, and an agent checks them against the ones it was
+/// built for.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Dims {
+    pub obs: usize,
+    pub control: usize,
+}
+
+/// Header of the world's observation sample: the step and shape, and the environment's
+/// dimensions.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, ZeroCopySend)]
+#[repr(C)]
+#[type_name("pdc::ObsHeader")]
+pub struct ObsHeader {
+    pub step: StepHeader,
+    /// How many of each record's `obs` values are used.
+    pub obs_dim: u32,
+    /// How many of each action's `control` values the world reads.
+    pub control_dim: u32,
+}
+
+impl ObsHeader {
+    pub fn dims(&self) -> Dims {
+        Dims {
+            obs: self.obs_dim as usize,
+            control: self.control_dim as usize,
+        }
+    }
 }
 
 /// One agent's view of one instance at step `t`, written by the world.
@@ -166,6 +199,7 @@ impl DeliveryRecord {
 }
 
 const _: () = assert!(core::mem::size_of::<StepHeader>() == 16);
+const _: () = assert!(core::mem::size_of::<ObsHeader>() == 24);
 const _: () = assert!(core::mem::size_of::<ObsRecord>() == 4 * (MAX_OBS_DIM + PAYLOAD_DIM + 1) + 4);
 const _: () =
     assert!(core::mem::size_of::<ActionRecord>() == 4 * (MAX_CONTROL_DIM + PAYLOAD_DIM) + 4);

@@ -472,6 +472,10 @@ impl Waiter {
         connected: impl Fn() -> bool,
     ) -> Result<(), PeerError> {
         let start = Instant::now();
+        // Peers seen alive during this wait: one of them gone before the deployment
+        // formed failed at start-up, and is named at once (exit 3), not after `timeout`
+        // as if it had never started.
+        let mut seen_alive: Vec<Role> = Vec::new();
         loop {
             if connected() {
                 return Ok(());
@@ -482,12 +486,29 @@ impl Waiter {
                     step: 0,
                 });
             }
+            let states =
+                survey(self.node.config(), &self.peers).map_err(|message| PeerError::Ipc {
+                    waiting: waiting.to_string(),
+                    message,
+                })?;
+            let gone: Vec<_> = states
+                .iter()
+                .filter(|(r, s)| *s != PeerState::Alive && seen_alive.contains(r))
+                .copied()
+                .collect();
+            if !gone.is_empty() {
+                return Err(PeerError::Gone {
+                    waiting: waiting.to_string(),
+                    step: 0,
+                    peers: gone,
+                });
+            }
+            for &(r, s) in &states {
+                if s == PeerState::Alive && !seen_alive.contains(&r) {
+                    seen_alive.push(r);
+                }
+            }
             if start.elapsed() >= timeout {
-                let states =
-                    survey(self.node.config(), &self.peers).map_err(|message| PeerError::Ipc {
-                        waiting: waiting.to_string(),
-                        message,
-                    })?;
                 let missing: Vec<_> = states
                     .into_iter()
                     .filter(|&(_, s)| s != PeerState::Alive)

@@ -7,8 +7,9 @@
 //! | arbiter | `pdc/delivery` | `pdc/actions`, `pdc/obs` | `pdc/wake/arbiter` | `pdc/wake/agents` |
 //! | agent i | `pdc/actions` | `pdc/obs`, `pdc/delivery` | `pdc/wake/agents` | `pdc/wake/world`, `pdc/wake/arbiter` |
 //!
-//! A sample that does not fit (another step, another shape, an agent id outside 0..N, a
-//! priority outside 3 bits, a non-finite control) is a [`WireError`]: the process stops
+//! A sample that does not fit (another step, another shape, an environment of other
+//! dimensions than the agent's, an agent id outside 0..N, a priority outside 3 bits, a
+//! non-finite control) is a [`WireError`]: the process stops
 //! with exit code 8 naming what was wrong. A failure of iceoryx2 itself to receive is
 //! [`WireError::Receive`], exit code 6.
 
@@ -21,12 +22,14 @@ use iceoryx2::service::port_factory::publish_subscribe::PortFactory;
 
 use crate::config::Config;
 use crate::limits::PRIORITY_LEVELS;
-use crate::messages::{ActionHeader, ActionRecord, DeliveryRecord, ObsRecord, StepHeader};
+use crate::messages::{
+    ActionHeader, ActionRecord, DeliveryRecord, Dims, ObsHeader, ObsRecord, StepHeader,
+};
 use crate::peers::{PeerError, Role, Waiter, WAITING_DIR};
 use crate::runtime::{ProcessError, RunDir};
 use crate::services::{create_node, Ipc, ServiceError, Services, WakeService};
 
-pub type ObsSample = Sample<Ipc, [ObsRecord], StepHeader>;
+pub type ObsSample = Sample<Ipc, [ObsRecord], ObsHeader>;
 pub type DeliverySample = Sample<Ipc, [DeliveryRecord], StepHeader>;
 pub type ActionSample = Sample<Ipc, [ActionRecord], ActionHeader>;
 
@@ -35,7 +38,6 @@ pub type ActionSample = Sample<Ipc, [ActionRecord], ActionHeader>;
 pub struct Expect {
     pub n_envs: usize,
     pub n_agents: usize,
-    pub control_dim: usize,
     /// The run's last step: the agents' acknowledgements carry it.
     pub steps: u64,
 }
@@ -45,7 +47,6 @@ impl Expect {
         Self {
             n_envs: config.n_envs,
             n_agents: config.n_agents,
-            control_dim: config.control_dim(),
             steps: config.steps,
         }
     }
@@ -74,6 +75,11 @@ pub enum WireError {
         expected_agents: usize,
         expected_records: usize,
     },
+    #[error(
+        "observation sample of an environment with {}-value observations and {}-value controls; this agent was built for {} and {}",
+        got.obs, got.control, expected.obs, expected.control
+    )]
+    Dims { got: Dims, expected: Dims },
     #[error("action sample from agent {agent}: the deployment has agents 0..{n_agents}")]
     Agent { agent: u32, n_agents: usize },
     #[error("action sample of agent {agent} for step {step} has last = {last}, expected {expected} (the run ends at step {steps})")]
@@ -189,10 +195,8 @@ pub fn check_action_sample(
                 level: r.priority,
             });
         }
-        if let Some(&value) = r.control[..expect.control_dim]
-            .iter()
-            .find(|u| !u.is_finite())
-        {
+        // Every slot, used or not: an agent zeroes the ones past the environment's.
+        if let Some(&value) = r.control.iter().find(|u| !u.is_finite()) {
             return Err(WireError::NonFinite {
                 agent: header.agent,
                 env,
@@ -314,17 +318,29 @@ impl Link {
         })
     }
 
-    /// Publishes a step sample (`StepHeader` + E·N records written by `fill`).
-    fn publish_step<P: ZeroCopySend + std::fmt::Debug + Default + Copy>(
+    /// Publishes a step sample (`header` + E·N records written by `fill`).
+    fn publish_step<P, H>(
         &self,
         kind: &'static str,
-        publisher: &Publisher<Ipc, [P], StepHeader>,
-        t: u64,
+        publisher: &Publisher<Ipc, [P], H>,
+        header: H,
         fill: impl FnOnce(&mut [P]) -> Result<(), ProcessError>,
-    ) -> Result<(), ProcessError> {
-        let x = self.expect;
-        let len = x.n_envs * x.n_agents;
-        publish(kind, publisher, len, step_header(t, &x), fill)
+    ) -> Result<(), ProcessError>
+    where
+        P: ZeroCopySend + std::fmt::Debug + Default + Copy,
+        H: ZeroCopySend + std::fmt::Debug + Default,
+    {
+        let len = self.expect.n_envs * self.expect.n_agents;
+        publish(kind, publisher, len, header, fill)
+    }
+
+    /// The step header of step `t` in this deployment.
+    fn step_header(&self, t: u64) -> StepHeader {
+        StepHeader {
+            step: t,
+            n_envs: self.expect.n_envs as u32,
+            n_agents: self.expect.n_agents as u32,
+        }
     }
 
     /// Waits (bounded by `timeouts.startup_s`) until every port of the deployment exists:
@@ -340,17 +356,21 @@ impl Link {
 /// The world's ports.
 pub struct WorldPorts {
     pub link: Link,
-    observations: Publisher<Ipc, [ObsRecord], StepHeader>,
+    /// The environment's dimensions, written into every observation sample.
+    dims: Dims,
+    observations: Publisher<Ipc, [ObsRecord], ObsHeader>,
     actions: Subscriber<Ipc, [ActionRecord], ActionHeader>,
     wake_agents: Notifier<Ipc>,
 }
 
 impl WorldPorts {
-    /// Opens the world's ports and waits for the rest of the deployment.
-    pub fn open(run: &RunDir) -> Result<Self, ProcessError> {
+    /// Opens the world's ports (of an environment of `dims`) and waits for the rest of
+    /// the deployment.
+    pub fn open(run: &RunDir, dims: Dims) -> Result<Self, ProcessError> {
         let link = Link::open(run, Role::World)?;
         let (s, e, n) = (&link.services, link.expect.n_envs, link.expect.n_agents);
         let ports = Self {
+            dims,
             observations: publisher(&s.obs, e * n, "observation")?,
             actions: subscriber(&s.actions, "action")?,
             wake_agents: notifier(&s.wake_agents, "agent")?,
@@ -366,8 +386,13 @@ impl WorldPorts {
         t: u64,
         fill: impl FnOnce(&mut [ObsRecord]) -> Result<(), ProcessError>,
     ) -> Result<(), ProcessError> {
+        let header = ObsHeader {
+            step: self.link.step_header(t),
+            obs_dim: self.dims.obs as u32,
+            control_dim: self.dims.control as u32,
+        };
         self.link
-            .publish_step("observation", &self.observations, t, fill)?;
+            .publish_step("observation", &self.observations, header, fill)?;
         notify(&self.wake_agents, "agents")
     }
 
@@ -384,7 +409,7 @@ pub struct ArbiterPorts {
     pub link: Link,
     delivery: Publisher<Ipc, [DeliveryRecord], StepHeader>,
     actions: Subscriber<Ipc, [ActionRecord], ActionHeader>,
-    observations: Subscriber<Ipc, [ObsRecord], StepHeader>,
+    observations: Subscriber<Ipc, [ObsRecord], ObsHeader>,
     wake_agents: Notifier<Ipc>,
 }
 
@@ -410,8 +435,9 @@ impl ArbiterPorts {
         t: u64,
         fill: impl FnOnce(&mut [DeliveryRecord]) -> Result<(), ProcessError>,
     ) -> Result<(), ProcessError> {
+        let header = self.link.step_header(t);
         self.link
-            .publish_step("delivery", &self.delivery, t, fill)?;
+            .publish_step("delivery", &self.delivery, header, fill)?;
         notify(&self.wake_agents, "agents")
     }
 
@@ -422,10 +448,11 @@ impl ArbiterPorts {
         })
     }
 
-    /// The next observation sample, checked for step `t`.
+    /// The next observation sample, checked for step `t` (its episode ends are all the
+    /// arbiter reads: the dimensions are the agents' concern).
     pub fn receive_observation(&self, t: u64) -> Result<Option<ObsSample>, WireError> {
         receive_checked("observation", &self.observations, |h, r| {
-            check_step_sample("observation", h, r.len(), t, &self.link.expect)
+            check_step_sample("observation", &h.step, r.len(), t, &self.link.expect)
         })
     }
 }
@@ -434,20 +461,24 @@ impl ArbiterPorts {
 pub struct AgentPorts {
     pub link: Link,
     pub agent: usize,
+    /// The dimensions this agent's policy was built for.
+    dims: Dims,
     actions: Publisher<Ipc, [ActionRecord], ActionHeader>,
-    observations: Subscriber<Ipc, [ObsRecord], StepHeader>,
+    observations: Subscriber<Ipc, [ObsRecord], ObsHeader>,
     delivery: Subscriber<Ipc, [DeliveryRecord], StepHeader>,
     wake_world: Notifier<Ipc>,
     wake_arbiter: Notifier<Ipc>,
 }
 
 impl AgentPorts {
-    /// Opens agent `agent`'s ports and waits for the rest of the deployment.
-    pub fn open(run: &RunDir, agent: usize) -> Result<Self, ProcessError> {
+    /// Opens agent `agent`'s ports (for an environment of `dims`) and waits for the
+    /// rest of the deployment.
+    pub fn open(run: &RunDir, agent: usize, dims: Dims) -> Result<Self, ProcessError> {
         let link = Link::open(run, Role::Agent(agent))?;
         let (s, e) = (&link.services, link.expect.n_envs);
         let ports = Self {
             agent,
+            dims,
             actions: publisher(&s.actions, e, "action")?,
             observations: subscriber(&s.obs, "observation")?,
             delivery: subscriber(&s.delivery, "delivery")?,
@@ -477,10 +508,11 @@ impl AgentPorts {
         notify(&self.wake_arbiter, "arbiter")
     }
 
-    /// The next observation sample, checked for step `t`.
+    /// The next observation sample, checked for step `t` and for the dimensions this
+    /// agent was built for.
     pub fn receive_observation(&self, t: u64) -> Result<Option<ObsSample>, WireError> {
         receive_checked("observation", &self.observations, |h, r| {
-            check_step_sample("observation", h, r.len(), t, &self.link.expect)
+            check_obs_sample(h, r.len(), t, &self.link.expect, self.dims)
         })
     }
 
@@ -492,12 +524,22 @@ impl AgentPorts {
     }
 }
 
-fn step_header(t: u64, x: &Expect) -> StepHeader {
-    StepHeader {
-        step: t,
-        n_envs: x.n_envs as u32,
-        n_agents: x.n_agents as u32,
+/// Checks an observation sample of step `t` for an agent built for `dims`.
+pub fn check_obs_sample(
+    header: &ObsHeader,
+    records: usize,
+    t: u64,
+    expect: &Expect,
+    dims: Dims,
+) -> Result<(), WireError> {
+    check_step_sample("observation", &header.step, records, t, expect)?;
+    if header.dims() != dims {
+        return Err(WireError::Dims {
+            got: header.dims(),
+            expected: dims,
+        });
     }
+    Ok(())
 }
 
 #[cfg(test)]
@@ -508,7 +550,6 @@ mod tests {
     const X: Expect = Expect {
         n_envs: 2,
         n_agents: 3,
-        control_dim: 2,
         steps: 10,
     };
 
@@ -528,7 +569,11 @@ mod tests {
 
     #[test]
     fn a_step_sample_must_have_the_step_and_the_deployments_shape() {
-        let h = step_header(4, &X);
+        let h = StepHeader {
+            step: 4,
+            n_envs: 2,
+            n_agents: 3,
+        };
         assert_eq!(check_step_sample("delivery", &h, 6, 4, &X), Ok(()));
         let err = check_step_sample("delivery", &h, 6, 5, &X).unwrap_err();
         assert_eq!(
@@ -544,13 +589,47 @@ mod tests {
     }
 
     #[test]
+    fn an_observation_must_be_of_the_dimensions_the_agent_was_built_for() {
+        let multiwalker = Dims {
+            obs: 17,
+            control: 4,
+        };
+        let h = ObsHeader {
+            step: StepHeader {
+                step: 4,
+                n_envs: 2,
+                n_agents: 3,
+            },
+            obs_dim: 17,
+            control_dim: 4,
+        };
+        assert_eq!(check_obs_sample(&h, 6, 4, &X, multiwalker), Ok(()));
+        let coverage = Dims {
+            obs: 10,
+            control: 2,
+        };
+        let err = check_obs_sample(&h, 6, 4, &X, coverage).unwrap_err();
+        assert_eq!(
+            err.to_string(),
+            "observation sample of an environment with 17-value observations and 4-value controls; this agent was built for 10 and 2"
+        );
+        assert_eq!(err.exit_code(), 8);
+        // The step and shape are checked first.
+        let err = check_obs_sample(&h, 6, 5, &X, multiwalker).unwrap_err();
+        assert!(matches!(err, WireError::Step { .. }), "{err}");
+    }
+
+    #[test]
     fn an_action_sample_is_checked_field_by_field() {
         let ok = [action(0.5, 7), action(-1.0, 0)];
         assert_eq!(
             check_action_sample(&header(3, 1), &ok, 3, false, &X),
             Ok(())
         );
-        let cases: [(ActionHeader, Vec<ActionRecord>, &str); 6] = [
+        // A slot past the environment's control dimension must be finite too (zero).
+        let mut unused_slot_inf = action(0.0, 1);
+        unused_slot_inf.control[MAX_CONTROL_DIM - 1] = f32::INFINITY;
+        let cases: [(ActionHeader, Vec<ActionRecord>, &str); 7] = [
             (header(3, 3), ok.to_vec(), "agents 0..3"),
             (header(2, 1), ok.to_vec(), "for step 2, expected step 3"),
             (header(3, 1), ok[..1].to_vec(), "in 1 record(s)"),
@@ -559,6 +638,11 @@ mod tests {
                 header(3, 1),
                 vec![ok[0], action(f32::NAN, 1)],
                 "non-finite control NaN for instance 1",
+            ),
+            (
+                header(3, 1),
+                vec![ok[0], unused_slot_inf],
+                "non-finite control inf for instance 1",
             ),
             (
                 ActionHeader {

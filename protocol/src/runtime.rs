@@ -2,7 +2,7 @@
 //! write result files atomically, and map failures to documented exit codes.
 
 use std::fs::{self, File};
-use std::io::{BufWriter, Write};
+use std::io::Write;
 use std::path::{Path, PathBuf};
 
 use crate::config::{Config, ConfigError};
@@ -229,153 +229,16 @@ pub fn atomic_write(path: &Path, contents: &[u8]) -> Result<(), ProcessError> {
     result.map_err(|e| ProcessError::write(path, e))
 }
 
-fn tmp_path(path: &Path) -> PathBuf {
+/// Where a file is written before it is renamed to `path`: `NAME.partial`.
+pub(crate) fn tmp_path(path: &Path) -> PathBuf {
     let mut name = path.file_name().unwrap_or_default().to_os_string();
     name.push(".partial");
     path.with_file_name(name)
 }
 
-/// One row of a CSV file, read.
-pub type CsvRecord = csv::StringRecord;
-
-/// Reads a CSV file (the `csv` crate): its header and its rows. Rows may be short or
-/// long (an interrupted write leaves a short last row); the caller checks what it uses.
-pub fn read_csv(path: &Path) -> Result<(CsvRecord, Vec<CsvRecord>), ProcessError> {
-    let undecodable = |e: csv::Error| ProcessError::undecodable(path, e);
-    let mut reader = csv::ReaderBuilder::new()
-        .flexible(true)
-        .from_path(path)
-        .map_err(undecodable)?;
-    let header = reader.headers().map_err(undecodable)?.clone();
-    let rows = reader
-        .records()
-        .collect::<Result<Vec<_>, _>>()
-        .map_err(undecodable)?;
-    Ok((header, rows))
-}
-
-/// A CSV file written row by row under `NAME.partial` and renamed to `NAME` when
-/// finished, so a file under the final name is always complete.
-pub struct CsvWriter {
-    path: PathBuf,
-    tmp: PathBuf,
-    out: BufWriter<File>,
-}
-
-impl CsvWriter {
-    pub fn create(path: PathBuf, header: &str) -> Result<Self, ProcessError> {
-        let tmp = tmp_path(&path);
-        let file = File::create(&tmp).map_err(|e| ProcessError::write(&tmp, e))?;
-        let mut w = Self {
-            path,
-            tmp,
-            out: BufWriter::new(file),
-        };
-        w.row(header)?;
-        Ok(w)
-    }
-
-    /// Continues a CSV of an interrupted run: keeps the existing rows (from `NAME` or
-    /// `NAME.partial`) whose integer column `column` (found by name in the existing
-    /// file's header) satisfies `keep`, and appends after them. Rows to keep under
-    /// another header (another version wrote them) are an error, not a silent mix of
-    /// layouts; a file with nothing to keep is simply started anew.
-    pub fn resume(
-        path: PathBuf,
-        header: &str,
-        column: &str,
-        keep: impl Fn(u64) -> bool,
-    ) -> Result<Self, ProcessError> {
-        let tmp = tmp_path(&path);
-        let (found, kept) = match [&path, &tmp].into_iter().find(|p| p.is_file()) {
-            Some(existing) => {
-                let (found, rows) = read_csv(existing)?;
-                let index = found.iter().position(|c| c == column);
-                let kept: Vec<String> = rows
-                    .iter()
-                    .filter(|row| {
-                        index
-                            .and_then(|i| row.get(i))
-                            .and_then(|v| v.parse::<u64>().ok())
-                            .is_some_and(&keep)
-                    })
-                    .map(|row| row.iter().collect::<Vec<_>>().join(","))
-                    .collect();
-                (found.iter().collect::<Vec<_>>().join(","), kept)
-            }
-            None => (header.to_string(), Vec::new()),
-        };
-        if found != header && !kept.is_empty() {
-            return Err(ConfigError::Invalid(format!(
-                "{}: written with another header, cannot continue it:\n  found    {found}\n  expected {header}",
-                path.display()
-            ))
-            .into());
-        }
-        let mut w = Self::create(path, header)?;
-        for line in kept {
-            w.row(&line)?;
-        }
-        Ok(w)
-    }
-
-    pub fn row(&mut self, line: &str) -> Result<(), ProcessError> {
-        writeln!(self.out, "{line}").map_err(|e| ProcessError::write(&self.tmp, e))
-    }
-
-    /// Flushes buffered rows to the `.partial` file (before a checkpoint).
-    pub fn flush(&mut self) -> Result<(), ProcessError> {
-        self.out
-            .flush()
-            .map_err(|e| ProcessError::write(&self.tmp, e))
-    }
-
-    /// Flushes, syncs and renames the file to its final name.
-    pub fn finish(mut self) -> Result<(), ProcessError> {
-        let tmp = self.tmp.clone();
-        self.out.flush().map_err(|e| ProcessError::write(&tmp, e))?;
-        self.out
-            .get_ref()
-            .sync_all()
-            .map_err(|e| ProcessError::write(&tmp, e))?;
-        fs::rename(&self.tmp, &self.path).map_err(|e| ProcessError::write(&self.path, e))
-    }
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn a_resumed_csv_keeps_rows_by_the_named_column_and_refuses_another_layout() {
-        let dir = std::env::temp_dir().join(format!("pdc-csv-resume-{}", std::process::id()));
-        fs::create_dir_all(&dir).unwrap();
-        let path = dir.join("m.csv");
-        fs::write(
-            tmp_path(&path),
-            "update,steps,x\n1,50,a\n2,100,b\n3,150,c\n",
-        )
-        .unwrap();
-        let mut w =
-            CsvWriter::resume(path.clone(), "update,steps,x", "steps", |s| s < 120).unwrap();
-        w.row("3,150,C").unwrap();
-        w.finish().unwrap();
-        assert_eq!(
-            fs::read_to_string(&path).unwrap(),
-            "update,steps,x\n1,50,a\n2,100,b\n3,150,C\n"
-        );
-        // Rows to keep under another header: an error naming both headers.
-        let Err(e) = CsvWriter::resume(path.clone(), "update,steps,x,y", "steps", |s| s < 120)
-        else {
-            panic!("another layout was continued")
-        };
-        assert!(e.to_string().contains("another header"), "{e}");
-        // Nothing to keep: started anew under the new header.
-        let w = CsvWriter::resume(path.clone(), "update,steps,x,y", "steps", |s| s < 10).unwrap();
-        w.finish().unwrap();
-        assert_eq!(fs::read_to_string(&path).unwrap(), "update,steps,x,y\n");
-        fs::remove_dir_all(&dir).unwrap();
-    }
 
     #[test]
     fn atomic_write_leaves_no_partial_file() {
@@ -385,11 +248,6 @@ mod tests {
         atomic_write(&p, b"a = 1\n").unwrap();
         assert_eq!(fs::read_to_string(&p).unwrap(), "a = 1\n");
         assert!(!tmp_path(&p).exists());
-        let mut w = CsvWriter::create(dir.join("y.csv"), "a,b").unwrap();
-        w.row("1,2").unwrap();
-        assert!(!dir.join("y.csv").exists(), "not visible before finish");
-        w.finish().unwrap();
-        assert_eq!(fs::read_to_string(dir.join("y.csv")).unwrap(), "a,b\n1,2\n");
         fs::remove_dir_all(&dir).unwrap();
     }
 }

@@ -3,7 +3,7 @@
 //!
 //! | service | payload | publishers | subscribers |
 //! |---|---|---|---|
-//! | `pdc/obs` | [`StepHeader`] + `[ObsRecord; E·N]` | world | N agents, arbiter |
+//! | `pdc/obs` | [`ObsHeader`] + `[ObsRecord; E·N]` | world | N agents, arbiter |
 //! | `pdc/actions` | [`ActionHeader`] + `[ActionRecord; E]` | N agents | world, arbiter |
 //! | `pdc/delivery` | [`StepHeader`] + `[DeliveryRecord; E·N]` | arbiter | N agents |
 //!
@@ -19,10 +19,12 @@ use iceoryx2::prelude::*;
 use iceoryx2::service::port_factory::{event, publish_subscribe};
 
 use crate::config::Config;
-use crate::messages::{ActionHeader, ActionRecord, DeliveryRecord, ObsRecord, StepHeader};
+use crate::messages::{
+    ActionHeader, ActionRecord, DeliveryRecord, ObsHeader, ObsRecord, StepHeader,
+};
 
 pub type Ipc = ipc::Service;
-pub type ObsService = publish_subscribe::PortFactory<Ipc, [ObsRecord], StepHeader>;
+pub type ObsService = publish_subscribe::PortFactory<Ipc, [ObsRecord], ObsHeader>;
 pub type ActionService = publish_subscribe::PortFactory<Ipc, [ActionRecord], ActionHeader>;
 pub type DeliveryService = publish_subscribe::PortFactory<Ipc, [DeliveryRecord], StepHeader>;
 pub type WakeService = event::PortFactory<Ipc>;
@@ -233,7 +235,7 @@ impl Services {
             Ok(node
                 .service_builder(&name("pdc/obs")?)
                 .publish_subscribe::<[ObsRecord]>()
-                .user_header::<StepHeader>()
+                .user_header::<ObsHeader>()
                 .max_publishers(1) // the world
                 .max_subscribers(n + 1 + observers) // N agents, the arbiter, observers
                 .subscriber_max_buffer_size(3) // agents hold at most Obs(t); the arbiter Obs(t) and Obs(t+1)

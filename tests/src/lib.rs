@@ -152,8 +152,8 @@ pub fn read_toml(path: &Path) -> toml::Table {
 /// A CSV output: its header and its rows (read with the `csv` crate).
 pub fn read_csv(path: &Path) -> (Vec<String>, Vec<Vec<String>>) {
     let (header, rows) =
-        protocol::runtime::read_csv(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
-    let strings = |r: &protocol::runtime::CsvRecord| r.iter().map(str::to_string).collect();
+        protocol::tables::read_csv(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    let strings = |r: &protocol::tables::CsvRecord| r.iter().map(str::to_string).collect();
     (strings(&header), rows.iter().map(strings).collect())
 }
 

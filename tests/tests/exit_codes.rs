@@ -133,6 +133,8 @@ fn exit_7_says_whether_reading_or_writing_failed() {
 /// World, arbiter and agents 0 and 1 for real, agent 2 a rogue sending `fault` at step 0.
 /// Returns each real process's exit code and log. Logs go to files (no pipe can fill);
 /// past the bound every process is killed and the test fails with all the logs.
+/// A deployment of the smoke config in which `pdc-rogue --fault FAULT` takes the place of
+/// agent 2 (or, for `dims`, of the world): the real processes' exit codes and logs.
 fn deployment_with_rogue(name: &str, fault: &str) -> Vec<(&'static str, Option<i32>, String)> {
     let out = prepared(
         name,
@@ -150,24 +152,25 @@ fn deployment_with_rogue(name: &str, fault: &str) -> Vec<(&'static str, Option<i
             .spawn()
             .unwrap()
     };
+    let rogue_is_world = fault == "dims";
     let rogue_args = ["--id", "2", "--fault", fault, "--hold-s", "30"];
     let mut rogue = spawn(
         "rogue",
         Path::new(env!("CARGO_BIN_EXE_pdc-rogue")),
         &rogue_args,
     );
-    let mut real: Vec<(&'static str, Child)> = vec![
-        ("world", spawn("world", &bin.join("world"), &[])),
-        ("arbiter", spawn("arbiter", &bin.join("arbiter"), &[])),
-        (
-            "agent-0",
-            spawn("agent-0", &bin.join("agent"), &["--id", "0"]),
-        ),
-        (
-            "agent-1",
-            spawn("agent-1", &bin.join("agent"), &["--id", "1"]),
-        ),
-    ];
+    let agent =
+        |label: &'static str, id: &str| (label, spawn(label, &bin.join("agent"), &["--id", id]));
+    let mut real: Vec<(&'static str, Child)> = Vec::new();
+    if !rogue_is_world {
+        real.push(("world", spawn("world", &bin.join("world"), &[])));
+    }
+    real.push(("arbiter", spawn("arbiter", &bin.join("arbiter"), &[])));
+    real.push(agent("agent-0", "0"));
+    real.push(agent("agent-1", "1"));
+    if rogue_is_world {
+        real.push(agent("agent-2", "2"));
+    }
     let log = |label: &str| std::fs::read_to_string(out.join(format!("{label}.log"))).unwrap();
     let start = Instant::now();
     let mut codes: Vec<Option<Option<i32>>> = vec![None; real.len()];
@@ -184,8 +187,8 @@ fn deployment_with_rogue(name: &str, fault: &str) -> Vec<(&'static str, Option<i
             }
             let _ = rogue.kill();
             let _ = rogue.wait();
-            let logs: Vec<String> = ["rogue", "world", "arbiter", "agent-0", "agent-1"]
-                .iter()
+            let logs: Vec<String> = std::iter::once("rogue")
+                .chain(real.iter().map(|(l, _)| *l))
                 .map(|l| format!("--- {l}:\n{}", log(l)))
                 .collect();
             panic!("not ended within 40 s:\n{}", logs.join("\n"));
@@ -234,6 +237,30 @@ fn exit_8_a_sample_of_another_step_is_named() {
             "{name}: {log}"
         );
     }
+}
+
+#[test]
+fn exit_8_an_observation_of_other_dimensions_is_refused_by_every_agent() {
+    // The rogue world states 0-value observations and controls; the smoke config is
+    // Coverage N = 3 (10-value observations, 2-value controls).
+    let ended = deployment_with_rogue("exit-8-dims", "dims");
+    let refusal = "observation sample of an environment with 0-value observations and 0-value controls; this agent was built for 10 and 2";
+    // An agent that read the observation exits 8 naming it; one still starting up when
+    // the others left sees them gone (3).
+    for (name, code, log) in &ended[1..] {
+        match code {
+            Some(8) => assert!(log.contains(refusal), "{name}: {log}"),
+            _ => assert_eq!(*code, Some(3), "{name}: {log}"),
+        }
+    }
+    assert!(
+        ended[1..].iter().any(|(_, code, _)| *code == Some(8)),
+        "{ended:?}"
+    );
+    // The arbiter reads no dimensions: it sees the agents gone (3), or, when it was
+    // still starting up as they left, that they never all appeared (5).
+    let (name, code, log) = &ended[0];
+    assert!(matches!(code, Some(3 | 5)), "{name}: {log}");
 }
 
 #[test]

@@ -5,7 +5,9 @@
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 
-use crate::env::Environment;
+use protocol::limits::{MAX_LANDMARKS, MAX_OBS_DIM};
+
+use crate::env::{Dims, Environment};
 use crate::particle::{dist, Particles};
 
 #[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
@@ -14,7 +16,18 @@ pub struct Coverage {
     landmarks: Vec<[f32; 2]>,
 }
 
+const _: () = assert!(Coverage::dims_for(MAX_LANDMARKS).obs <= MAX_OBS_DIM);
+
 impl Coverage {
+    /// With `m` landmarks: own velocity and position, each landmark relative to self;
+    /// two-dimensional force.
+    pub const fn dims_for(m: usize) -> Dims {
+        Dims {
+            obs: 4 + 2 * m,
+            control: 2,
+        }
+    }
+
     pub fn new(n_agents: usize, n_landmarks: usize) -> Self {
         Self {
             agents: Particles::new(n_agents),
@@ -51,11 +64,8 @@ impl Environment for Coverage {
     fn n_agents(&self) -> usize {
         self.agents.pos.len()
     }
-    fn obs_dim(&self) -> usize {
-        4 + 2 * self.landmarks.len()
-    }
-    fn control_dim(&self) -> usize {
-        2
+    fn dims(&self) -> Dims {
+        Self::dims_for(self.landmarks.len())
     }
     fn reset(&mut self, rng: &mut ChaCha8Rng) {
         self.agents.scatter(rng);
@@ -99,7 +109,7 @@ mod tests {
     fn observation_layout() {
         let mut c = Coverage::new(3, 3);
         c.reset(&mut ChaCha8Rng::seed_from_u64(1));
-        let mut o = vec![0.0; c.obs_dim()];
+        let mut o = vec![0.0; c.dims().obs];
         c.observe(1, &mut o);
         assert_eq!(o.len(), 10);
         assert_eq!(&o[2..4], &c.agents.pos[1]);

@@ -2,6 +2,7 @@
 
 use protocol::config::{Config, EnvKind};
 use protocol::limits::PAYLOAD_DIM;
+pub use protocol::messages::Dims;
 use rand_chacha::ChaCha8Rng;
 
 use crate::{coverage::Coverage, formation::Formation};
@@ -10,10 +11,9 @@ use crate::{coverage::Coverage, formation::Formation};
 pub trait Environment: Send {
     /// N.
     fn n_agents(&self) -> usize;
-    /// Length of one agent's local observation.
-    fn obs_dim(&self) -> usize;
-    /// Length of one agent's control action; each value in [-1, 1].
-    fn control_dim(&self) -> usize;
+    /// Lengths of one agent's local observation and control action (each control value
+    /// in [-1, 1]): what [`dims`] says for this instance's config.
+    fn dims(&self) -> Dims;
     /// Starts a new episode, drawing everything random from `rng`.
     fn reset(&mut self, rng: &mut ChaCha8Rng);
     /// Applies `controls` (N × control_dim, agent-major, clipped to [-1, 1] by the
@@ -80,6 +80,18 @@ macro_rules! postcard_state {
     };
 }
 
+/// The dimensions of the configured environment: stated here, by the environments
+/// (each type's own constants), for every process. The world writes them into every
+/// observation sample; an agent builds its networks for them and refuses observations
+/// of others.
+pub fn dims(config: &Config) -> Dims {
+    match config.env {
+        EnvKind::Coverage => Coverage::dims_for(config.n_landmarks()),
+        EnvKind::Formation => Formation::DIMS,
+        EnvKind::Multiwalker => crate::multiwalker::Multiwalker::DIMS,
+    }
+}
+
 /// Builds one instance of the configured environment.
 pub fn make_env(config: &Config) -> Box<dyn Environment> {
     match config.env {
@@ -91,5 +103,39 @@ pub fn make_env(config: &Config) -> Box<dyn Environment> {
                 ..crate::multiwalker::MultiwalkerParams::paper(config.n_agents)
             },
         )),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use protocol::limits::{MAX_CONTROL_DIM, MAX_LANDMARKS, MAX_OBS_DIM};
+    use rand::SeedableRng;
+
+    #[test]
+    fn every_instance_has_the_dimensions_dims_states_and_fills_its_observation() {
+        for (env, extra) in [
+            ("coverage", ""),
+            ("coverage", &*format!("landmarks = {MAX_LANDMARKS}\n")),
+            ("formation", ""),
+            ("multiwalker", ""),
+        ] {
+            let toml = format!(
+                "env = \"{env}\"\nn_agents = 3\nn_envs = 1\nsteps = 10\nmethod = \"priority\"\nslots = 1\n{extra}[policy]\nkind = \"random\"\n"
+            );
+            let config = Config::from_toml(&toml, "t", &[]).unwrap();
+            let d = dims(&config);
+            assert!(
+                d.obs <= MAX_OBS_DIM && d.control <= MAX_CONTROL_DIM,
+                "{env}: {d:?}"
+            );
+            let mut instance = make_env(&config);
+            assert_eq!(instance.dims(), d, "{env}");
+            instance.reset(&mut ChaCha8Rng::seed_from_u64(3));
+            // Every value of the observation is written (none left at the NaN put there).
+            let mut obs = vec![f32::NAN; d.obs];
+            instance.observe(1, &mut obs);
+            assert!(obs.iter().all(|v| v.is_finite()), "{env}: {obs:?}");
+        }
     }
 }

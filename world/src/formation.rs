@@ -11,7 +11,7 @@ use pathfinding::matrix::Matrix;
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 
-use crate::env::Environment;
+use crate::env::{Dims, Environment};
 use crate::particle::{dist, Particles};
 
 /// Radius of the formation circle, metres.
@@ -26,6 +26,9 @@ pub struct Formation {
 }
 
 impl Formation {
+    /// Own velocity and position, the landmark relative to self; two-dimensional force.
+    pub const DIMS: Dims = Dims { obs: 6, control: 2 };
+
     pub fn new(n_agents: usize) -> Self {
         Self {
             agents: Particles::new(n_agents),
@@ -80,11 +83,8 @@ impl Environment for Formation {
     fn n_agents(&self) -> usize {
         self.agents.pos.len()
     }
-    fn obs_dim(&self) -> usize {
-        6
-    }
-    fn control_dim(&self) -> usize {
-        2
+    fn dims(&self) -> Dims {
+        Self::DIMS
     }
     fn reset(&mut self, rng: &mut ChaCha8Rng) {
         self.agents.scatter(rng);

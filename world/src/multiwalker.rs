@@ -51,7 +51,7 @@ use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 use rapier2d::prelude::*;
 
-use crate::env::{Environment, EpisodeFacts};
+use crate::env::{Dims, Environment, EpisodeFacts};
 
 /// Pixels per metre of PettingZoo's constants.
 pub const SCALE: f32 = 30.0;
@@ -176,6 +176,13 @@ fn shared_groups() -> InteractionGroups {
 }
 
 impl Multiwalker {
+    /// Hull angle and velocities (4), two legs' joints and contact (10), the package
+    /// relative to the hull (3); torques of four joints.
+    pub const DIMS: Dims = Dims {
+        obs: 17,
+        control: 4,
+    };
+
     pub fn new(params: MultiwalkerParams) -> Self {
         let mut rng = <ChaCha8Rng as rand::SeedableRng>::seed_from_u64(0);
         let mut m = Self {
@@ -620,11 +627,8 @@ impl Environment for Multiwalker {
     fn n_agents(&self) -> usize {
         self.params.n_walkers
     }
-    fn obs_dim(&self) -> usize {
-        17
-    }
-    fn control_dim(&self) -> usize {
-        4
+    fn dims(&self) -> Dims {
+        Self::DIMS
     }
     fn reset(&mut self, rng: &mut ChaCha8Rng) {
         self.build(rng);

@@ -13,10 +13,13 @@ use protocol::messages::{ActionRecord, ObsRecord};
 use protocol::peers::Role;
 use protocol::ports::WorldPorts;
 use protocol::runtime::{
-    atomic_write, read_checkpoint, write_checkpoint, write_toml, CsvWriter, ProcessError, RunDir,
+    atomic_write, read_checkpoint, write_checkpoint, write_toml, ProcessError, RunDir,
 };
+use protocol::tables::CsvWriter;
+use serde::Serialize;
 use tracing::info;
 
+use crate::env::Dims;
 use crate::{EpisodeRecord, VecEnv};
 
 /// Evaluation: instance 0's traced episode is drawn every this many steps
@@ -24,29 +27,41 @@ use crate::{EpisodeRecord, VecEnv};
 const FRAME_EVERY: u64 = 2;
 
 /// The header of `episodes.csv`, a row per finished episode.
-pub const EPISODES_HEADER: &str =
-    "env,episode,end_step,length,return,terminated,displacement,fallen";
+pub const EPISODES_HEADER: [&str; 8] = [
+    "env",
+    "episode",
+    "end_step",
+    "length",
+    "return",
+    "terminated",
+    "displacement",
+    "fallen",
+];
 
 /// The world's work per step: E instances, and the controls the agents sent.
 pub struct WorldStep {
     pub envs: VecEnv,
     n_agents: usize,
-    obs_dim: usize,
-    control_dim: usize,
+    dims: Dims,
     /// E × N × C, instance-major, then agent.
     controls: Vec<f32>,
 }
 
 impl WorldStep {
     pub fn new(config: &protocol::Config) -> Self {
-        let (n, e, c) = (config.n_agents, config.n_envs, config.control_dim());
+        let dims = crate::env::dims(config);
+        let (n, e, c) = (config.n_agents, config.n_envs, dims.control);
         Self {
             envs: VecEnv::new(config),
             n_agents: n,
-            obs_dim: config.obs_dim(),
-            control_dim: c,
+            dims,
             controls: vec![0.0; e * n * c],
         }
+    }
+
+    /// The environment's dimensions (what every observation sample states).
+    pub fn dims(&self) -> Dims {
+        self.dims
     }
 
     /// Writes Obs(t) (`[E·N]`, instance-major): each agent's local observation, its own
@@ -57,7 +72,7 @@ impl WorldStep {
             let instance = self.envs.instance(env);
             for agent in 0..n {
                 let r = &mut records[env * n + agent];
-                instance.observe(agent, &mut r.obs[..self.obs_dim]);
+                instance.observe(agent, &mut r.obs[..self.dims.obs]);
                 r.payload = instance.payload(agent);
                 r.reward = result.reward;
                 r.terminated = result.terminated as u8;
@@ -69,7 +84,7 @@ impl WorldStep {
     /// Takes agent `agent`'s controls (one record per instance, already checked finite
     /// on receipt), clamped to [-1, 1].
     pub fn take_controls(&mut self, agent: usize, records: &[ActionRecord]) {
-        let (n, c) = (self.n_agents, self.control_dim);
+        let (n, c) = (self.n_agents, self.dims.control);
         for (env, r) in records.iter().enumerate() {
             let dst = &mut self.controls[(env * n + agent) * c..(env * n + agent + 1) * c];
             for (d, &u) in dst.iter_mut().zip(&r.control[..c]) {
@@ -140,7 +155,7 @@ impl World {
         }
         let episodes = CsvWriter::resume(
             run.file("episodes.csv"),
-            EPISODES_HEADER,
+            &EPISODES_HEADER,
             "end_step",
             |end| end <= first_step,
         )?;
@@ -148,16 +163,13 @@ impl World {
             Some(_) => {
                 let mut header = vec!["step".to_string()];
                 header.extend(work.envs.instance(0).trace_columns());
-                Some(CsvWriter::create(
-                    run.file("trace-world.csv"),
-                    &header.join(","),
-                )?)
+                Some(CsvWriter::create(run.file("trace-world.csv"), &header)?)
             }
             None => None,
         };
         // Local files first, so that a run folder that cannot be written stops this
         // process before it joins the deployment.
-        let ports = WorldPorts::open(&run)?;
+        let ports = WorldPorts::open(&run, work.dims())?;
         let cfg = &run.config;
         info!(
             env = cfg.env.name(),
@@ -239,7 +251,7 @@ impl World {
                 *n_episodes += 1;
                 *return_sum += ep.episode_return;
                 // A failed write is reported at finish(); the row is kept in the buffer.
-                let _ = episodes.row(&episode_row(&ep));
+                let _ = episodes.write(&EpisodeRow::of(&ep));
             });
             physics += physics_start.elapsed();
         }
@@ -292,12 +304,8 @@ impl World {
     /// [`FRAME_EVERY`] steps.
     fn trace_step(&mut self, t: u64) -> Result<(), ProcessError> {
         let instance = self.work.envs.instance(0);
-        let mut row = t.to_string();
-        for v in instance.trace() {
-            row.push_str(&format!(",{v:.4}"));
-        }
         if let Some(w) = self.trace.as_mut() {
-            w.row(&row)?;
+            w.write(&(t, instance.trace()))?;
         }
         if t.is_multiple_of(FRAME_EVERY) {
             if let Some(svg) = instance.frame_svg(&format!("step {t}")) {
@@ -310,18 +318,33 @@ impl World {
     }
 }
 
-fn episode_row(ep: &EpisodeRecord) -> String {
-    format!(
-        "{},{},{},{},{:.6},{},{:.4},{}",
-        ep.env,
-        ep.episode,
-        ep.end_step,
-        ep.length,
-        ep.episode_return,
-        ep.terminated as u8,
-        ep.facts.displacement,
-        ep.facts.fallen
-    )
+/// A row of `episodes.csv` ([`EPISODES_HEADER`]).
+#[derive(Serialize)]
+struct EpisodeRow {
+    env: usize,
+    episode: u64,
+    end_step: u64,
+    length: u32,
+    #[serde(rename = "return")]
+    episode_return: f64,
+    terminated: u8,
+    displacement: f32,
+    fallen: u32,
+}
+
+impl EpisodeRow {
+    fn of(ep: &EpisodeRecord) -> Self {
+        Self {
+            env: ep.env,
+            episode: ep.episode,
+            end_step: ep.end_step,
+            length: ep.length,
+            episode_return: ep.episode_return,
+            terminated: ep.terminated as u8,
+            displacement: ep.facts.displacement,
+            fallen: ep.facts.fallen,
+        }
+    }
 }
 
 fn missing(got: u32, n: usize) -> Vec<Role> {
@@ -329,4 +352,25 @@ fn missing(got: u32, n: usize) -> Vec<Role> {
         .filter(|i| got & (1 << i) == 0)
         .map(Role::Agent)
         .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::env::EpisodeFacts;
+
+    #[test]
+    fn an_episode_row_has_the_columns_of_the_header() {
+        let ep = EpisodeRecord {
+            env: 1,
+            episode: 2,
+            end_step: 30,
+            length: 25,
+            episode_return: -3.5,
+            terminated: true,
+            facts: EpisodeFacts::default(),
+        };
+        let names = protocol::tables::field_names(&EpisodeRow::of(&ep)).unwrap();
+        assert_eq!(names, EPISODES_HEADER);
+    }
 }

@@ -18,16 +18,14 @@ fn main() {
     let args = Args::parse();
     for run in &args.runs {
         let path = run.join("metrics-agent-0.csv");
-        let Ok(text) = std::fs::read_to_string(&path)
-            .or_else(|_| std::fs::read_to_string(run.join("metrics-agent-0.csv.partial")))
+        let Ok((header, records)) = protocol::tables::read_csv(&path)
+            .or_else(|_| protocol::tables::read_csv(&run.join("metrics-agent-0.csv.partial")))
         else {
             eprintln!("{}: no metrics", run.display());
             continue;
         };
-        let mut lines = text.lines();
-        let header: Vec<&str> = lines.next().unwrap_or_default().split(',').collect();
-        let col = |name: &str| header.iter().position(|h| *h == name);
-        let (Some(steps_i), Some(ret_i), Some(ctl_i)) = (
+        let col = |name| protocol::tables::column(&header, &records, name);
+        let (Some(steps), Some(returns), Some(control)) = (
             col("env_steps"),
             col("mean_return"),
             col("mean_return_control"),
@@ -35,16 +33,9 @@ fn main() {
             eprintln!("{}: no metrics rows yet", run.display());
             continue;
         };
-        let rows: Vec<(f64, f64, f64)> = lines
-            .filter_map(|l| {
-                let v: Vec<&str> = l.split(',').collect();
-                Some((
-                    v.get(steps_i)?.parse().ok()?,
-                    v.get(ret_i)?.parse().ok()?,
-                    v.get(ctl_i)?.parse().ok()?,
-                ))
-            })
-            .filter(|r: &(f64, f64, f64)| r.1.is_finite())
+        let rows: Vec<(f64, f64, f64)> = (0..records.len())
+            .map(|i| (steps[i], returns[i], control[i]))
+            .filter(|r| r.0.is_finite() && r.1.is_finite() && r.2.is_finite())
             .collect();
         if rows.is_empty() {
             eprintln!("{}: no metrics rows yet", run.display());

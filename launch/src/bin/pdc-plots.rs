@@ -223,23 +223,32 @@ fn figure4(exp_dir: &Path, out: &Path, name: &str, bins: usize) -> Result<(), St
     let curves = load_curves(exp_dir, bins)?;
     std::fs::create_dir_all(out).map_err(|e| format!("{}: {e}", out.display()))?;
     register_font()?;
-    let mut csv = String::from("setting,method,quantity,env_steps,mean,std,seeds\n");
+    let mut rows = Vec::new();
     for ((setting, method), qs) in &curves {
         for (q, (_, band)) in qs {
             for i in 0..band.x.len() {
-                let _ = writeln!(
-                    csv,
-                    "{setting},{method},{},{:.0},{:.4},{:.4},{}",
+                rows.push((
+                    setting,
+                    method,
                     q.name(),
-                    band.x[i],
-                    band.mean[i],
-                    band.std[i],
-                    band.n[i]
-                );
+                    format!("{:.0}", band.x[i]),
+                    format!("{:.4}", band.mean[i]),
+                    format!("{:.4}", band.std[i]),
+                    band.n[i],
+                ));
             }
         }
     }
-    write_atomic(&out.join(format!("{name}.csv")), csv.as_bytes())?;
+    let header = [
+        "setting",
+        "method",
+        "quantity",
+        "env_steps",
+        "mean",
+        "std",
+        "seeds",
+    ];
+    write_csv(&out.join(format!("{name}.csv")), &header, rows)?;
     for (suffix, main, control, ylabel) in [
         (
             "",
@@ -404,9 +413,7 @@ fn bandwidth(exp_dir: &Path, out: &Path) -> Result<(), String> {
     let curves = load_curves(exp_dir, 1)?;
     let groups = results::group_runs(exp_dir)?;
     std::fs::create_dir_all(out).map_err(|e| format!("{}: {e}", out.display()))?;
-    let mut csv = String::from(
-        "setting,method,seeds,bits_per_round,full_bits_per_round,saving,final_paper,final_paper_std,final_return,final_return_std,eval_return,eval_displacement\n",
-    );
+    let mut rows = Vec::new();
     let mut md = String::from(
         "| setting | method | seeds | bits on air per round | full communication | saving | final, paper's quantity | final mean episode return | evaluation return | package displacement |\n|---|---|---|---|---|---|---|---|---|---|\n",
     );
@@ -462,13 +469,22 @@ fn bandwidth(exp_dir: &Path, out: &Path) -> Result<(), String> {
         };
         let (p, ps, _) = last(Quantity::Paper);
         let (r, rs, _) = last(Quantity::EpisodeReturn);
-        let _ = writeln!(
-            csv,
-            "{},{},{},{bits:.1},{full:.1},{saving:.4},{p:.2},{ps:.2},{r:.2},{rs:.2},{er:.2},{ed:.3}",
-            key.0,
-            key.1,
-            radio.len()
-        );
+        rows.push((
+            key.0.clone(),
+            key.1.clone(),
+            radio.len(),
+            [
+                format!("{bits:.1}"),
+                format!("{full:.1}"),
+                format!("{saving:.4}"),
+                format!("{p:.2}"),
+                format!("{ps:.2}"),
+                format!("{r:.2}"),
+                format!("{rs:.2}"),
+                format!("{er:.2}"),
+                format!("{ed:.3}"),
+            ],
+        ));
         let _ = writeln!(
             md,
             "| {} | {} | {} | {bits:.1} | {full:.1} | {:.1} % | {p:.1} ± {ps:.1} | {r:.1} ± {rs:.1} | {} | {} |",
@@ -483,7 +499,21 @@ fn bandwidth(exp_dir: &Path, out: &Path) -> Result<(), String> {
     md.push_str(
         "\nBits on air per round: the 3N-bit priority aggregate (priority method) plus 136 bits per observation frame sent (postcard: sender id + 4 × f32). Final values: the mean over each run's last tenth of updates, then mean ± std over seeds. Evaluation: each run's latest `eval-STEP/eval.csv` (launch/evaluate.sh), mean over episodes, then over seeds.\n",
     );
-    write_atomic(&out.join("bandwidth.csv"), csv.as_bytes())?;
+    let header = [
+        "setting",
+        "method",
+        "seeds",
+        "bits_per_round",
+        "full_bits_per_round",
+        "saving",
+        "final_paper",
+        "final_paper_std",
+        "final_return",
+        "final_return_std",
+        "eval_return",
+        "eval_displacement",
+    ];
+    write_csv(&out.join("bandwidth.csv"), &header, rows)?;
     write_atomic(&out.join("bandwidth.md"), md.as_bytes())?;
     println!("{}", out.join("bandwidth.md").display());
     Ok(())
@@ -684,6 +714,17 @@ fn draw_trace<DB: DrawingBackend>(
 
 fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), String> {
     protocol::runtime::atomic_write(path, bytes).map_err(|e| e.to_string())
+}
+
+/// Writes a whole CSV file atomically: `header`, then a record per row.
+fn write_csv<R: serde::Serialize>(
+    path: &Path,
+    header: &[&str],
+    rows: impl IntoIterator<Item = R>,
+) -> Result<(), String> {
+    let bytes = protocol::tables::csv_bytes(header, rows)
+        .map_err(|e| format!("{}: {e}", path.display()))?;
+    write_atomic(path, &bytes)
 }
 
 /// Registers the font plotters lays text out with (ab_glyph needs one registered).

@@ -187,11 +187,11 @@ fn mean_times(metrics: &Path) -> (f64, f64) {
 /// critic over every sample of every epoch; a forward costs 2 FLOP per weight and sample.
 fn update_flop(c: &Config) -> f64 {
     let (i, h, l) = (
-        c.policy_input_dim() as f64,
+        agent::policy::Layout::of(c).input_dim() as f64,
         c.learn.hidden as f64,
         c.learn.layers as f64,
     );
-    let actions = (c.control_dim() + 1) as f64;
+    let actions = (world::env::dims(c).control + 1) as f64;
     let weights = |out: f64| i * h + (l - 1.0) * h * h + h * out;
     let samples = (c.learn.rollout_steps * c.n_envs * c.learn.epochs) as f64;
     6.0 * (weights(actions) + weights(1.0)) * samples

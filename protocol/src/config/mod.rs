@@ -301,23 +301,6 @@ impl Config {
         toml::to_string(self).expect("a Config always serialises")
     }
 
-    /// Length of an agent's local observation in this environment.
-    pub fn obs_dim(&self) -> usize {
-        match self.env {
-            EnvKind::Coverage => 4 + 2 * self.n_landmarks(),
-            EnvKind::Formation => 4 + 2,
-            EnvKind::Multiwalker => 17,
-        }
-    }
-
-    /// Length of an agent's control action.
-    pub fn control_dim(&self) -> usize {
-        match self.env {
-            EnvKind::Coverage | EnvKind::Formation => 2,
-            EnvKind::Multiwalker => 4,
-        }
-    }
-
     /// Coverage's M (N by default); 1 for Formation.
     pub fn n_landmarks(&self) -> usize {
         match self.env {
@@ -358,10 +341,5 @@ impl Config {
             Some(period) => t > 0 && (t.is_multiple_of(period) || t == self.steps),
             None => false,
         }
-    }
-
-    /// Length of the policy input: local obs, 4 values per agent id, then an N-slot mask.
-    pub fn policy_input_dim(&self) -> usize {
-        self.obs_dim() + 5 * self.n_agents
     }
 }

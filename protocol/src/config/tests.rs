@@ -25,8 +25,7 @@ fn defaults_fill_in_and_round_trip() {
     assert_eq!(c.n_envs, 4);
     assert_eq!(c.network.p_loss, 0.2);
     assert_eq!(c.network.delay, 1);
-    assert_eq!(c.obs_dim(), 10);
-    assert_eq!(c.policy_input_dim(), 10 + 15);
+    assert_eq!(c.n_landmarks(), 3);
     let again = Config::from_toml(&c.to_toml(), "again", &[]).unwrap();
     assert_eq!(again, c);
 }

@@ -3,7 +3,7 @@
 //! own checks are beside their schemas.
 
 use super::{Config, ConfigError, EnvKind, PolicyKind, MAX_RESTARTS};
-use crate::limits::{MAX_AGENTS, MAX_CONTROL_DIM, MAX_ENVS, MAX_OBS_DIM};
+use crate::limits::{MAX_AGENTS, MAX_ENVS, MAX_LANDMARKS, MAX_OBS_DIM};
 
 impl Config {
     /// Checks every value; the message names the offending key.
@@ -68,22 +68,12 @@ impl Config {
                     "landmarks = {m}: only the coverage environment has a landmark count"
                 ));
             }
-            if m == 0 || self.obs_dim() > MAX_OBS_DIM {
+            if m == 0 || m > MAX_LANDMARKS {
                 return bad(format!(
-                    "landmarks = {m}: must be at least 1 and at most {} (the observation holds {MAX_OBS_DIM} values)",
-                    (MAX_OBS_DIM - 4) / 2
+                    "landmarks = {m}: must be at least 1 and at most {MAX_LANDMARKS} (the observation holds {MAX_OBS_DIM} values)"
                 ));
             }
         }
-        if self.obs_dim() > MAX_OBS_DIM {
-            return bad(format!(
-                "{} with {} landmarks has {}-value observations, more than the {MAX_OBS_DIM} supported",
-                self.env.name(),
-                self.n_landmarks(),
-                self.obs_dim()
-            ));
-        }
-        debug_assert!(self.control_dim() <= MAX_CONTROL_DIM);
         self.check_networks()?;
         let t = &self.timeouts;
         for (name, v) in [

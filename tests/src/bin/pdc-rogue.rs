@@ -4,6 +4,8 @@
 //! - `nan`: joins as agent I with every port an agent has, waits for Obs(0) and
 //!   Delivery(0), and sends an Action(0) whose first control is NaN.
 //! - `step`: the same, but its Action(0) says step 5.
+//! - `dims`: joins as the world with the world's ports, and publishes an Obs(0) that
+//!   states 0-value observations and controls (the agents were built for others).
 //! - `service`: before anyone else, creates `pdc/obs` with another payload type and holds
 //!   it, so the world cannot open the service.
 //!
@@ -14,7 +16,7 @@ use std::time::{Duration, Instant};
 
 use iceoryx2::prelude::*;
 use protocol::limits::MAX_CONTROL_DIM;
-use protocol::messages::{ActionHeader, ActionRecord};
+use protocol::messages::{ActionHeader, ActionRecord, ObsHeader, ObsRecord, StepHeader};
 use protocol::peers::Role;
 use protocol::runtime::RunDir;
 use protocol::services::{create_node, Services};
@@ -33,7 +35,11 @@ fn main() {
     let fault = arg("--fault");
     let hold = Duration::from_secs_f64(arg("--hold-s").parse().expect("--hold-s"));
     let iox = run.iox_config().expect("iceoryx2 config");
-    let node = create_node(&iox, &Role::Agent(id).node_name()).expect("node");
+    let role = match fault.as_str() {
+        "dims" => Role::World,
+        _ => Role::Agent(id),
+    };
+    let node = create_node(&iox, &role.node_name()).expect("node");
     if fault == "service" {
         let name: ServiceName = "pdc/obs".try_into().unwrap();
         let _service = node
@@ -46,6 +52,10 @@ fn main() {
         return;
     }
     let services = Services::open(&node, &run.config).expect("services");
+    if fault == "dims" {
+        world_of_other_dims(&run, &services, hold);
+        return;
+    }
     let publisher = services
         .actions
         .publisher_builder()
@@ -88,5 +98,41 @@ fn main() {
     wake_world.notify().unwrap();
     wake_arbiter.notify().unwrap();
     eprintln!("rogue: sent its {fault} action");
+    std::thread::sleep(hold);
+}
+
+/// The `dims` fault: the world's ports, and one Obs(0) stating 0-value observations.
+fn world_of_other_dims(run: &RunDir, services: &Services, hold: Duration) {
+    let (e, n) = (run.config.n_envs, run.config.n_agents);
+    let publisher = services
+        .obs
+        .publisher_builder()
+        .initial_max_slice_len(e * n)
+        .create()
+        .expect("observation publisher");
+    let _actions = services.actions.subscriber_builder().create().unwrap();
+    let _listener = services.wake_world.listener_builder().create().unwrap();
+    let wake_agents = services.wake_agents.notifier_builder().create().unwrap();
+    let deadline = Instant::now() + Duration::from_secs(20);
+    while !services.all_ports_connected() {
+        assert!(Instant::now() < deadline, "the deployment never formed");
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    let mut sample = publisher.loan_slice(e * n).unwrap();
+    *sample.user_header_mut() = ObsHeader {
+        step: StepHeader {
+            step: 0,
+            n_envs: e as u32,
+            n_agents: n as u32,
+        },
+        obs_dim: 0,
+        control_dim: 0,
+    };
+    for r in sample.payload_mut() {
+        *r = ObsRecord::default();
+    }
+    sample.send().unwrap();
+    wake_agents.notify().unwrap();
+    eprintln!("rogue: sent an Obs(0) of 0-value observations");
     std::thread::sleep(hold);
 }
