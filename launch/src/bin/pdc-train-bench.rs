@@ -160,27 +160,15 @@ fn default_learn_sets() -> Vec<String> {
 
 /// Mean rollout and update seconds per update of one agent (first update dropped: warm-up).
 fn mean_times(metrics: &Path) -> (f64, f64) {
-    let text = std::fs::read_to_string(metrics).unwrap();
-    let rows: Vec<Vec<f64>> = text
-        .lines()
-        .skip(1)
-        .map(|l| {
-            l.split(',')
-                .map(|v| v.parse().unwrap_or(f64::NAN))
-                .collect()
-        })
-        .collect();
-    let rows = if rows.len() > 1 {
-        &rows[1..]
-    } else {
-        &rows[..]
+    let (header, rows) = protocol::tables::read_csv(metrics)
+        .unwrap_or_else(|e| panic!("{}: {e}", metrics.display()));
+    let col = |name| {
+        let v = protocol::tables::column(&header, &rows, name)
+            .unwrap_or_else(|| panic!("{}: no column {name}", metrics.display()));
+        let v = if v.len() > 1 { &v[1..] } else { &v[..] };
+        v.iter().sum::<f64>() / v.len() as f64
     };
-    let n = rows.len() as f64;
-    let k = rows[0].len();
-    (
-        rows.iter().map(|r| r[k - 2]).sum::<f64>() / n,
-        rows.iter().map(|r| r[k - 1]).sum::<f64>() / n,
-    )
+    (col("rollout_s"), col("update_s"))
 }
 
 /// Arithmetic of one agent's update: forward and backward (≈ 3 × forward) of actor and
