@@ -215,6 +215,14 @@ impl Learner {
         let a = shape.action_dim();
         let init_seed = seeds::derive(seed, Stream::LearnerInit, agent as u64);
         let net = ActorCritic::new(shape.input_dim, a, cfg, device, init_seed);
+        if let (true, Some(init)) = (shape.with_priority, cfg.priority_log_std_init) {
+            tch::no_grad(|| {
+                let _ = net
+                    .log_std
+                    .narrow(0, shape.control_dim as i64, 1)
+                    .fill_(init);
+            });
+        }
         let adam_actor = Adam::new(&net.actor_vs, cfg.lr_actor);
         let adam_critic = Adam::new(&net.critic_vs, cfg.lr_critic);
         Ok(Self {

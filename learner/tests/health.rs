@@ -160,6 +160,26 @@ fn the_ceilings_hold_under_an_entropy_bonus_that_pushes_them_up() {
 }
 
 #[test]
+fn the_priority_head_can_start_at_its_own_log_std() {
+    tch::set_num_threads(1);
+    let shared = Learner::new(&config(), SHAPE, 1_000, 11, 0).unwrap();
+    assert_eq!(shared.log_std(), vec![-0.5, -0.5, -0.5]);
+    let own = LearnConfig {
+        priority_log_std_init: Some(-2.0),
+        ..config()
+    };
+    let l = Learner::new(&own, SHAPE, 1_000, 11, 0).unwrap();
+    assert_eq!(l.log_std(), vec![-0.5, -0.5, -2.0]);
+    // The baseline has no priority head: the key changes nothing there.
+    let baseline = Shape {
+        with_priority: false,
+        ..SHAPE
+    };
+    let l = Learner::new(&own, baseline, 1_000, 11, 0).unwrap();
+    assert_eq!(l.log_std(), vec![-0.5, -0.5]);
+}
+
+#[test]
 fn metrics_rows_carry_every_column() {
     let (_, stats) = train(&config(), 2, precise);
     let header = METRICS_HEADER;

@@ -61,6 +61,9 @@ pub struct LearnConfig {
     pub max_grad_norm: f64,
     /// Initial log standard deviation of every action dimension. Default -0.5.
     pub log_std_init: f64,
+    /// Initial log-std of the priority dimension alone (z-space), when it should start
+    /// elsewhere than the controls. Default: unset, `log_std_init`.
+    pub priority_log_std_init: Option<f64>,
     /// Bounds of the control dimensions' log-std, enforced after every Adam step.
     /// Default [-2.5, 0]: the world clips controls to [-1, 1], so a spread above 1 only
     /// saturates them, and below e^-2.5 the ratio of a tiny step explodes.
@@ -106,6 +109,14 @@ pub const PAPER_LEARN_OVERRIDES: &[&str] = &[
     "learn.priority_log_std_max=2",
 ];
 
+impl LearnConfig {
+    /// The priority dimension's initial log-std: `priority_log_std_init`, or else
+    /// `log_std_init`.
+    pub fn initial_priority_log_std(&self) -> f64 {
+        self.priority_log_std_init.unwrap_or(self.log_std_init)
+    }
+}
+
 impl Default for LearnConfig {
     fn default() -> Self {
         Self {
@@ -129,6 +140,7 @@ impl Default for LearnConfig {
             huber_value_loss: false,
             max_grad_norm: 0.5,
             log_std_init: -0.5,
+            priority_log_std_init: None,
             log_std_min: -2.5,
             log_std_max: 0.0,
             priority_log_std_min: -2.5,
@@ -201,15 +213,32 @@ impl Config {
                 return bad(format!("learn.{name} = {v}: must be a non-negative number"));
             }
         }
-        if !(l.log_std_init.is_finite() && (-5.0..=2.0).contains(&l.log_std_init)) {
-            return bad(format!(
-                "learn.log_std_init = {}: must be in [-5, 2]",
-                l.log_std_init
-            ));
+        for (name, init) in [
+            ("log_std_init", Some(l.log_std_init)),
+            ("priority_log_std_init", l.priority_log_std_init),
+        ] {
+            if let Some(v) = init.filter(|v| !(v.is_finite() && (-5.0..=2.0).contains(v))) {
+                return bad(format!("learn.{name} = {v}: must be in [-5, 2]"));
+            }
         }
-        for (name, lo, hi) in [
-            ("", l.log_std_min, l.log_std_max),
-            ("priority_", l.priority_log_std_min, l.priority_log_std_max),
+        for (name, lo, hi, init_name, init) in [
+            (
+                "",
+                l.log_std_min,
+                l.log_std_max,
+                "log_std_init",
+                l.log_std_init,
+            ),
+            (
+                "priority_",
+                l.priority_log_std_min,
+                l.priority_log_std_max,
+                match l.priority_log_std_init {
+                    Some(_) => "priority_log_std_init",
+                    None => "log_std_init",
+                },
+                l.initial_priority_log_std(),
+            ),
         ] {
             let range = -20.0..=2.0;
             if !(range.contains(&lo) && range.contains(&hi) && lo < hi) {
@@ -217,10 +246,9 @@ impl Config {
                     "learn.{name}log_std_min = {lo} / learn.{name}log_std_max = {hi}: need -20 <= min < max <= 2"
                 ));
             }
-            if !(lo..=hi).contains(&l.log_std_init) {
+            if !(lo..=hi).contains(&init) {
                 return bad(format!(
-                    "learn.log_std_init = {}: outside learn.{name}log_std_min..max = [{lo}, {hi}]",
-                    l.log_std_init
+                    "learn.{init_name} = {init}: outside learn.{name}log_std_min..max = [{lo}, {hi}]"
                 ));
             }
         }

@@ -107,6 +107,18 @@ fn every_documented_key_refuses_a_bad_value_naming_it() {
             &["learn.log_std_init=-3.0"],
             "outside learn.log_std_min..max",
         ),
+        (
+            &["learn.priority_log_std_max=-2", "learn.log_std_init=-1"],
+            "learn.log_std_init = -1: outside learn.priority_log_std_min..max",
+        ),
+        (
+            &["learn.priority_log_std_init=-3"],
+            "learn.priority_log_std_init = -3: outside learn.priority_log_std_min..max = [-2.5, 0.5]",
+        ),
+        (
+            &["learn.priority_log_std_init=9"],
+            "learn.priority_log_std_init = 9: must be in [-5, 2]",
+        ),
         (&["learn.xi=-0.1"], "learn.xi = -0.1"),
         (&["learn.normalize_obs=\"no\""], "normalize_obs"),
         (&["learn.scale_rewards=0"], "scale_rewards"),
@@ -249,4 +261,18 @@ fn paper_setting_configs_use_the_default_learning_and_take_the_paper_overrides()
         );
         assert_eq!(paper.learn.target_kl, 0.0, "{name}");
     }
+}
+
+#[test]
+fn the_priority_head_may_start_below_the_controls() {
+    let sets = [
+        "learn.priority_log_std_max=-2",
+        "learn.priority_log_std_init=-2",
+        "learn.log_std_init=-1",
+    ];
+    let c = load(&sets).unwrap();
+    assert_eq!(c.learn.initial_priority_log_std(), -2.0);
+    assert_eq!(load(&[]).unwrap().learn.initial_priority_log_std(), -0.5);
+    let again = Config::from_toml(&c.to_toml(), "again", &[]).unwrap();
+    assert_eq!(again, c);
 }
