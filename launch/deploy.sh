@@ -4,6 +4,9 @@
 #
 #   launch/deploy.sh CONFIG [--out DIR] [--set key=value ...]
 #   launch/deploy.sh --resume DIR      continue the run in DIR from its last checkpoint
+#   launch/deploy.sh CONFIG --host NAME [--out DIR] [--set ...]
+#                                      a config with [hosts]: start host NAME's share of
+#                                      the deployment and its gateway (run it on each host)
 #
 # Logs go to DIR/logs/<process>.log; DIR/processes.csv records each process's exit
 # code. If any process fails, the others get PDC_GRACE_S seconds (default 3) to notice
@@ -22,7 +25,7 @@ set -uo pipefail
 ROOT=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
 case ${1:-} in
 "" | -h | --help)
-    echo "usage: launch/deploy.sh CONFIG [--out DIR] [--set key=value ...] | --resume DIR" >&2
+    echo "usage: launch/deploy.sh CONFIG [--out DIR] [--set key=value ...] [--host NAME] | --resume DIR" >&2
     exit 2
     ;;
 esac

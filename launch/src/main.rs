@@ -1,7 +1,7 @@
 //! `deployctl`: the small Rust helper of the launcher scripts.
 //!
-//! - `deployctl run CONFIG [--out DIR] [--set k=v ...]` / `deployctl run --resume DIR`:
-//!   supervise one deployment (what `launch/deploy.sh` runs; see `launch::supervisor`).
+//! - `deployctl run CONFIG [--out DIR] [--set k=v ...] [--host NAME]` / `deployctl run --resume DIR`:
+//!   supervise one deployment (with `--host`, one host's share and its gateway) (what `launch/deploy.sh` runs; see `launch::supervisor`).
 //! - `deployctl prepare CONFIG --out DIR [--set k=v ...]`: validate and write DIR/config.toml;
 //!   prints N (the number of agents) on stdout for the script.
 //! - `deployctl resume-step --run-dir DIR`: the step `deploy.sh --resume` continues from.
@@ -40,6 +40,9 @@ enum Command {
         /// Continue the run in DIR from the last step every process checkpointed.
         #[arg(long, conflicts_with_all = ["config", "out"])]
         resume: Option<PathBuf>,
+        /// With [hosts]: start this host's share of the deployment and its gateway.
+        #[arg(long)]
+        host: Option<String>,
     },
     /// Validate CONFIG (with overrides) and write the run folder.
     Prepare {
@@ -95,6 +98,7 @@ fn main() -> ExitCode {
             out,
             overrides,
             resume,
+            host,
         } => {
             if config.is_none() && resume.is_none() {
                 eprintln!("deploy: usage: launch/deploy.sh CONFIG [--out DIR] [--set key=value ...] | --resume DIR");
@@ -105,6 +109,7 @@ fn main() -> ExitCode {
                 out: resume.clone().or(out),
                 overrides,
                 resume: resume.is_some(),
+                host,
             }));
         }
         Command::Prepare {

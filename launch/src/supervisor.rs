@@ -27,6 +27,7 @@ use std::time::{Duration, SystemTime, UNIX_EPOCH};
 use tokio::signal::unix::{signal, SignalKind};
 use tokio::task::JoinSet;
 
+use protocol::peers::Role;
 use protocol::runtime::{ProcessError, RunDir};
 use protocol::tables::csv_bytes;
 
@@ -39,6 +40,8 @@ pub struct RunRequest {
     pub overrides: Vec<String>,
     /// Continue the run in `out` from its last common checkpoint.
     pub resume: bool,
+    /// The host of `[hosts]` whose share (and gateway) to start; None: one host, all.
+    pub host: Option<String>,
 }
 
 /// The lock file in every run folder (holds the supervisor's pid).
@@ -189,7 +192,10 @@ enum Outcome {
 struct Deployment {
     out: PathBuf,
     bin: PathBuf,
-    n: usize,
+    /// The processes this supervisor starts: every role, or one host's share.
+    roles: Vec<Role>,
+    /// With `[hosts]`: this host's name; its gateway is started beside its roles.
+    host: Option<String>,
     grace: Duration,
     lock_fd: i32,
 }
@@ -224,15 +230,24 @@ impl Deployment {
         resume: Option<u64>,
         reaped: &mut JoinSet<(u32, std::io::Result<std::process::ExitStatus>)>,
     ) -> Result<HashMap<u32, Child>, Exit> {
-        let mut roles: Vec<(String, String, Vec<String>)> = vec![
-            ("world".into(), "world".into(), vec![]),
-            ("arbiter".into(), "arbiter".into(), vec![]),
-        ];
-        for i in 0..self.n {
+        let mut roles: Vec<(String, String, Vec<String>)> = self
+            .roles
+            .iter()
+            .map(|role| match role {
+                Role::World => ("world".into(), "world".into(), vec![]),
+                Role::Arbiter => ("arbiter".into(), "arbiter".into(), vec![]),
+                Role::Agent(i) => (
+                    role.node_name(),
+                    "agent".into(),
+                    vec!["--id".into(), i.to_string()],
+                ),
+            })
+            .collect();
+        if let Some(host) = &self.host {
             roles.push((
-                format!("agent-{i}"),
-                "agent".into(),
-                vec!["--id".into(), i.to_string()],
+                "gateway".into(),
+                "gateway".into(),
+                vec!["--host".into(), host.clone()],
             ));
         }
         let mut children = HashMap::new();
@@ -249,7 +264,7 @@ impl Deployment {
                 .map_err(|e| Exit(7, format!("{}: {e}", log_path.display())))?;
             let mut cmd = tokio::process::Command::new(self.bin.join(&binary));
             cmd.arg("--run-dir").arg(&self.out).args(&extra);
-            if let Some(step) = resume {
+            if let (Some(step), false) = (resume, binary == "gateway") {
                 cmd.arg("--resume-step").arg(step.to_string());
             }
             cmd.stdin(std::process::Stdio::null())
@@ -287,8 +302,11 @@ impl Deployment {
             children.insert(pid, Child { name, pid });
         }
         say(format!(
-            "{} processes started, outputs in {}",
-            self.n + 2,
+            "{} processes started{}, outputs in {}",
+            children.len(),
+            self.host.as_ref().map_or(String::new(), |h| format!(
+                " on host {h} (its share and its gateway)"
+            )),
             self.out.display()
         ));
         Ok(children)
@@ -383,9 +401,10 @@ impl Deployment {
 
     /// The largest "at step S" of this attempt's exit records (the step a failure came at).
     fn failed_at(&self) -> Option<u64> {
-        let mut names = vec!["world".to_string(), "arbiter".to_string()];
-        names.extend((0..self.n).map(|i| format!("agent-{i}")));
-        names
+        self.roles
+            .iter()
+            .map(|r| r.node_name())
+            .collect::<Vec<_>>()
             .iter()
             .filter_map(|name| {
                 let text =
@@ -487,10 +506,44 @@ async fn supervise(request: RunRequest) -> Result<u8, Exit> {
     } else {
         crate::prepare::prepare(request.config.as_ref().unwrap(), &out, &request.overrides)?
     };
+    let roles = match (&request.host, config.hosts.is_empty()) {
+        (None, true) => Role::all(config.n_agents),
+        (None, false) => {
+            return Err(Exit(
+                2,
+                format!(
+                    "the config places its processes on hosts {}: start each host's share with --host NAME",
+                    config.hosts.keys().cloned().collect::<Vec<_>>().join(", ")
+                ),
+            ))
+        }
+        (Some(host), true) => {
+            return Err(Exit(
+                2,
+                format!("--host {host}: the config has no [hosts] section (a deployment on one machine needs no --host)"),
+            ))
+        }
+        (Some(host), false) => config.roles_on(host).ok_or_else(|| {
+            Exit(
+                2,
+                format!(
+                    "--host {host}: no such host in [hosts] (hosts: {})",
+                    config.hosts.keys().cloned().collect::<Vec<_>>().join(", ")
+                ),
+            )
+        })?,
+    };
+    if request.resume && request.host.is_some() {
+        return Err(Exit(
+            2,
+            "--resume with --host: a deployment across hosts cannot resume yet (every host would have to agree on one checkpoint step); start it again".into(),
+        ));
+    }
     let out = std::fs::canonicalize(&out).unwrap_or(out);
     let deployment = Deployment {
         bin: bin_dir(),
-        n: config.n_agents,
+        roles,
+        host: request.host.clone(),
         grace: Duration::from_secs_f64(
             std::env::var("PDC_GRACE_S")
                 .ok()
@@ -587,7 +640,7 @@ async fn supervise(request: RunRequest) -> Result<u8, Exit> {
         Outcome::Finished => {
             say(format!(
                 "all {} processes finished; outputs in {}",
-                deployment.n + 2,
+                deployment.roles.len() + deployment.host.is_some() as usize,
                 out.display()
             ));
             0

@@ -204,3 +204,82 @@ const _: () = assert!(core::mem::size_of::<ObsRecord>() == 4 * (MAX_OBS_DIM + PA
 const _: () =
     assert!(core::mem::size_of::<ActionRecord>() == 4 * (MAX_CONTROL_DIM + PAYLOAD_DIM) + 4);
 const _: () = assert!(core::mem::size_of::<DeliveryRecord>() == 4 * PAYLOAD_DIM + 8);
+
+/// A part of a sample that crosses hosts as its `#[repr(C)]` bytes (the gateway's wire
+/// format): every field a number or an array of numbers, padding explicit (the size
+/// asserts above), so every byte pattern is a value of the type.
+///
+/// # Safety
+/// Implement only for `#[repr(C)]` types of numeric fields without implicit padding.
+pub unsafe trait Plain: Copy + 'static {
+    /// The bytes of `items`, in memory order.
+    fn bytes_of(items: &[Self]) -> &[u8] {
+        // SAFETY: `Self` has no implicit padding, so every byte is initialised.
+        unsafe {
+            std::slice::from_raw_parts(items.as_ptr().cast::<u8>(), std::mem::size_of_val(items))
+        }
+    }
+
+    /// The value `bytes` hold (None: not exactly one value's bytes).
+    fn read(bytes: &[u8]) -> Option<Self> {
+        (bytes.len() == std::mem::size_of::<Self>())
+            // SAFETY: the length matches and every byte pattern is a value (trait contract).
+            .then(|| unsafe { std::ptr::read_unaligned(bytes.as_ptr().cast::<Self>()) })
+    }
+
+    /// Overwrites `items` with `bytes` (false, and nothing written: another length).
+    fn copy_from(items: &mut [Self], bytes: &[u8]) -> bool {
+        if bytes.len() != std::mem::size_of_val(items) {
+            return false;
+        }
+        // SAFETY: same length; every byte pattern is a value (trait contract).
+        unsafe {
+            std::ptr::copy_nonoverlapping(
+                bytes.as_ptr(),
+                items.as_mut_ptr().cast::<u8>(),
+                bytes.len(),
+            )
+        };
+        true
+    }
+}
+
+// SAFETY: each is `#[repr(C)]` of u64/u32/u8/f32 fields and arrays, its padding an
+// explicit field (sizes asserted above).
+unsafe impl Plain for StepHeader {}
+unsafe impl Plain for ObsHeader {}
+unsafe impl Plain for ObsRecord {}
+unsafe impl Plain for ActionHeader {}
+unsafe impl Plain for ActionRecord {}
+unsafe impl Plain for DeliveryRecord {}
+
+#[cfg(test)]
+mod plain_tests {
+    use super::*;
+
+    #[test]
+    fn a_sample_part_round_trips_through_its_bytes() {
+        let mut u = [0.0; MAX_CONTROL_DIM];
+        u[0] = -0.5;
+        let records = [
+            ActionRecord::new(u, [1.0, 2.0, 3.0, 4.0], 7),
+            ActionRecord::default(),
+        ];
+        let bytes = ActionRecord::bytes_of(&records).to_vec();
+        assert_eq!(bytes.len(), 2 * std::mem::size_of::<ActionRecord>());
+        let mut back = [ActionRecord::default(); 2];
+        assert!(ActionRecord::copy_from(&mut back, &bytes));
+        assert_eq!(back, records);
+        assert!(
+            !ActionRecord::copy_from(&mut back[..1], &bytes),
+            "a length mismatch writes nothing"
+        );
+        let h = ActionHeader {
+            step: 9,
+            agent: 2,
+            last: 0,
+        };
+        assert_eq!(ActionHeader::read(ActionHeader::bytes_of(&[h])), Some(h));
+        assert_eq!(ActionHeader::read(&[0u8; 3]), None);
+    }
+}

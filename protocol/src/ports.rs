@@ -224,7 +224,7 @@ fn receive_checked<P: ZeroCopySend + std::fmt::Debug, H: ZeroCopySend + std::fmt
 }
 
 /// Loans a slice of `len` records, writes the header and the records, sends it.
-fn publish<P, H>(
+pub fn publish<P, H>(
     kind: &'static str,
     publisher: &Publisher<Ipc, [P], H>,
     len: usize,
@@ -247,7 +247,7 @@ where
 }
 
 /// A publisher of `service` whose samples hold up to `len` records.
-fn publisher<P: ZeroCopySend + std::fmt::Debug, H: ZeroCopySend + std::fmt::Debug>(
+pub fn publisher<P: ZeroCopySend + std::fmt::Debug, H: ZeroCopySend + std::fmt::Debug>(
     service: &PortFactory<Ipc, [P], H>,
     len: usize,
     what: &str,
@@ -259,7 +259,7 @@ fn publisher<P: ZeroCopySend + std::fmt::Debug, H: ZeroCopySend + std::fmt::Debu
         .map_err(|e| ServiceError::iox(format!("{what} publisher"), e))
 }
 
-fn subscriber<P: ZeroCopySend + std::fmt::Debug, H: ZeroCopySend + std::fmt::Debug>(
+pub fn subscriber<P: ZeroCopySend + std::fmt::Debug, H: ZeroCopySend + std::fmt::Debug>(
     service: &PortFactory<Ipc, [P], H>,
     what: &str,
 ) -> Result<Subscriber<Ipc, [P], H>, ServiceError> {
@@ -269,7 +269,7 @@ fn subscriber<P: ZeroCopySend + std::fmt::Debug, H: ZeroCopySend + std::fmt::Deb
         .map_err(|e| ServiceError::iox(format!("{what} subscriber"), e))
 }
 
-fn notifier(service: &WakeService, whom: &str) -> Result<Notifier<Ipc>, ServiceError> {
+pub fn notifier(service: &WakeService, whom: &str) -> Result<Notifier<Ipc>, ServiceError> {
     service
         .notifier_builder()
         .create()

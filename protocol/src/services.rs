@@ -22,6 +22,7 @@ use crate::config::Config;
 use crate::messages::{
     ActionHeader, ActionRecord, DeliveryRecord, ObsHeader, ObsRecord, StepHeader,
 };
+use crate::peers::Role;
 
 pub type Ipc = ipc::Service;
 pub type ObsService = publish_subscribe::PortFactory<Ipc, [ObsRecord], ObsHeader>;
@@ -170,6 +171,10 @@ fn restrict_global_mgmt(iox: &iceoryx2::config::Config) {
 /// oldest sample (iceoryx2's safe overflow), it does not block the publisher.
 pub const OBSERVERS: usize = 4;
 
+/// Nodes a host's gateway opens besides its stand-ins (which replace the remote roles'
+/// nodes): one per thread, inbound and outbound.
+pub const GATEWAY_NODES: usize = 2;
+
 /// The deployment's iceoryx2 config in its run folder, for outside clients
 /// (`iceoryx2.config.from_file` in Python, `Config::from_file` in Rust).
 pub const IOX_CONFIG_FILE: &str = "iceoryx2.toml";
@@ -229,8 +234,9 @@ impl Services {
     pub fn open(node: &Node<Ipc>, config: &Config) -> Result<Self, ServiceError> {
         let n = config.n_agents;
         let observers = OBSERVERS;
-        // Room for every process of the deployment plus the observers.
-        let max_nodes = n + 2 + observers;
+        // Room for every process of the deployment, a gateway's two nodes (a deployment
+        // across hosts) and the observers.
+        let max_nodes = n + 2 + GATEWAY_NODES + observers;
         let obs = open_retrying("service pdc/obs", || {
             Ok(node
                 .service_builder(&name("pdc/obs")?)
@@ -292,19 +298,83 @@ impl Services {
     /// Whether every port of a full deployment is connected: each process waits for this
     /// before its first send, because samples sent before a subscriber exists are gone.
     pub fn all_ports_connected(&self) -> bool {
-        let n = self.n_agents;
+        self.port_counts()
+            .covers(&PortCounts::of(&Role::all(self.n_agents)))
+    }
+
+    /// How many ports of each kind the services have now.
+    pub fn port_counts(&self) -> PortCounts {
         let obs = self.obs.dynamic_config();
         let actions = self.actions.dynamic_config();
         let delivery = self.delivery.dynamic_config();
-        obs.number_of_publishers() >= 1
-            && obs.number_of_subscribers() > n // N agents and the arbiter
-            && actions.number_of_publishers() >= n
-            && actions.number_of_subscribers() >= 2
-            && delivery.number_of_publishers() >= 1
-            && delivery.number_of_subscribers() >= n
-            && self.wake_agents.dynamic_config().number_of_listeners() >= n
-            && self.wake_world.dynamic_config().number_of_listeners() >= 1
-            && self.wake_arbiter.dynamic_config().number_of_listeners() >= 1
+        PortCounts {
+            obs_publishers: obs.number_of_publishers(),
+            obs_subscribers: obs.number_of_subscribers(),
+            action_publishers: actions.number_of_publishers(),
+            action_subscribers: actions.number_of_subscribers(),
+            delivery_publishers: delivery.number_of_publishers(),
+            delivery_subscribers: delivery.number_of_subscribers(),
+            agent_listeners: self.wake_agents.dynamic_config().number_of_listeners(),
+            world_listeners: self.wake_world.dynamic_config().number_of_listeners(),
+            arbiter_listeners: self.wake_arbiter.dynamic_config().number_of_listeners(),
+        }
+    }
+}
+
+/// Ports of each kind on a deployment's services: those some roles open (the table in
+/// `ports`), or those that exist now ([`Services::port_counts`]).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct PortCounts {
+    pub obs_publishers: usize,
+    pub obs_subscribers: usize,
+    pub action_publishers: usize,
+    pub action_subscribers: usize,
+    pub delivery_publishers: usize,
+    pub delivery_subscribers: usize,
+    pub agent_listeners: usize,
+    pub world_listeners: usize,
+    pub arbiter_listeners: usize,
+}
+
+impl PortCounts {
+    /// The ports `roles` open between them.
+    pub fn of(roles: &[Role]) -> Self {
+        let mut c = Self::default();
+        for role in roles {
+            match role {
+                Role::World => {
+                    c.obs_publishers += 1;
+                    c.action_subscribers += 1;
+                    c.world_listeners += 1;
+                }
+                Role::Arbiter => {
+                    c.delivery_publishers += 1;
+                    c.action_subscribers += 1;
+                    c.obs_subscribers += 1;
+                    c.arbiter_listeners += 1;
+                }
+                Role::Agent(_) => {
+                    c.action_publishers += 1;
+                    c.obs_subscribers += 1;
+                    c.delivery_subscribers += 1;
+                    c.agent_listeners += 1;
+                }
+            }
+        }
+        c
+    }
+
+    /// Whether there are at least as many ports of every kind as in `need`.
+    pub fn covers(&self, need: &PortCounts) -> bool {
+        self.obs_publishers >= need.obs_publishers
+            && self.obs_subscribers >= need.obs_subscribers
+            && self.action_publishers >= need.action_publishers
+            && self.action_subscribers >= need.action_subscribers
+            && self.delivery_publishers >= need.delivery_publishers
+            && self.delivery_subscribers >= need.delivery_subscribers
+            && self.agent_listeners >= need.agent_listeners
+            && self.world_listeners >= need.world_listeners
+            && self.arbiter_listeners >= need.arbiter_listeners
     }
 }
 
@@ -329,6 +399,34 @@ mod tests {
         assert_eq!(file, iox_config(&deployment_prefix(&dir)).unwrap());
         assert!(!file.global.node.cleanup_dead_nodes_on_destruction);
         std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn a_full_deployment_is_the_sum_of_its_roles_ports() {
+        let all = PortCounts::of(&Role::all(3));
+        assert_eq!(
+            all,
+            PortCounts {
+                obs_publishers: 1,
+                obs_subscribers: 4, // 3 agents and the arbiter
+                action_publishers: 3,
+                action_subscribers: 2,
+                delivery_publishers: 1,
+                delivery_subscribers: 3,
+                agent_listeners: 3,
+                world_listeners: 1,
+                arbiter_listeners: 1,
+            }
+        );
+        let host_a = PortCounts::of(&[Role::World, Role::Arbiter]);
+        assert!(all.covers(&host_a) && !host_a.covers(&all));
+        let host_b = PortCounts::of(&[Role::Agent(0), Role::Agent(1), Role::Agent(2)]);
+        let mut sum = host_a;
+        sum.obs_subscribers += host_b.obs_subscribers;
+        sum.action_publishers += host_b.action_publishers;
+        sum.delivery_subscribers += host_b.delivery_subscribers;
+        sum.agent_listeners += host_b.agent_listeners;
+        assert_eq!(sum, all);
     }
 
     #[test]

@@ -1,5 +1,5 @@
-//! `pdc-bench [--steps S]`: throughput of whole deployments, and the per-step cost of the
-//! IPC round, measured in one run.
+//! `pdc-bench [--steps S] [--two-hosts] [--link-delay-ms 0,1,10]`: throughput of whole
+//! deployments, and the per-step cost of the IPC round, measured in one run.
 //!
 //! For each case it runs (1) the same per-step work in one process with no IPC (the
 //! processes' own step code: E instances stepped, N random policies acting on their
@@ -7,6 +7,13 @@
 //! and (2) a real deployment through `launch/deploy.sh` (N + 2 processes), and reports
 //! both rates and the difference per step: the cost of the IPC round (publish, wake-ups,
 //! waits, and the scheduling of N + 2 processes on this machine's cores).
+//!
+//! With `--two-hosts` it also runs the Coverage N=3 E=14 case as two hosts on this
+//! machine (world and arbiter on a, agents on b: `launch/configs/two-hosts.toml`), their
+//! gateways linked over TCP on 127.0.0.1, directly or through `launch/linkdelay.py`
+//! (each direction delayed by the given milliseconds), and reports steps/s, µs per step
+//! against the one-host deployment, and the bytes per step on the link (the gateways'
+//! payload, both directions) beside the emulated radio's bytes per step.
 
 use std::path::PathBuf;
 use std::process::Command;
@@ -28,6 +35,15 @@ struct Args {
     /// Folder for the deployments' run folders.
     #[arg(long, default_value = "runs/bench")]
     out: PathBuf,
+    /// Also measure the deployment across two hosts (see above).
+    #[arg(long)]
+    two_hosts: bool,
+    /// One-way link delays of the two-host case, in milliseconds (0: direct).
+    #[arg(long, value_delimiter = ',', default_value = "0,1,10")]
+    link_delay_ms: Vec<f64>,
+    /// Only the two-host case (with --two-hosts).
+    #[arg(long)]
+    only_two_hosts: bool,
 }
 
 struct Case {
@@ -67,6 +83,11 @@ fn main() {
         "{:<20} {:>14} {:>14} {:>16} {:>14} {:>16}",
         "case", "in-proc st/s", "deploy st/s", "deploy env-st/s", "IPC us/step", "us/step deploy"
     );
+    let cases: Vec<Case> = if args.only_two_hosts {
+        vec![]
+    } else {
+        cases.into_iter().collect()
+    };
     for case in cases {
         let path = root.join("launch/configs").join(case.config);
         let sets = [
@@ -105,6 +126,151 @@ fn main() {
             deployed * case.n_envs as f64,
             ipc,
             per_step_deploy
+        );
+    }
+    if args.two_hosts {
+        two_hosts(&root, &args);
+    }
+}
+
+fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .and_then(|l| l.local_addr())
+        .map(|a| a.port())
+        .expect("a free port on 127.0.0.1")
+}
+
+fn read_summary(path: &std::path::Path) -> toml::Table {
+    std::fs::read_to_string(path)
+        .unwrap_or_else(|e| panic!("{}: {e}", path.display()))
+        .parse()
+        .unwrap()
+}
+
+/// Starts `deploy.sh CONFIG SETS` (with `--host` if given) into `out`.
+fn deploy(
+    root: &std::path::Path,
+    config: &str,
+    out: &std::path::Path,
+    sets: &[String],
+    host: Option<&str>,
+) -> std::process::Child {
+    let _ = std::fs::remove_dir_all(out);
+    let mut cmd = Command::new(root.join("launch/deploy.sh"));
+    cmd.arg(root.join("launch/configs").join(config))
+        .arg("--out")
+        .arg(out);
+    for s in sets {
+        cmd.arg("--set").arg(s);
+    }
+    if let Some(h) = host {
+        cmd.arg("--host").arg(h);
+    }
+    cmd.env("PDC_BIN_DIR", root.join("target/release"))
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .expect("deploy.sh runs")
+}
+
+/// The two-host case: one host, then two hosts at each link delay.
+fn two_hosts(root: &std::path::Path, args: &Args) {
+    println!();
+    println!("two hosts on this machine (coverage N=3 E=14, random policy; world+arbiter on a, 3 agents on b)");
+    println!(
+        "{:<22} {:>8} {:>10} {:>10} {:>15} {:>12} {:>13}",
+        "case", "steps", "steps/s", "us/step", "us/step vs one", "link B/step", "radio B/step"
+    );
+    let base = |steps: u64| {
+        vec![
+            "n_envs=14".to_string(),
+            format!("steps={steps}"),
+            "policy.kind=\"random\"".to_string(),
+        ]
+    };
+    let out = root.join(&args.out).join("two-hosts");
+    let one_out = out.join("one-host");
+    let mut one = deploy(root, "smoke.toml", &one_out, &base(args.steps), None);
+    assert!(
+        one.wait().unwrap().success(),
+        "the one-host deployment failed"
+    );
+    let one_rate = read_summary(&one_out.join("world_summary.toml"))["steps_per_s"]
+        .as_float()
+        .unwrap();
+    let radio = read_summary(&one_out.join("arbiter_summary.toml"))["bytes_per_round"]
+        .as_float()
+        .unwrap()
+        * 14.0;
+    println!(
+        "{:<22} {:>8} {:>10.0} {:>10.1} {:>15} {:>12} {:>13.1}",
+        "one host (IPC)",
+        args.steps,
+        one_rate,
+        1e6 / one_rate,
+        "-",
+        "-",
+        radio
+    );
+    for &delay in &args.link_delay_ms {
+        // A delayed link is slow by design: fewer steps keep the case near a minute.
+        let steps = if delay > 0.0 {
+            ((20_000.0 / delay) as u64).min(args.steps)
+        } else {
+            args.steps
+        };
+        let port_a = free_port();
+        let mut relay = None;
+        let port_b = if delay > 0.0 {
+            let port = free_port();
+            relay = Some(
+                Command::new("python3")
+                    .arg(root.join("launch/linkdelay.py"))
+                    .args([port.to_string(), port_a.to_string(), delay.to_string()])
+                    .spawn()
+                    .expect("python3 runs launch/linkdelay.py"),
+            );
+            std::thread::sleep(std::time::Duration::from_millis(500));
+            port
+        } else {
+            port_a
+        };
+        let mut sets = base(steps);
+        sets.push(format!("hosts.a.listen=\"tcp/127.0.0.1:{port_a}\""));
+        sets.push(format!("hosts.b.connect=\"tcp/127.0.0.1:{port_b}\""));
+        let out_a = out.join(format!("delay-{delay}ms-a"));
+        let out_b = out.join(format!("delay-{delay}ms-b"));
+        let mut b = deploy(root, "two-hosts.toml", &out_b, &sets, Some("b"));
+        let mut a = deploy(root, "two-hosts.toml", &out_a, &sets, Some("a"));
+        let (sa, sb) = (a.wait().unwrap(), b.wait().unwrap());
+        if let Some(mut r) = relay {
+            let _ = r.kill();
+            let _ = r.wait();
+        }
+        assert!(
+            sa.success() && sb.success(),
+            "the two-host deployment at {delay} ms failed (logs in {})",
+            out.display()
+        );
+        let rate = read_summary(&out_a.join("world_summary.toml"))["steps_per_s"]
+            .as_float()
+            .unwrap();
+        let (header, rows) =
+            protocol::tables::read_csv(&out_a.join("gateway.csv")).expect("gateway.csv");
+        let col = header.iter().position(|c| c == "payload_bytes").unwrap();
+        let link: f64 = rows
+            .iter()
+            .map(|r| r.get(col).unwrap().parse::<f64>().unwrap())
+            .sum();
+        println!(
+            "{:<22} {:>8} {:>10.0} {:>10.1} {:>15.1} {:>12.1} {:>13.1}",
+            format!("two hosts, {delay} ms link"),
+            steps,
+            rate,
+            1e6 / rate,
+            1e6 / rate - 1e6 / one_rate,
+            link / (steps + 1) as f64,
+            radio
         );
     }
 }

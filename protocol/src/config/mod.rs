@@ -8,6 +8,7 @@
 //! - this file: the schema of the top level and of the small sections, their defaults,
 //!   loading, and what the processes derive from a config;
 //! - [`learn`]: `[learn]`, the learner's settings, the paper's as overrides, their checks;
+//! - [`hosts`]: `[hosts.NAME]` and `[gateway]`, a deployment across machines;
 //! - [`network`]: `[network]` and `[[faults]]`, the radio's settings over a run (the
 //!   arbiter's concern), their checks;
 //! - `validate`: the checks of the whole config;
@@ -15,6 +16,7 @@
 
 use std::path::Path;
 
+pub mod hosts;
 pub mod learn;
 pub mod network;
 mod overrides;
@@ -22,6 +24,7 @@ mod overrides;
 mod tests;
 mod validate;
 
+pub use hosts::{GatewayConfig, HostConfig};
 pub use learn::{Activation, LearnConfig, PAPER_LEARN_OVERRIDES};
 pub use network::{BurstConfig, FaultWindow, NetworkConfig, NetworkSettings};
 use overrides::{apply_override, offending_line};
@@ -163,6 +166,10 @@ pub struct SuperviseConfig {
     pub restarts: u32,
 }
 
+fn is_default_gateway(g: &GatewayConfig) -> bool {
+    *g == GatewayConfig::default()
+}
+
 /// Most restarts a config may ask for (a run failing more often is broken, not unlucky).
 pub const MAX_RESTARTS: u32 = 100;
 
@@ -216,6 +223,12 @@ pub struct Config {
     pub output: OutputConfig,
     #[serde(default)]
     pub supervise: SuperviseConfig,
+    /// Which host runs which processes (a deployment across machines); empty: one host.
+    #[serde(default, skip_serializing_if = "std::collections::BTreeMap::is_empty")]
+    pub hosts: std::collections::BTreeMap<String, HostConfig>,
+    /// The gateways' shared settings (read only with `[hosts]`).
+    #[serde(default, skip_serializing_if = "is_default_gateway")]
+    pub gateway: GatewayConfig,
     /// Present in an evaluation run (`launch/evaluate.sh` writes it): every agent loads
     /// its checkpoint from the trained run and acts with the mean action; nothing
     /// learns or checkpoints; the processes write traces of instance 0's first episode.
@@ -299,6 +312,19 @@ impl Config {
     /// The config as TOML, every default written out: what a run records it ran with.
     pub fn to_toml(&self) -> String {
         toml::to_string(self).expect("a Config always serialises")
+    }
+
+    /// The processes host `host` of `[hosts]` runs, in role order (None: no such host).
+    pub fn roles_on(&self, host: &str) -> Option<Vec<crate::peers::Role>> {
+        hosts::roles_of(&self.hosts, host, self.n_agents)
+    }
+
+    /// The host of `[hosts]` that runs `role` (None without `[hosts]`).
+    pub fn host_of(&self, role: crate::peers::Role) -> Option<&str> {
+        self.hosts
+            .keys()
+            .find(|h| self.roles_on(h).is_some_and(|r| r.contains(&role)))
+            .map(String::as_str)
     }
 
     /// Coverage's M (N by default); 1 for Formation.

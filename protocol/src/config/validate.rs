@@ -96,6 +96,23 @@ impl Config {
         if self.output.stats_every == 0 {
             return bad("output.stats_every = 0: must be at least 1".into());
         }
+        super::hosts::validate(&self.hosts, n)?;
+        if !self.hosts.is_empty() && self.supervise.restarts > 0 {
+            return bad(format!(
+                "supervise.restarts = {} with [hosts]: supervised restarts need every process's checkpoints in one run folder; across hosts a failure ends the deployment (set supervise.restarts = 0)",
+                self.supervise.restarts
+            ));
+        }
+        let name = &self.gateway.name;
+        if name.is_empty()
+            || !name
+                .chars()
+                .all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_')
+        {
+            return bad(format!(
+                "gateway.name = {name:?}: letters, digits, '-' and '_' (it is part of every Zenoh key)"
+            ));
+        }
         if self.supervise.restarts > MAX_RESTARTS {
             return bad(format!(
                 "supervise.restarts = {}: must be at most {MAX_RESTARTS}",

@@ -1,0 +1,342 @@
+//! The inbound thread: what arrives over Zenoh is published on this host by the remote
+//! roles' stand-in ports, each sample followed by the wake-up its publisher would send;
+//! liveliness news starts, removes or kills the stand-ins' nodes.
+//!
+//! iceoryx2 ports are not `Send`, so this thread opens its own node and ports; Zenoh's
+//! callbacks hand it [`Inbound`] messages through a channel, in arrival order.
+
+use std::collections::{BTreeMap, BTreeSet, VecDeque};
+use std::path::PathBuf;
+use std::sync::mpsc::{Receiver, RecvTimeoutError};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use iceoryx2::port::notifier::Notifier;
+use iceoryx2::port::publisher::Publisher;
+use protocol::messages::{
+    ActionHeader, ActionRecord, DeliveryRecord, ObsHeader, ObsRecord, StepHeader,
+};
+use protocol::peers::Role;
+use protocol::ports::{notifier, publish, publisher, Expect};
+use protocol::services::{create_node, Ipc, Services};
+use protocol::Config;
+
+use crate::plan::{Kind, Plan};
+use crate::stand_in::StandIn;
+use crate::wire::{decode, Frame};
+use crate::{Failure, LinkStats, Shared};
+
+/// What Zenoh's callbacks hand the inbound thread.
+#[derive(Debug)]
+pub enum Inbound {
+    /// A sample of `kind` from another host, as its bytes.
+    Data(Kind, Vec<u8>),
+    /// A host's gateway is ready (`alive`) or gone; with its config hash.
+    Host {
+        host: String,
+        hash: String,
+        alive: bool,
+    },
+    /// A remote role's liveliness token appeared or went.
+    Role { role: Role, alive: bool },
+    /// A remote role died (sent before its token goes).
+    Died(Role),
+}
+
+/// The stand-in ports this thread publishes through.
+struct Publishers {
+    obs: Option<(Publisher<Ipc, [ObsRecord], ObsHeader>, Notifier<Ipc>)>,
+    delivery: Option<(Publisher<Ipc, [DeliveryRecord], StepHeader>, Notifier<Ipc>)>,
+    /// Per remote agent: its action publisher and its two wake-ups (world, arbiter).
+    actions: BTreeMap<
+        u32,
+        (
+            Publisher<Ipc, [ActionRecord], ActionHeader>,
+            Notifier<Ipc>,
+            Notifier<Ipc>,
+        ),
+    >,
+}
+
+pub struct InboundThread {
+    pub run_dir: PathBuf,
+    pub config: Config,
+    pub plan: Plan,
+    pub hash: String,
+    pub shared: Arc<Shared>,
+    pub rx: Receiver<Inbound>,
+}
+
+impl InboundThread {
+    /// Runs until the gateway stops; returns what arrived.
+    pub fn run(self) -> LinkStats {
+        let mut stats = LinkStats::default();
+        if let Err(f) = self.serve(&mut stats) {
+            self.shared.fail(f);
+        }
+        stats
+    }
+
+    fn serve(&self, stats: &mut LinkStats) -> Result<(), Failure> {
+        let iox =
+            protocol::services::iox_config(&protocol::services::deployment_prefix(&self.run_dir))
+                .map_err(Failure::iox)?;
+        let node = create_node(&iox, "gateway-in").map_err(Failure::iox)?;
+        let services = Services::open(&node, &self.config).map_err(Failure::iox)?;
+        let expect = Expect::of(&self.config);
+        let poll = Duration::from_millis(self.config.timeouts.liveness_poll_ms.min(50));
+        let mut ready: BTreeSet<String> = BTreeSet::new();
+        let mut publishers: Option<Publishers> = None;
+        let mut stand_ins: BTreeMap<Role, StandIn> = BTreeMap::new();
+        let mut died: BTreeSet<Role> = BTreeSet::new();
+        let mut pending: VecDeque<(Kind, Vec<u8>)> = VecDeque::new();
+        let started = Instant::now();
+        let startup = Duration::from_secs_f64(self.config.timeouts.startup_s);
+        let result = loop {
+            if self.shared.stopping() {
+                break Ok(());
+            }
+            if publishers.is_none() && started.elapsed() > startup * 2 {
+                let missing: Vec<&String> = self
+                    .plan
+                    .others
+                    .iter()
+                    .filter(|h| !ready.contains(*h))
+                    .collect();
+                break Err(Failure::new(5, format!(
+                    "no gateway of host(s) {} appeared within {:.1} s (is it started, with the same config, and can it reach this host?)",
+                    missing.iter().map(|s| s.as_str()).collect::<Vec<_>>().join(", "),
+                    (startup * 2).as_secs_f64()
+                )));
+            }
+            let message = match self.rx.recv_timeout(poll) {
+                Ok(m) => m,
+                Err(RecvTimeoutError::Timeout) => {
+                    if let Some(role) = stand_ins
+                        .iter_mut()
+                        .find_map(|(r, s)| s.ended().then_some(*r))
+                    {
+                        break Err(Failure::new(
+                            1,
+                            format!("the stand-in of {role} ended on its own"),
+                        ));
+                    }
+                    continue;
+                }
+                Err(RecvTimeoutError::Disconnected) => break Ok(()),
+            };
+            match message {
+                Inbound::Host {
+                    host,
+                    hash,
+                    alive: true,
+                } => {
+                    if hash != self.hash {
+                        break Err(Failure::new(2, format!(
+                            "host {host} runs another config (hash {hash}, here {}): start every host from the same config and --set overrides",
+                            self.hash
+                        )));
+                    }
+                    if !self.plan.others.contains(&host) {
+                        continue;
+                    }
+                    tracing::info!("host {host}'s gateway is ready");
+                    ready.insert(host);
+                    if publishers.is_none() && self.plan.others.iter().all(|h| ready.contains(h)) {
+                        publishers = Some(self.open_publishers(&services)?);
+                        for role in self.plan.remote_roles() {
+                            let s = StandIn::spawn(&self.run_dir, role).map_err(|e| {
+                                Failure::new(1, format!("cannot start the stand-in of {role}: {e}"))
+                            })?;
+                            stand_ins.insert(role, s);
+                        }
+                        self.shared.set_remote_ready();
+                        tracing::info!(
+                            "every host is ready: stand-ins of {} running",
+                            self.plan
+                                .remote_roles()
+                                .iter()
+                                .map(|r| r.to_string())
+                                .collect::<Vec<_>>()
+                                .join(", ")
+                        );
+                        while let Some((kind, bytes)) = pending.pop_front() {
+                            self.deliver(
+                                kind,
+                                &bytes,
+                                &expect,
+                                publishers.as_ref().unwrap(),
+                                stats,
+                            )?;
+                        }
+                    }
+                }
+                Inbound::Host {
+                    host, alive: false, ..
+                } => {
+                    let lost: Vec<Role> = self
+                        .plan
+                        .remote
+                        .iter()
+                        .filter(|(r, h)| *h == host && stand_ins.contains_key(r))
+                        .map(|(r, _)| *r)
+                        .collect();
+                    if lost.is_empty() {
+                        tracing::info!("host {host}'s gateway left after its processes");
+                        continue;
+                    }
+                    for role in &lost {
+                        if let Some(s) = stand_ins.remove(role) {
+                            s.die();
+                        }
+                    }
+                    let names: Vec<String> = lost.iter().map(|r| r.to_string()).collect();
+                    self.shared.fail(Failure::new(3, format!(
+                        "host {host}'s gateway is gone (killed, or cut off longer than the link's lease) while {} ran there: they count as dead here",
+                        names.join(", ")
+                    )));
+                }
+                Inbound::Died(role) => {
+                    died.insert(role);
+                }
+                Inbound::Role { role, alive } => {
+                    if alive {
+                        continue;
+                    }
+                    if let Some(s) = stand_ins.remove(&role) {
+                        if died.contains(&role) {
+                            tracing::warn!(
+                                "{role} died on host {}",
+                                self.plan.host_of(role).unwrap_or("?")
+                            );
+                            s.die();
+                        } else {
+                            tracing::info!("{role} left cleanly");
+                            s.leave();
+                        }
+                    }
+                }
+                Inbound::Data(kind, bytes) => match &publishers {
+                    Some(p) => self.deliver(kind, &bytes, &expect, p, stats)?,
+                    None => pending.push_back((kind, bytes)),
+                },
+            }
+        };
+        // Whatever is still standing in for a remote role leaves with the gateway: a
+        // clean stop removes the nodes (a failure above kills them instead).
+        let failed = result.is_err() || self.shared.failed();
+        for (_, s) in stand_ins {
+            if failed {
+                s.die();
+            } else {
+                s.leave();
+            }
+        }
+        result
+    }
+
+    /// The stand-in ports that publish: a remote world's observations, a remote
+    /// arbiter's deliveries, each remote agent's actions, where some local role reads.
+    fn open_publishers(&self, s: &Services) -> Result<Publishers, Failure> {
+        let (e, n) = (self.config.n_envs, self.config.n_agents);
+        let reads = |kind: Kind| self.plan.local.iter().any(|&r| kind.read_by(r));
+        let mut p = Publishers {
+            obs: None,
+            delivery: None,
+            actions: BTreeMap::new(),
+        };
+        for role in self.plan.remote_roles() {
+            match role {
+                Role::World if reads(Kind::Obs) => {
+                    p.obs = Some((
+                        publisher(&s.obs, e * n, "stand-in observation").map_err(Failure::iox)?,
+                        notifier(&s.wake_agents, "stand-in agent").map_err(Failure::iox)?,
+                    ));
+                }
+                Role::Arbiter if reads(Kind::Delivery) => {
+                    p.delivery = Some((
+                        publisher(&s.delivery, e * n, "stand-in delivery").map_err(Failure::iox)?,
+                        notifier(&s.wake_agents, "stand-in agent").map_err(Failure::iox)?,
+                    ));
+                }
+                Role::Agent(i) if reads(Kind::Actions) => {
+                    p.actions.insert(
+                        i as u32,
+                        (
+                            publisher(&s.actions, e, "stand-in action").map_err(Failure::iox)?,
+                            notifier(&s.wake_world, "stand-in world").map_err(Failure::iox)?,
+                            notifier(&s.wake_arbiter, "stand-in arbiter").map_err(Failure::iox)?,
+                        ),
+                    );
+                }
+                _ => {}
+            }
+        }
+        Ok(p)
+    }
+
+    /// Checks a frame and publishes it on this host, then wakes its readers.
+    fn deliver(
+        &self,
+        kind: Kind,
+        bytes: &[u8],
+        expect: &Expect,
+        p: &Publishers,
+        stats: &mut LinkStats,
+    ) -> Result<(), Failure> {
+        let frame = decode(kind, bytes, expect).map_err(|e| {
+            Failure::new(
+                e.exit_code(),
+                format!("a {} frame from another host: {e}", kind.name()),
+            )
+        })?;
+        stats.count(kind, bytes.len());
+        let wake = |n: &Notifier<Ipc>| {
+            n.notify()
+                .map(|_| ())
+                .map_err(|e| Failure::new(6, format!("wake-up: {e:?}")))
+        };
+        let sent = |r: Result<(), protocol::runtime::ProcessError>| {
+            r.map_err(|e| Failure::new(6, e.to_string()))
+        };
+        match frame {
+            Frame::Obs(h, records) => {
+                let Some((publisher, agents)) = &p.obs else {
+                    return Ok(());
+                };
+                sent(publish("observation", publisher, records.len(), h, |out| {
+                    out.copy_from_slice(&records);
+                    Ok(())
+                }))?;
+                wake(agents)
+            }
+            Frame::Delivery(h, records) => {
+                let Some((publisher, agents)) = &p.delivery else {
+                    return Ok(());
+                };
+                sent(publish("delivery", publisher, records.len(), h, |out| {
+                    out.copy_from_slice(&records);
+                    Ok(())
+                }))?;
+                wake(agents)
+            }
+            Frame::Actions(h, records) => {
+                let Some((publisher, world, arbiter)) = p.actions.get(&h.agent) else {
+                    if self.plan.local.contains(&Role::Agent(h.agent as usize)) {
+                        return Err(Failure::new(8, format!(
+                            "an action sample of agent {} arrived from another host, but agent {} runs here",
+                            h.agent, h.agent
+                        )));
+                    }
+                    return Ok(());
+                };
+                sent(publish("action", publisher, records.len(), h, |out| {
+                    out.copy_from_slice(&records);
+                    Ok(())
+                }))?;
+                wake(world)?;
+                wake(arbiter)
+            }
+        }
+    }
+}

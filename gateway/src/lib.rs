@@ -1,0 +1,111 @@
+//! The gateway of one host of a deployment across machines: it mirrors the deployment's
+//! iceoryx2 services between this host and the others over Zenoh, so that world,
+//! arbiter and agents run unchanged wherever they are.
+//!
+//! - [`plan`]: what this host mirrors, decided from the config alone; the Zenoh keys.
+//! - [`wire`]: a sample on the link (its `#[repr(C)]` bytes), checked on arrival.
+//! - [`outbound`]: the main thread: local samples out, local liveness as tokens.
+//! - [`inbound`]: remote samples published here by stand-in ports, remote liveness.
+//! - [`stand_in`]: the node of a remote role on this host (a child process).
+//!
+//! Exit codes: 0 every local process finished; 2 bad arguments or config, or another
+//! host runs another config; 3 another host was lost while its processes ran; 5 this
+//! host's processes or another host's gateway did not appear in time; 6 iceoryx2 or
+//! Zenoh failed; 8 a frame broke the protocol; 130 terminated.
+
+pub mod inbound;
+pub mod outbound;
+pub mod plan;
+pub mod stand_in;
+pub mod wire;
+
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Mutex;
+
+use plan::Kind;
+
+/// Why the gateway stops with a nonzero exit code.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Failure {
+    pub code: u8,
+    pub message: String,
+}
+
+impl Failure {
+    pub fn new(code: u8, message: impl Into<String>) -> Self {
+        Self {
+            code,
+            message: message.into(),
+        }
+    }
+
+    pub fn iox(e: impl std::fmt::Display) -> Self {
+        Self::new(6, e.to_string())
+    }
+
+    pub fn zenoh(what: &str, e: impl std::fmt::Display) -> Self {
+        Self::new(6, format!("zenoh {what}: {e}"))
+    }
+}
+
+/// What the two threads share.
+#[derive(Debug, Default)]
+pub struct Shared {
+    stop: AtomicBool,
+    remote_ready: AtomicBool,
+    failure: Mutex<Option<Failure>>,
+}
+
+impl Shared {
+    pub fn stop(&self) {
+        self.stop.store(true, Ordering::SeqCst);
+    }
+    pub fn stopping(&self) -> bool {
+        self.stop.load(Ordering::SeqCst)
+    }
+    pub fn set_remote_ready(&self) {
+        self.remote_ready.store(true, Ordering::SeqCst);
+    }
+    pub fn remote_ready(&self) -> bool {
+        self.remote_ready.load(Ordering::SeqCst)
+    }
+    /// Records the first failure (later ones are consequences).
+    pub fn fail(&self, f: Failure) {
+        tracing::error!("{}", f.message);
+        let mut slot = self.failure.lock().unwrap_or_else(|p| p.into_inner());
+        slot.get_or_insert(f);
+    }
+    pub fn failed(&self) -> bool {
+        self.failure().is_some()
+    }
+    pub fn failure(&self) -> Option<Failure> {
+        self.failure
+            .lock()
+            .unwrap_or_else(|p| p.into_inner())
+            .clone()
+    }
+}
+
+/// Messages and payload bytes per service, one direction.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct LinkStats {
+    pub messages: [u64; 3],
+    pub bytes: [u64; 3],
+}
+
+impl LinkStats {
+    pub fn count(&mut self, kind: Kind, bytes: usize) {
+        let i = kind as usize;
+        self.messages[i] += 1;
+        self.bytes[i] += bytes as u64;
+    }
+    pub fn total_bytes(&self) -> u64 {
+        self.bytes.iter().sum()
+    }
+    pub fn total_messages(&self) -> u64 {
+        self.messages.iter().sum()
+    }
+}
+
+/// `gateway.csv`'s columns: one row per service and direction.
+pub const STATS_HEADER: [&str; 4] = ["direction", "service", "messages", "payload_bytes"];

@@ -1,0 +1,334 @@
+//! One deployment across two hosts, emulated on this machine: two run folders (two
+//! iceoryx2 prefixes, so nothing is shared through shared memory) and two gateways
+//! talking Zenoh over TCP on 127.0.0.1. World and arbiter run on host a, the three
+//! agents on host b (`launch/configs/two-hosts.toml`).
+
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Output, Stdio};
+use std::time::{Duration, Instant};
+
+use tests::*;
+
+fn two_hosts_config() -> PathBuf {
+    root().join("launch/configs/two-hosts.toml")
+}
+
+/// A free TCP port on 127.0.0.1 for host a's gateway to listen on.
+fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port()
+}
+
+/// The `--set`s that put host a's listener on `port`, plus `sets`.
+fn with_port(port: u16, sets: &[&str]) -> Vec<String> {
+    let mut all = vec![
+        format!("hosts.a.listen=\"tcp/127.0.0.1:{port}\""),
+        format!("hosts.b.connect=\"tcp/127.0.0.1:{port}\""),
+    ];
+    all.extend(sets.iter().map(|s| s.to_string()));
+    all
+}
+
+/// Starts host `host`'s share into `out`.
+fn start_host(host: &str, out: &Path, sets: &[String]) -> Child {
+    let sets: Vec<&str> = sets.iter().map(String::as_str).collect();
+    deploy_command(&two_hosts_config(), out, &sets)
+        .arg("--host")
+        .arg(host)
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("launch/deploy.sh starts")
+}
+
+/// Both hosts' outputs, in order a, b.
+fn both_end(a: (Child, &Path), b: (Child, &Path), timeout: Duration) -> (Output, Output) {
+    let b_thread = {
+        let (child, out) = (b.0, b.1.to_path_buf());
+        std::thread::spawn(move || wait_for_end(child, &out, timeout))
+    };
+    let oa = wait_for_end(a.0, a.1, timeout);
+    (oa, b_thread.join().unwrap())
+}
+
+fn log(out: &Path, name: &str) -> String {
+    std::fs::read_to_string(out.join("logs").join(format!("{name}.log"))).unwrap_or_default()
+}
+
+fn assert_nothing_left(out: &Path) {
+    for (name, pid) in pids(out) {
+        assert!(
+            !alive(pid),
+            "{name} (pid {pid}) of {} still running",
+            out.display()
+        );
+    }
+    assert!(leftovers(out).is_empty(), "{:?}", leftovers(out));
+}
+
+/// Stand-ins are the gateway's children, not in `pids`: none may outlive the test.
+fn assert_no_stand_ins(out: &Path) {
+    let run = std::fs::canonicalize(out).unwrap();
+    let found = Command::new("pgrep")
+        .args(["-f", &format!("stand-in --run-dir {}", run.display())])
+        .output()
+        .unwrap();
+    assert!(
+        found.stdout.is_empty(),
+        "stand-ins left: {}",
+        String::from_utf8_lossy(&found.stdout)
+    );
+}
+
+const LEARN: &[&str] = &[
+    "policy.kind=\"learned\"",
+    "learn.hidden=16",
+    "learn.rollout_steps=50",
+    "learn.epochs=2",
+    "learn.minibatches=2",
+    "steps=1500",
+    "seed=5",
+];
+
+#[test]
+fn a_learning_run_across_two_hosts_gives_the_outputs_of_one_host() {
+    let one = run_dir("hosts-one");
+    let o = deploy(&smoke_config(), &one, LEARN, Duration::from_secs(300));
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+
+    let (a, b) = (run_dir("hosts-a"), run_dir("hosts-b"));
+    let sets = with_port(free_port(), LEARN);
+    // b first: its gateway keeps trying until a's listens.
+    let hb = start_host("b", &b, &sets);
+    std::thread::sleep(Duration::from_millis(300));
+    let ha = start_host("a", &a, &sets);
+    let (oa, ob) = both_end((ha, &a), (hb, &b), Duration::from_secs(300));
+    let (ea, eb) = (
+        String::from_utf8_lossy(&oa.stderr),
+        String::from_utf8_lossy(&ob.stderr),
+    );
+    assert!(oa.status.success(), "host a: {ea}\nhost b: {eb}");
+    assert!(ob.status.success(), "host b: {eb}\nhost a: {ea}");
+    assert!(ea.contains("processes started on host a"), "{ea}");
+
+    // The world's and arbiter's outputs on a, the agents' on b: each equal to one
+    // host's, bit for bit (timings aside).
+    for file in ["episodes.csv", "arbiter.csv"] {
+        assert_eq!(read_csv(&a.join(file)), read_csv(&one.join(file)), "{file}");
+        assert!(!b.join(file).exists(), "{file} on host b");
+    }
+    for agent in 0..3 {
+        let file = format!("metrics-agent-{agent}.csv");
+        let (h1, r1) = read_csv(&one.join(&file));
+        let (hb, rb) = read_csv(&b.join(&file));
+        assert_eq!(h1, hb);
+        assert_eq!(without_timing(r1), without_timing(rb), "agent {agent}");
+        assert!(!a.join(&file).exists());
+    }
+    // Each gateway counted what crossed: a sends observations and deliveries, b actions.
+    let (h, rows) = read_csv(&a.join("gateway.csv"));
+    let messages = |rows: &[Vec<String>], dir: &str, service: &str| -> u64 {
+        let r = rows
+            .iter()
+            .find(|r| r[0] == dir && r[1] == service)
+            .unwrap();
+        r[h.iter().position(|c| c == "messages").unwrap()]
+            .parse()
+            .unwrap()
+    };
+    assert_eq!(messages(&rows, "sent", "obs"), 1501, "{rows:?}");
+    assert_eq!(messages(&rows, "sent", "delivery"), 1500, "{rows:?}");
+    assert_eq!(messages(&rows, "received", "actions"), 3 * 1501, "{rows:?}");
+    let (_, rows_b) = read_csv(&b.join("gateway.csv"));
+    assert_eq!(messages(&rows_b, "sent", "actions"), 3 * 1501, "{rows_b:?}");
+    assert_eq!(messages(&rows_b, "received", "obs"), 1501, "{rows_b:?}");
+    for out in [&a, &b] {
+        assert_nothing_left(out);
+        assert_no_stand_ins(out);
+    }
+}
+
+/// Starts both hosts on the smoke config, long enough to be killed mid-run, and waits
+/// until they step.
+fn start_stepping(name: &str, sets: &[&str]) -> (Child, PathBuf, Child, PathBuf) {
+    let (a, b) = (run_dir(&format!("{name}-a")), run_dir(&format!("{name}-b")));
+    let sets = with_port(free_port(), sets);
+    let mut ha = start_host("a", &a, &sets);
+    let hb = start_host("b", &b, &sets);
+    wait_until_stepping(&mut ha, &a, Duration::from_secs(60));
+    (ha, a, hb, b)
+}
+
+const LONG: &[&str] = &["steps=100000000"];
+
+#[test]
+fn a_remote_agent_killed_stops_both_hosts_naming_it() {
+    let (ha, a, hb, b) = start_stepping("hosts-kill-agent", LONG);
+    let victim = pids(&b)
+        .into_iter()
+        .find(|(n, _)| n == "agent-1")
+        .unwrap()
+        .1;
+    let killed = Instant::now();
+    assert!(Command::new("kill")
+        .args(["-KILL", &victim.to_string()])
+        .status()
+        .unwrap()
+        .success());
+    let (oa, ob) = both_end((ha, &a), (hb, &b), Duration::from_secs(60));
+    let took = killed.elapsed();
+    let (ea, eb) = (
+        String::from_utf8_lossy(&oa.stderr),
+        String::from_utf8_lossy(&ob.stderr),
+    );
+    assert_eq!(oa.status.code(), Some(1), "{ea}");
+    assert_eq!(ob.status.code(), Some(1), "{eb}");
+    // Host a's processes name the remote agent as a local one would be named.
+    let world = log(&a, "world") + &log(&a, "arbiter");
+    assert!(world.contains("agent-1 (died)"), "{world}");
+    assert!(ea.contains("exit code 3"), "{ea}");
+    assert!(eb.contains("agent-1 (pid"), "{eb}");
+    assert!(
+        took < Duration::from_secs(15),
+        "both hosts took {took:?} to stop"
+    );
+    for out in [&a, &b] {
+        assert_nothing_left(out);
+        assert_no_stand_ins(out);
+    }
+}
+
+#[test]
+fn the_remote_gateway_killed_stops_both_hosts() {
+    let (ha, a, hb, b) = start_stepping("hosts-kill-gateway", LONG);
+    let victim = pids(&b)
+        .into_iter()
+        .find(|(n, _)| n == "gateway")
+        .unwrap()
+        .1;
+    let killed = Instant::now();
+    assert!(Command::new("kill")
+        .args(["-KILL", &victim.to_string()])
+        .status()
+        .unwrap()
+        .success());
+    let (oa, ob) = both_end((ha, &a), (hb, &b), Duration::from_secs(60));
+    let took = killed.elapsed();
+    let (ea, eb) = (
+        String::from_utf8_lossy(&oa.stderr),
+        String::from_utf8_lossy(&ob.stderr),
+    );
+    assert_eq!(oa.status.code(), Some(1), "{ea}");
+    assert_eq!(ob.status.code(), Some(1), "{eb}");
+    // Host a's gateway names the host it lost; its processes the roles that ran there.
+    let gateway = log(&a, "gateway");
+    assert!(gateway.contains("host b's gateway is gone"), "{gateway}");
+    assert!(log(&a, "world").contains("(died)"), "{}", log(&a, "world"));
+    // Host b's agents lose the world and arbiter they reached through it.
+    assert!(
+        log(&b, "agent-0").contains("(died)"),
+        "{}",
+        log(&b, "agent-0")
+    );
+    assert!(
+        took < Duration::from_secs(15),
+        "both hosts took {took:?} to stop"
+    );
+    for out in [&a, &b] {
+        assert_nothing_left(out);
+        assert_no_stand_ins(out);
+    }
+}
+
+#[test]
+fn a_two_second_partition_shorter_than_peer_silence_is_survived() {
+    // The smoke run, with host b's gateway stopped (SIGSTOP) for 2 s mid-run: nothing
+    // crosses, both sides wait (peer_silence_s = 60), and the run ends as one host's.
+    let one = run_dir("hosts-pause-one");
+    let sets = ["steps=4000"];
+    let o = deploy(&smoke_config(), &one, &sets, Duration::from_secs(120));
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let (ha, a, hb, b) = start_stepping("hosts-pause", &sets);
+    let gateway = pids(&b)
+        .into_iter()
+        .find(|(n, _)| n == "gateway")
+        .unwrap()
+        .1;
+    let signal = |s: &str| {
+        assert!(Command::new("kill")
+            .args([s, &gateway.to_string()])
+            .status()
+            .unwrap()
+            .success())
+    };
+    signal("-STOP");
+    let rows_before = std::fs::read_to_string(a.join("arbiter.csv.partial"))
+        .unwrap()
+        .lines()
+        .count();
+    std::thread::sleep(Duration::from_secs(2));
+    let rows_during = std::fs::read_to_string(a.join("arbiter.csv.partial"))
+        .unwrap_or_default()
+        .lines()
+        .count();
+    signal("-CONT");
+    let (oa, ob) = both_end((ha, &a), (hb, &b), Duration::from_secs(120));
+    let (ea, eb) = (
+        String::from_utf8_lossy(&oa.stderr),
+        String::from_utf8_lossy(&ob.stderr),
+    );
+    assert!(oa.status.success(), "host a: {ea}\nhost b: {eb}");
+    assert!(ob.status.success(), "host b: {eb}\nhost a: {ea}");
+    assert!(
+        rows_during <= rows_before + 1,
+        "host a kept stepping while cut off: {rows_before} -> {rows_during}"
+    );
+    for file in ["episodes.csv", "arbiter.csv"] {
+        assert_eq!(read_csv(&a.join(file)), read_csv(&one.join(file)), "{file}");
+    }
+    for out in [&a, &b] {
+        assert_nothing_left(out);
+    }
+}
+
+#[test]
+fn hosts_are_started_by_name_from_one_config() {
+    let out = run_dir("hosts-no-host");
+    let o = deploy(&two_hosts_config(), &out, &[], Duration::from_secs(30));
+    assert_eq!(o.status.code(), Some(2));
+    let e = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        e.contains("places its processes on hosts a, b: start each host's share with --host NAME"),
+        "{e}"
+    );
+
+    let o = deploy_command(&two_hosts_config(), &out, &[])
+        .arg("--host")
+        .arg("c")
+        .output()
+        .unwrap();
+    assert_eq!(o.status.code(), Some(2));
+    let e = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        e.contains("--host c: no such host in [hosts] (hosts: a, b)"),
+        "{e}"
+    );
+
+    // Two hosts started from different configs refuse to link, naming it.
+    let (a, b) = (run_dir("hosts-other-a"), run_dir("hosts-other-b"));
+    let port = free_port();
+    let ha = start_host("a", &a, &with_port(port, &["seed=1"]));
+    let hb = start_host("b", &b, &with_port(port, &["seed=2"]));
+    let (oa, ob) = both_end((ha, &a), (hb, &b), Duration::from_secs(90));
+    assert_eq!(oa.status.code(), Some(1));
+    assert_eq!(ob.status.code(), Some(1));
+    let gateways = log(&a, "gateway") + &log(&b, "gateway");
+    assert!(gateways.contains("runs another config"), "{gateways}");
+    for out in [&a, &b] {
+        assert_nothing_left(out);
+        assert_no_stand_ins(out);
+    }
+}
