@@ -26,6 +26,10 @@ use crate::stand_in::StandIn;
 use crate::wire::{decode, Frame};
 use crate::{Failure, LinkStats, Shared};
 
+/// How long after a remote token went its end may still arrive (a data message, which
+/// Zenoh need not order with the token's removal) before the role counts as lost.
+const END_GRACE: Duration = Duration::from_millis(1000);
+
 /// What Zenoh's callbacks hand the inbound thread.
 #[derive(Debug)]
 pub enum Inbound {
@@ -39,23 +43,23 @@ pub enum Inbound {
     },
     /// A remote role's liveliness token appeared or went.
     Role { role: Role, alive: bool },
-    /// A remote role died (sent before its token goes).
-    Died(Role),
+    /// A remote role ended, `died` or exited (sent before its token goes).
+    Ended { role: Role, died: bool },
 }
 
-/// The stand-in ports this thread publishes through.
+type ObsPublisher = Publisher<Ipc, [ObsRecord], ObsHeader>;
+type DeliveryPublisher = Publisher<Ipc, [DeliveryRecord], StepHeader>;
+type ActionPublisher = Publisher<Ipc, [ActionRecord], ActionHeader>;
+
+/// The stand-in ports this thread publishes through, each with the wake-up(s) its role
+/// sends after a sample.
 struct Publishers {
-    obs: Option<(Publisher<Ipc, [ObsRecord], ObsHeader>, Notifier<Ipc>)>,
-    delivery: Option<(Publisher<Ipc, [DeliveryRecord], StepHeader>, Notifier<Ipc>)>,
-    /// Per remote agent: its action publisher and its two wake-ups (world, arbiter).
-    actions: BTreeMap<
-        u32,
-        (
-            Publisher<Ipc, [ActionRecord], ActionHeader>,
-            Notifier<Ipc>,
-            Notifier<Ipc>,
-        ),
-    >,
+    /// A remote world's observations, waking the agents.
+    obs: Option<(ObsPublisher, Notifier<Ipc>)>,
+    /// A remote arbiter's deliveries, waking the agents.
+    delivery: Option<(DeliveryPublisher, Notifier<Ipc>)>,
+    /// Per remote agent: its actions, waking world and arbiter.
+    actions: BTreeMap<u32, (ActionPublisher, Notifier<Ipc>, Notifier<Ipc>)>,
 }
 
 pub struct InboundThread {
@@ -88,7 +92,10 @@ impl InboundThread {
         let mut ready: BTreeSet<String> = BTreeSet::new();
         let mut publishers: Option<Publishers> = None;
         let mut stand_ins: BTreeMap<Role, StandIn> = BTreeMap::new();
-        let mut died: BTreeSet<Role> = BTreeSet::new();
+        let mut ended: BTreeMap<Role, bool> = BTreeMap::new();
+        // Hosts whose token, or one of whose roles' tokens, went: decided at the deadline
+        // (an end announced meanwhile is honoured; a role without one is lost).
+        let mut suspect: BTreeMap<String, Instant> = BTreeMap::new();
         let mut pending: VecDeque<(Kind, Vec<u8>)> = VecDeque::new();
         let started = Instant::now();
         let startup = Duration::from_secs_f64(self.config.timeouts.startup_s);
@@ -108,6 +115,16 @@ impl InboundThread {
                     missing.iter().map(|s| s.as_str()).collect::<Vec<_>>().join(", "),
                     (startup * 2).as_secs_f64()
                 )));
+            }
+            let now = Instant::now();
+            let due: Vec<String> = suspect
+                .iter()
+                .filter(|(_, &t)| t <= now)
+                .map(|(h, _)| h.clone())
+                .collect();
+            for host in due {
+                suspect.remove(&host);
+                self.settle_host(&host, &ended, &mut stand_ins);
             }
             let message = match self.rx.recv_timeout(poll) {
                 Ok(m) => m,
@@ -174,46 +191,25 @@ impl InboundThread {
                 Inbound::Host {
                     host, alive: false, ..
                 } => {
-                    let lost: Vec<Role> = self
-                        .plan
-                        .remote
-                        .iter()
-                        .filter(|(r, h)| *h == host && stand_ins.contains_key(r))
-                        .map(|(r, _)| *r)
-                        .collect();
-                    if lost.is_empty() {
-                        tracing::info!("host {host}'s gateway left after its processes");
-                        continue;
-                    }
-                    for role in &lost {
-                        if let Some(s) = stand_ins.remove(role) {
-                            s.die();
-                        }
-                    }
-                    let names: Vec<String> = lost.iter().map(|r| r.to_string()).collect();
-                    self.shared.fail(Failure::new(3, format!(
-                        "host {host}'s gateway is gone (killed, or cut off longer than the link's lease) while {} ran there: they count as dead here",
-                        names.join(", ")
-                    )));
+                    suspect
+                        .entry(host)
+                        .or_insert_with(|| Instant::now() + END_GRACE);
                 }
-                Inbound::Died(role) => {
-                    died.insert(role);
+                Inbound::Ended { role, died } => {
+                    ended.insert(role, died);
                 }
                 Inbound::Role { role, alive } => {
-                    if alive {
+                    if alive || !stand_ins.contains_key(&role) {
                         continue;
                     }
-                    if let Some(s) = stand_ins.remove(&role) {
-                        if died.contains(&role) {
-                            tracing::warn!(
-                                "{role} died on host {}",
-                                self.plan.host_of(role).unwrap_or("?")
-                            );
-                            s.die();
-                        } else {
-                            tracing::info!("{role} left cleanly");
-                            s.leave();
-                        }
+                    let host = self.plan.host_of(role).unwrap_or("?").to_string();
+                    if ended.contains_key(&role) {
+                        self.settle(role, &ended, &mut stand_ins);
+                    } else {
+                        // Its end may still be on the way; if not, it went with its host.
+                        suspect
+                            .entry(host)
+                            .or_insert_with(|| Instant::now() + END_GRACE);
                     }
                 }
                 Inbound::Data(kind, bytes) => match &publishers {
@@ -233,6 +229,66 @@ impl InboundThread {
             }
         }
         result
+    }
+
+    /// A remote role whose end was announced: its stand-in leaves, or dies.
+    fn settle(
+        &self,
+        role: Role,
+        ended: &BTreeMap<Role, bool>,
+        stand_ins: &mut BTreeMap<Role, StandIn>,
+    ) {
+        let (Some(&died), Some(s)) = (ended.get(&role), stand_ins.remove(&role)) else {
+            return;
+        };
+        if died {
+            tracing::warn!(
+                "{role} died on host {}",
+                self.plan.host_of(role).unwrap_or("?")
+            );
+            s.die();
+        } else {
+            tracing::info!("{role} left cleanly");
+            s.leave();
+        }
+    }
+
+    /// Host `host`'s token (or a role's) went `END_GRACE` ago: the roles whose end it
+    /// announced are settled; any other still standing in is lost with the host (its
+    /// gateway killed, or cut off past the lease): its stand-in is killed, so that the
+    /// local processes see it dead, and the gateway will stop with exit 3 naming the host.
+    fn settle_host(
+        &self,
+        host: &str,
+        ended: &BTreeMap<Role, bool>,
+        stand_ins: &mut BTreeMap<Role, StandIn>,
+    ) {
+        let roles: Vec<Role> = self
+            .plan
+            .remote
+            .iter()
+            .filter(|(r, h)| h == host && stand_ins.contains_key(r))
+            .map(|(r, _)| *r)
+            .collect();
+        let mut lost = Vec::new();
+        for role in roles {
+            if ended.contains_key(&role) {
+                self.settle(role, ended, stand_ins);
+            } else if let Some(s) = stand_ins.remove(&role) {
+                s.die();
+                lost.push(role.to_string());
+            }
+        }
+        if lost.is_empty() {
+            return;
+        }
+        self.shared.fail(Failure::new(
+            3,
+            format!(
+                "host {host}'s gateway is gone (killed, or cut off longer than the link's lease) while {} ran there: they count as dead here",
+                lost.join(", ")
+            ),
+        ));
     }
 
     /// The stand-in ports that publish: a remote world's observations, a remote

@@ -102,14 +102,14 @@ pub fn run(run_dir: &Path, host: &str) -> Result<(), Failure> {
             .wait()
             .map_err(|e| Failure::zenoh("subscribe", e))?
     };
-    let _died = {
+    let _ended = {
         let (tx, keys, me) = (tx.clone(), keys.clone(), plan.host.clone());
         session
-            .declare_subscriber(keys.all_died())
+            .declare_subscriber(keys.all_ended())
             .callback(move |sample| {
-                if let Some(Key::Died(from, role)) = keys.parse(sample.key_expr().as_str()) {
+                if let Some(Key::Ended(from, role, died)) = keys.parse(sample.key_expr().as_str()) {
                     if from != me {
-                        let _ = tx.send(Inbound::Died(role));
+                        let _ = tx.send(Inbound::Ended { role, died });
                     }
                 }
             })
@@ -167,6 +167,8 @@ pub fn run(run_dir: &Path, host: &str) -> Result<(), Failure> {
     let received = inbound.join().unwrap_or_default();
     out.tokens.clear();
     let sent = out.sent;
+    // Let what was put last (the ends of the local processes) leave before the link.
+    std::thread::sleep(Duration::from_millis(100));
     drop(session);
     write_stats(&run_dir, &sent, &received);
     tracing::info!(
@@ -452,15 +454,20 @@ impl Outbound<'_> {
             if state == PeerState::Alive || !self.tokens.contains_key(&role) {
                 continue;
             }
-            if state == PeerState::Dead {
+            let died = state == PeerState::Dead;
+            if died {
                 tracing::warn!("{role} died here: telling the other hosts");
-                self.session
-                    .put(self.keys.died(&self.plan.host, role), Vec::<u8>::new())
-                    .wait()
-                    .map_err(|e| Failure::zenoh("put", e))?;
             } else {
                 tracing::info!("{role} ended here");
             }
+            self.session
+                .put(
+                    self.keys.ended(&self.plan.host, role, died),
+                    Vec::<u8>::new(),
+                )
+                .congestion_control(zenoh::qos::CongestionControl::Block)
+                .wait()
+                .map_err(|e| Failure::zenoh("put", e))?;
             self.tokens.remove(&role); // dropping the token undeclares it
         }
         Ok(self.tokens.is_empty())

@@ -167,13 +167,15 @@ impl Keys {
         format!("{}/live/**", self.root)
     }
 
-    /// Put once when `role` on `host` died (crashed, killed), before its token goes.
-    pub fn died(&self, host: &str, role: Role) -> String {
-        format!("{}/died/{host}/{role}", self.root)
+    /// Put once when `role` on `host` ended (`died`: crashed, killed; else exited),
+    /// before its token goes: a token that goes without it went with its host.
+    pub fn ended(&self, host: &str, role: Role, died: bool) -> String {
+        let how = if died { "died" } else { "exited" };
+        format!("{}/ended/{host}/{role}/{how}", self.root)
     }
 
-    pub fn all_died(&self) -> String {
-        format!("{}/died/*/*", self.root)
+    pub fn all_ended(&self) -> String {
+        format!("{}/ended/*/*/*", self.root)
     }
 
     /// What a key under this deployment names.
@@ -184,7 +186,15 @@ impl Keys {
             ["data", host, kind] => Some(Key::Data(host.to_string(), Kind::from_name(kind)?)),
             ["live", "host", host, hash] => Some(Key::Host(host.to_string(), hash.to_string())),
             ["live", "role", host, role] => Some(Key::Role(host.to_string(), parse_role(role)?)),
-            ["died", host, role] => Some(Key::Died(host.to_string(), parse_role(role)?)),
+            ["ended", host, role, how] => Some(Key::Ended(
+                host.to_string(),
+                parse_role(role)?,
+                match *how {
+                    "died" => true,
+                    "exited" => false,
+                    _ => return None,
+                },
+            )),
             _ => None,
         }
     }
@@ -196,7 +206,8 @@ pub enum Key {
     Data(String, Kind),
     Host(String, String),
     Role(String, Role),
-    Died(String, Role),
+    /// A role ended on a host: died (true) or exited.
+    Ended(String, Role, bool),
 }
 
 /// A role from its node name (`world`, `arbiter`, `agent-3`).
@@ -284,8 +295,12 @@ mod tests {
             Some(Key::Host("a".into(), "00ff".into()))
         );
         assert_eq!(
-            k.parse(&k.died("b", Role::Arbiter)),
-            Some(Key::Died("b".into(), Role::Arbiter))
+            k.parse(&k.ended("b", Role::Arbiter, true)),
+            Some(Key::Ended("b".into(), Role::Arbiter, true))
+        );
+        assert_eq!(
+            k.parse(&k.ended("b", Role::Agent(0), false)),
+            Some(Key::Ended("b".into(), Role::Agent(0), false))
         );
         assert_eq!(k.parse("pdc/other/data/b/obs"), None);
         assert_eq!(k.parse("pdc/exp1/data/b/weather"), None);
