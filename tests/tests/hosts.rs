@@ -332,3 +332,84 @@ fn hosts_are_started_by_name_from_one_config() {
         assert_no_stand_ins(out);
     }
 }
+
+/// Runs `launch/netns.sh ARGS`; false when it fails (not root, no `ip`).
+fn netns(args: &[&str]) -> bool {
+    Command::new(root().join("launch/netns.sh"))
+        .args(args)
+        .stderr(Stdio::null())
+        .status()
+        .is_ok_and(|s| s.success())
+}
+
+#[test]
+fn across_two_network_namespaces_the_run_is_one_hosts() {
+    // Two network namespaces joined by a veth pair: host a has only 10.77.0.1, host b
+    // only 10.77.0.2; the gateways can reach each other only over that wire. Needs
+    // root (`ip netns add`): elsewhere this test says so and checks nothing.
+    let tag = format!("t{}", std::process::id() % 100_000);
+    if !netns(&["up", &tag]) {
+        netns(&["down", &tag]);
+        eprintln!("skipped: launch/netns.sh up needs root and ip(8)");
+        return;
+    }
+    let one = run_dir("hosts-netns-one");
+    let o = deploy(&smoke_config(), &one, &[], Duration::from_secs(120));
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let (a, b) = (run_dir("hosts-netns-a"), run_dir("hosts-netns-b"));
+    let sets = [
+        "hosts.a.listen=\"tcp/10.77.0.1:7447\"".to_string(),
+        "hosts.b.connect=\"tcp/10.77.0.1:7447\"".to_string(),
+    ];
+    let start_in = |ns: &str, host: &str, out: &Path| {
+        let mut cmd = Command::new("ip");
+        cmd.args(["netns", "exec", ns])
+            .arg(root().join("launch/deploy.sh"));
+        cmd.arg(two_hosts_config())
+            .arg("--out")
+            .arg(out)
+            .arg("--host")
+            .arg(host);
+        for s in &sets {
+            cmd.arg("--set").arg(s);
+        }
+        cmd.env("PDC_BIN_DIR", bin_dir())
+            .stdout(Stdio::null())
+            .stderr(Stdio::piped())
+            .spawn()
+            .unwrap()
+    };
+    let hb = start_in(&format!("pdc-{tag}-b"), "b", &b);
+    let ha = start_in(&format!("pdc-{tag}-a"), "a", &a);
+    let (oa, ob) = both_end((ha, &a), (hb, &b), Duration::from_secs(120));
+    let wire = Command::new(root().join("launch/netns.sh"))
+        .args(["bytes", &tag])
+        .output()
+        .unwrap();
+    netns(&["down", &tag]);
+    let (ea, eb) = (
+        String::from_utf8_lossy(&oa.stderr),
+        String::from_utf8_lossy(&ob.stderr),
+    );
+    assert!(oa.status.success(), "host a: {ea}\nhost b: {eb}");
+    assert!(ob.status.success(), "host b: {eb}\nhost a: {ea}");
+    for file in ["episodes.csv", "arbiter.csv"] {
+        assert_eq!(read_csv(&a.join(file)), read_csv(&one.join(file)), "{file}");
+    }
+    // Everything crossed the veth pair: at least the gateways' payload went over it.
+    let (h, rows) = read_csv(&a.join("gateway.csv"));
+    let col = h.iter().position(|c| c == "payload_bytes").unwrap();
+    let payload: u64 = rows.iter().map(|r| r[col].parse::<u64>().unwrap()).sum();
+    let on_wire: u64 = String::from_utf8_lossy(&wire.stdout)
+        .split_whitespace()
+        .map(|v| v.parse::<u64>().unwrap())
+        .sum();
+    assert!(
+        on_wire > payload && payload > 0,
+        "wire {on_wire} B, payload {payload} B"
+    );
+    for out in [&a, &b] {
+        assert_nothing_left(out);
+        assert_no_stand_ins(out);
+    }
+}

@@ -13,7 +13,9 @@
 //! gateways linked over TCP on 127.0.0.1, directly or through `launch/linkdelay.py`
 //! (each direction delayed by the given milliseconds), and reports steps/s, µs per step
 //! against the one-host deployment, and the bytes per step on the link (the gateways'
-//! payload, both directions) beside the emulated radio's bytes per step.
+//! payload, both directions) beside the emulated radio's bytes per step. With `--netns`
+//! the direct case runs once more in two network namespaces joined by a veth pair, whose
+//! byte counters give the bytes on the wire (Zenoh's framing and TCP/IP included).
 
 use std::path::PathBuf;
 use std::process::Command;
@@ -44,6 +46,10 @@ struct Args {
     /// Only the two-host case (with --two-hosts).
     #[arg(long)]
     only_two_hosts: bool,
+    /// Also run the direct two-host case in two network namespaces joined by a veth pair
+    /// (`launch/netns.sh`; needs root), counting the bytes on that wire.
+    #[arg(long)]
+    netns: bool,
 }
 
 struct Case {
@@ -147,16 +153,26 @@ fn read_summary(path: &std::path::Path) -> toml::Table {
         .unwrap()
 }
 
-/// Starts `deploy.sh CONFIG SETS` (with `--host` if given) into `out`.
+/// Starts `deploy.sh CONFIG SETS` (with `--host` if given, inside network namespace
+/// `netns` if given) into `out`.
 fn deploy(
     root: &std::path::Path,
     config: &str,
     out: &std::path::Path,
     sets: &[String],
     host: Option<&str>,
+    netns: Option<&str>,
 ) -> std::process::Child {
     let _ = std::fs::remove_dir_all(out);
-    let mut cmd = Command::new(root.join("launch/deploy.sh"));
+    let mut cmd = match netns {
+        Some(ns) => {
+            let mut c = Command::new("ip");
+            c.args(["netns", "exec", ns])
+                .arg(root.join("launch/deploy.sh"));
+            c
+        }
+        None => Command::new(root.join("launch/deploy.sh")),
+    };
     cmd.arg(root.join("launch/configs").join(config))
         .arg("--out")
         .arg(out);
@@ -178,8 +194,15 @@ fn two_hosts(root: &std::path::Path, args: &Args) {
     println!();
     println!("two hosts on this machine (coverage N=3 E=14, random policy; world+arbiter on a, 3 agents on b)");
     println!(
-        "{:<22} {:>8} {:>10} {:>10} {:>15} {:>12} {:>13}",
-        "case", "steps", "steps/s", "us/step", "us/step vs one", "link B/step", "radio B/step"
+        "{:<24} {:>8} {:>10} {:>10} {:>15} {:>12} {:>12} {:>13}",
+        "case",
+        "steps",
+        "steps/s",
+        "us/step",
+        "us/step vs one",
+        "link B/step",
+        "wire B/step",
+        "radio B/step"
     );
     let base = |steps: u64| {
         vec![
@@ -190,7 +213,7 @@ fn two_hosts(root: &std::path::Path, args: &Args) {
     };
     let out = root.join(&args.out).join("two-hosts");
     let one_out = out.join("one-host");
-    let mut one = deploy(root, "smoke.toml", &one_out, &base(args.steps), None);
+    let mut one = deploy(root, "smoke.toml", &one_out, &base(args.steps), None, None);
     assert!(
         one.wait().unwrap().success(),
         "the one-host deployment failed"
@@ -203,21 +226,45 @@ fn two_hosts(root: &std::path::Path, args: &Args) {
         .unwrap()
         * 14.0;
     println!(
-        "{:<22} {:>8} {:>10.0} {:>10.1} {:>15} {:>12} {:>13.1}",
+        "{:<24} {:>8} {:>10.0} {:>10.1} {:>15} {:>12} {:>12} {:>13.1}",
         "one host (IPC)",
         args.steps,
         one_rate,
         1e6 / one_rate,
         "-",
         "-",
+        "-",
         radio
     );
-    for &delay in &args.link_delay_ms {
+    let mut cases: Vec<(f64, bool)> = args.link_delay_ms.iter().map(|&d| (d, false)).collect();
+    if args.netns {
+        cases.push((0.0, true));
+    }
+    for (delay, netns) in cases {
         // A delayed link is slow by design: fewer steps keep the case near a minute.
         let steps = if delay > 0.0 {
             ((20_000.0 / delay) as u64).min(args.steps)
         } else {
             args.steps
+        };
+        let tag = format!("b{}", std::process::id() % 100_000);
+        if netns {
+            let up = Command::new(root.join("launch/netns.sh"))
+                .args(["up", &tag])
+                .status();
+            assert!(
+                up.is_ok_and(|s| s.success()),
+                "launch/netns.sh up failed (root needed)"
+            );
+        }
+        let (addr_a, ns_a, ns_b) = if netns {
+            (
+                "10.77.0.1",
+                Some(format!("pdc-{tag}-a")),
+                Some(format!("pdc-{tag}-b")),
+            )
+        } else {
+            ("127.0.0.1", None, None)
         };
         let port_a = free_port();
         let mut relay = None;
@@ -236,13 +283,48 @@ fn two_hosts(root: &std::path::Path, args: &Args) {
             port_a
         };
         let mut sets = base(steps);
-        sets.push(format!("hosts.a.listen=\"tcp/127.0.0.1:{port_a}\""));
-        sets.push(format!("hosts.b.connect=\"tcp/127.0.0.1:{port_b}\""));
-        let out_a = out.join(format!("delay-{delay}ms-a"));
-        let out_b = out.join(format!("delay-{delay}ms-b"));
-        let mut b = deploy(root, "two-hosts.toml", &out_b, &sets, Some("b"));
-        let mut a = deploy(root, "two-hosts.toml", &out_a, &sets, Some("a"));
+        sets.push(format!("hosts.a.listen=\"tcp/{addr_a}:{port_a}\""));
+        sets.push(format!("hosts.b.connect=\"tcp/{addr_a}:{port_b}\""));
+        let name = if netns {
+            "netns".to_string()
+        } else {
+            format!("delay-{delay}ms")
+        };
+        let out_a = out.join(format!("{name}-a"));
+        let out_b = out.join(format!("{name}-b"));
+        let mut b = deploy(
+            root,
+            "two-hosts.toml",
+            &out_b,
+            &sets,
+            Some("b"),
+            ns_b.as_deref(),
+        );
+        let mut a = deploy(
+            root,
+            "two-hosts.toml",
+            &out_a,
+            &sets,
+            Some("a"),
+            ns_a.as_deref(),
+        );
         let (sa, sb) = (a.wait().unwrap(), b.wait().unwrap());
+        let wire = if netns {
+            let bytes = Command::new(root.join("launch/netns.sh"))
+                .args(["bytes", &tag])
+                .output()
+                .unwrap();
+            let _ = Command::new(root.join("launch/netns.sh"))
+                .args(["down", &tag])
+                .status();
+            let total: f64 = String::from_utf8_lossy(&bytes.stdout)
+                .split_whitespace()
+                .filter_map(|v| v.parse::<f64>().ok())
+                .sum();
+            format!("{:.1}", total / (steps + 1) as f64)
+        } else {
+            "-".to_string()
+        };
         if let Some(mut r) = relay {
             let _ = r.kill();
             let _ = r.wait();
@@ -263,13 +345,18 @@ fn two_hosts(root: &std::path::Path, args: &Args) {
             .map(|r| r.get(col).unwrap().parse::<f64>().unwrap())
             .sum();
         println!(
-            "{:<22} {:>8} {:>10.0} {:>10.1} {:>15.1} {:>12.1} {:>13.1}",
-            format!("two hosts, {delay} ms link"),
+            "{:<24} {:>8} {:>10.0} {:>10.1} {:>15.1} {:>12.1} {:>12} {:>13.1}",
+            if netns {
+                "two hosts, netns veth".to_string()
+            } else {
+                format!("two hosts, {delay} ms link")
+            },
             steps,
             rate,
             1e6 / rate,
             1e6 / rate - 1e6 / one_rate,
             link / (steps + 1) as f64,
+            wire,
             radio
         );
     }
