@@ -96,6 +96,8 @@ impl InboundThread {
         // Hosts whose token, or one of whose roles' tokens, went: decided at the deadline
         // (an end announced meanwhile is honoured; a role without one is lost).
         let mut suspect: BTreeMap<String, Instant> = BTreeMap::new();
+        // Remote roles whose tokens went, in that order, not yet settled.
+        let mut gone: VecDeque<Role> = VecDeque::new();
         let mut pending: VecDeque<(Kind, Vec<u8>)> = VecDeque::new();
         let started = Instant::now();
         let startup = Duration::from_secs_f64(self.config.timeouts.startup_s);
@@ -125,6 +127,13 @@ impl InboundThread {
             for host in due {
                 suspect.remove(&host);
                 self.settle_host(&host, &ended, &mut stand_ins);
+            }
+            while let Some(&role) = gone.front() {
+                if stand_ins.contains_key(&role) && !ended.contains_key(&role) {
+                    break;
+                }
+                gone.pop_front();
+                self.settle(role, &ended, &mut stand_ins);
             }
             let message = match self.rx.recv_timeout(poll) {
                 Ok(m) => m,
@@ -202,11 +211,12 @@ impl InboundThread {
                     if alive || !stand_ins.contains_key(&role) {
                         continue;
                     }
-                    let host = self.plan.host_of(role).unwrap_or("?").to_string();
-                    if ended.contains_key(&role) {
-                        self.settle(role, &ended, &mut stand_ins);
-                    } else {
+                    // Settled in the order the tokens went (a host announces a death
+                    // before the exits it caused), each once its end is known.
+                    gone.push_back(role);
+                    if !ended.contains_key(&role) {
                         // Its end may still be on the way; if not, it went with its host.
+                        let host = self.plan.host_of(role).unwrap_or("?").to_string();
                         suspect
                             .entry(host)
                             .or_insert_with(|| Instant::now() + END_GRACE);

@@ -72,15 +72,18 @@ fn assert_nothing_left(out: &Path) {
 /// Stand-ins are the gateway's children, not in `pids`: none may outlive the test.
 fn assert_no_stand_ins(out: &Path) {
     let run = std::fs::canonicalize(out).unwrap();
-    let found = Command::new("pgrep")
-        .args(["-f", &format!("stand-in --run-dir {}", run.display())])
-        .output()
-        .unwrap();
-    assert!(
-        found.stdout.is_empty(),
-        "stand-ins left: {}",
-        String::from_utf8_lossy(&found.stdout)
-    );
+    let needle = format!("stand-in\0--run-dir\0{}\0", run.display());
+    let left: Vec<String> = std::fs::read_dir("/proc")
+        .unwrap()
+        .flatten()
+        .filter_map(|e| {
+            let pid: u32 = e.file_name().to_str()?.parse().ok()?;
+            let cmdline = std::fs::read(e.path().join("cmdline")).ok()?;
+            (alive(pid) && String::from_utf8_lossy(&cmdline).contains(&needle))
+                .then(|| format!("pid {pid}"))
+        })
+        .collect();
+    assert!(left.is_empty(), "stand-ins left: {left:?}");
 }
 
 const LEARN: &[&str] = &[
@@ -180,6 +183,7 @@ fn a_remote_agent_killed_stops_both_hosts_naming_it() {
         .success());
     let (oa, ob) = both_end((ha, &a), (hb, &b), Duration::from_secs(60));
     let took = killed.elapsed();
+    eprintln!("both hosts stopped {took:?} after the kill");
     let (ea, eb) = (
         String::from_utf8_lossy(&oa.stderr),
         String::from_utf8_lossy(&ob.stderr),
@@ -217,6 +221,7 @@ fn the_remote_gateway_killed_stops_both_hosts() {
         .success());
     let (oa, ob) = both_end((ha, &a), (hb, &b), Duration::from_secs(60));
     let took = killed.elapsed();
+    eprintln!("both hosts stopped {took:?} after the kill");
     let (ea, eb) = (
         String::from_utf8_lossy(&oa.stderr),
         String::from_utf8_lossy(&ob.stderr),
@@ -411,5 +416,109 @@ fn across_two_network_namespaces_the_run_is_one_hosts() {
     for out in [&a, &b] {
         assert_nothing_left(out);
         assert_no_stand_ins(out);
+    }
+}
+
+/// Starts host b connecting through `launch/linkdelay.py` (no delay), which cuts the
+/// link `cut_at` s after b's gateway connects, for `cut_for` s.
+fn start_with_cut(
+    name: &str,
+    sets: &[&str],
+    cut_at: f64,
+    cut_for: f64,
+) -> (Child, PathBuf, Child, PathBuf, Child) {
+    let (a, b) = (run_dir(&format!("{name}-a")), run_dir(&format!("{name}-b")));
+    let (port_a, port_relay) = (free_port(), free_port());
+    let relay = Command::new("python3")
+        .arg(root().join("launch/linkdelay.py"))
+        .args([port_relay.to_string(), port_a.to_string(), "0".into()])
+        .args([
+            "--cut-at",
+            &cut_at.to_string(),
+            "--cut-for",
+            &cut_for.to_string(),
+        ])
+        .spawn()
+        .expect("python3 runs launch/linkdelay.py");
+    let mut all = vec![
+        format!("hosts.a.listen=\"tcp/127.0.0.1:{port_a}\""),
+        format!("hosts.b.connect=\"tcp/127.0.0.1:{port_relay}\""),
+    ];
+    all.extend(sets.iter().map(|s| s.to_string()));
+    let ha = start_host("a", &a, &all);
+    let hb = start_host("b", &b, &all);
+    (ha, a, hb, b, relay)
+}
+
+#[test]
+fn a_partition_longer_than_peer_silence_stops_both_hosts_with_exit_4() {
+    // The link is cut for 12 s, 2 s into the run; peer_silence_s = 3: both sides name
+    // their silent peers (alive: their stand-ins are, and the link's lease of 8 s has not
+    // run out when they give up) and stop; nothing is left on either host.
+    let (ha, a, hb, b, mut relay) = start_with_cut(
+        "hosts-cut",
+        &["steps=100000000", "timeouts.peer_silence_s=3"],
+        2.0,
+        12.0,
+    );
+    let (oa, ob) = both_end((ha, &a), (hb, &b), Duration::from_secs(60));
+    let _ = relay.kill();
+    let _ = relay.wait();
+    let (ea, eb) = (
+        String::from_utf8_lossy(&oa.stderr),
+        String::from_utf8_lossy(&ob.stderr),
+    );
+    assert_eq!(oa.status.code(), Some(1), "{ea}");
+    assert_eq!(ob.status.code(), Some(1), "{eb}");
+    assert!(ea.contains("failed with exit code 4"), "{ea}");
+    assert!(eb.contains("failed with exit code 4"), "{eb}");
+    let world = log(&a, "world") + &log(&a, "arbiter");
+    assert!(world.contains("alive but silent"), "{world}");
+    assert!(
+        log(&b, "agent-0").contains("alive but silent"),
+        "{}",
+        log(&b, "agent-0")
+    );
+    assert!(
+        std::fs::read_to_string(a.join("arbiter.csv.partial")).is_ok_and(|s| s.lines().count() > 2),
+        "host a never stepped"
+    );
+    for out in [&a, &b] {
+        assert_nothing_left(out);
+        assert_no_stand_ins(out);
+    }
+}
+
+#[test]
+fn a_two_second_cut_of_the_link_is_survived() {
+    // The same link cut for 2 s only (peer_silence_s = 60): the run ends as one host's.
+    let one = run_dir("hosts-cut2-one");
+    let sets = ["steps=20000"];
+    let o = deploy(&smoke_config(), &one, &sets, Duration::from_secs(120));
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let (ha, a, hb, b, mut relay) = start_with_cut("hosts-cut2", &sets, 1.0, 2.0);
+    let (oa, ob) = both_end((ha, &a), (hb, &b), Duration::from_secs(120));
+    let _ = relay.kill();
+    let _ = relay.wait();
+    let (ea, eb) = (
+        String::from_utf8_lossy(&oa.stderr),
+        String::from_utf8_lossy(&ob.stderr),
+    );
+    assert!(oa.status.success(), "host a: {ea}\nhost b: {eb}");
+    assert!(ob.status.success(), "host b: {eb}\nhost a: {ea}");
+    for file in ["episodes.csv", "arbiter.csv"] {
+        assert_eq!(read_csv(&a.join(file)), read_csv(&one.join(file)), "{file}");
+    }
+    // The run spanned the cut: it took longer than the cut itself.
+    let summary = read_toml(&a.join("world_summary.toml"));
+    let secs = summary
+        .get("wall_s")
+        .or_else(|| summary.get("seconds"))
+        .and_then(|v| v.as_float());
+    if let Some(secs) = secs {
+        assert!(secs > 2.0, "the run took {secs} s: it did not span the cut");
+    }
+    for out in [&a, &b] {
+        assert_nothing_left(out);
     }
 }
