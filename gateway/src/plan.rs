@@ -222,13 +222,10 @@ pub fn parse_role(name: &str) -> Option<Role> {
 /// A stable hash of the config text (FNV-1a): two hosts started from different configs
 /// (or overrides) refuse to link.
 pub fn config_hash(config: &Config) -> String {
-    let hash = config
-        .to_toml()
-        .bytes()
-        .fold(0xcbf2_9ce4_8422_2325u64, |h, b| {
-            (h ^ b as u64).wrapping_mul(0x0000_0100_0000_01b3)
-        });
-    format!("{hash:016x}")
+    format!(
+        "{:016x}",
+        protocol::services::fnv1a(config.to_toml().as_bytes())
+    )
 }
 
 #[cfg(test)]

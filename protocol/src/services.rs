@@ -51,14 +51,14 @@ impl ServiceError {
 /// rerun into the same folder finds, and cleans, what a crashed run left there.
 pub fn deployment_prefix(run_dir: &Path) -> String {
     let path = std::fs::canonicalize(run_dir).unwrap_or_else(|_| run_dir.to_path_buf());
-    // FNV-1a: stable across Rust versions, unlike DefaultHasher.
-    let hash = path
-        .to_string_lossy()
-        .bytes()
-        .fold(0xcbf2_9ce4_8422_2325u64, |h, b| {
-            (h ^ b as u64).wrapping_mul(0x0000_0100_0000_01b3)
-        });
-    format!("pdc{hash:016x}_")
+    format!("pdc{:016x}_", fnv1a(path.to_string_lossy().as_bytes()))
+}
+
+/// FNV-1a of `bytes`: stable across Rust versions and machines, unlike `DefaultHasher`.
+pub fn fnv1a(bytes: &[u8]) -> u64 {
+    bytes.iter().fold(0xcbf2_9ce4_8422_2325u64, |h, &b| {
+        (h ^ b as u64).wrapping_mul(0x0000_0100_0000_01b3)
+    })
 }
 
 /// iceoryx2 config of a deployment: the global defaults with its own prefix.

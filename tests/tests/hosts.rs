@@ -167,34 +167,27 @@ fn start_stepping(name: &str, sets: &[&str]) -> (Child, PathBuf, Child, PathBuf)
 
 const LONG: &[&str] = &["steps=100000000"];
 
-#[test]
-fn a_remote_agent_killed_stops_both_hosts_naming_it() {
-    let (ha, a, hb, b) = start_stepping("hosts-kill-agent", LONG);
-    let victim = pids(&b)
-        .into_iter()
-        .find(|(n, _)| n == "agent-1")
-        .unwrap()
-        .1;
+/// Starts both hosts, kills host b's process `victim` (kill -9) once they step, and
+/// waits for both to stop: their stderr (a, b), folders (a, b). Both supervisors must
+/// report a failure within 15 s, and nothing may be left on either host.
+fn kill_on_b(name: &str, victim: &str) -> (String, String, PathBuf, PathBuf) {
+    let (ha, a, hb, b) = start_stepping(name, LONG);
+    let pid = pids(&b).into_iter().find(|(n, _)| n == victim).unwrap().1;
     let killed = Instant::now();
     assert!(Command::new("kill")
-        .args(["-KILL", &victim.to_string()])
+        .args(["-KILL", &pid.to_string()])
         .status()
         .unwrap()
         .success());
     let (oa, ob) = both_end((ha, &a), (hb, &b), Duration::from_secs(60));
     let took = killed.elapsed();
-    eprintln!("both hosts stopped {took:?} after the kill");
+    eprintln!("both hosts stopped {took:?} after the kill of {victim}");
     let (ea, eb) = (
-        String::from_utf8_lossy(&oa.stderr),
-        String::from_utf8_lossy(&ob.stderr),
+        String::from_utf8_lossy(&oa.stderr).into_owned(),
+        String::from_utf8_lossy(&ob.stderr).into_owned(),
     );
     assert_eq!(oa.status.code(), Some(1), "{ea}");
     assert_eq!(ob.status.code(), Some(1), "{eb}");
-    // Host a's processes name the remote agent as a local one would be named.
-    let world = log(&a, "world") + &log(&a, "arbiter");
-    assert!(world.contains("agent-1 (died)"), "{world}");
-    assert!(ea.contains("exit code 3"), "{ea}");
-    assert!(eb.contains("agent-1 (pid"), "{eb}");
     assert!(
         took < Duration::from_secs(15),
         "both hosts took {took:?} to stop"
@@ -203,31 +196,22 @@ fn a_remote_agent_killed_stops_both_hosts_naming_it() {
         assert_nothing_left(out);
         assert_no_stand_ins(out);
     }
+    (ea, eb, a, b)
+}
+
+#[test]
+fn a_remote_agent_killed_stops_both_hosts_naming_it() {
+    let (ea, eb, a, _) = kill_on_b("hosts-kill-agent", "agent-1");
+    // Host a's processes name the remote agent as a local one would be named.
+    let world = log(&a, "world") + &log(&a, "arbiter");
+    assert!(world.contains("agent-1 (died)"), "{world}");
+    assert!(ea.contains("exit code 3"), "{ea}");
+    assert!(eb.contains("agent-1 (pid"), "{eb}");
 }
 
 #[test]
 fn the_remote_gateway_killed_stops_both_hosts() {
-    let (ha, a, hb, b) = start_stepping("hosts-kill-gateway", LONG);
-    let victim = pids(&b)
-        .into_iter()
-        .find(|(n, _)| n == "gateway")
-        .unwrap()
-        .1;
-    let killed = Instant::now();
-    assert!(Command::new("kill")
-        .args(["-KILL", &victim.to_string()])
-        .status()
-        .unwrap()
-        .success());
-    let (oa, ob) = both_end((ha, &a), (hb, &b), Duration::from_secs(60));
-    let took = killed.elapsed();
-    eprintln!("both hosts stopped {took:?} after the kill");
-    let (ea, eb) = (
-        String::from_utf8_lossy(&oa.stderr),
-        String::from_utf8_lossy(&ob.stderr),
-    );
-    assert_eq!(oa.status.code(), Some(1), "{ea}");
-    assert_eq!(ob.status.code(), Some(1), "{eb}");
+    let (_, _, a, b) = kill_on_b("hosts-kill-gateway", "gateway");
     // Host a's gateway names the host it lost; its processes the roles that ran there.
     let gateway = log(&a, "gateway");
     assert!(gateway.contains("host b's gateway is gone"), "{gateway}");
@@ -238,14 +222,6 @@ fn the_remote_gateway_killed_stops_both_hosts() {
         "{}",
         log(&b, "agent-0")
     );
-    assert!(
-        took < Duration::from_secs(15),
-        "both hosts took {took:?} to stop"
-    );
-    for out in [&a, &b] {
-        assert_nothing_left(out);
-        assert_no_stand_ins(out);
-    }
 }
 
 #[test]

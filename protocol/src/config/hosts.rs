@@ -122,6 +122,15 @@ fn rest_end(text: &str, n: usize) -> Result<usize, String> {
     Ok(b)
 }
 
+/// Whether `name` is a non-empty run of ASCII letters, digits, '-' and '_' (safe in a
+/// Zenoh key and a file name).
+pub fn is_plain_name(name: &str) -> bool {
+    !name.is_empty()
+        && name
+            .chars()
+            .all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_')
+}
+
 /// Checks `[hosts]` against a deployment of `n` agents: every role on exactly one host,
 /// every host reachable (it listens or connects), endpoints over TCP.
 pub fn validate(hosts: &BTreeMap<String, HostConfig>, n: usize) -> Result<(), ConfigError> {
@@ -134,11 +143,7 @@ pub fn validate(hosts: &BTreeMap<String, HostConfig>, n: usize) -> Result<(), Co
     }
     let mut placed: BTreeMap<Role, &str> = BTreeMap::new();
     for (name, host) in hosts {
-        if name.is_empty()
-            || !name
-                .chars()
-                .all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_')
-        {
+        if !is_plain_name(name) {
             return bad(format!(
                 "hosts.{name:?}: a host name is letters, digits, '-' and '_'"
             ));

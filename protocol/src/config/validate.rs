@@ -104,11 +104,7 @@ impl Config {
             ));
         }
         let name = &self.gateway.name;
-        if name.is_empty()
-            || !name
-                .chars()
-                .all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_')
-        {
+        if !super::hosts::is_plain_name(name) {
             return bad(format!(
                 "gateway.name = {name:?}: letters, digits, '-' and '_' (it is part of every Zenoh key)"
             ));
