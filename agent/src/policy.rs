@@ -169,6 +169,10 @@ impl Policy for Evaluated {
     fn act(&mut self, inputs: &[f32], controls: &mut [f32], priorities: &mut [f32]) {
         self.0.act_mean(inputs, controls, priorities);
     }
+
+    fn observe(&mut self, _rewards: &[f32], terminated: &[bool], truncated: &[bool]) {
+        self.0.end_eval_episodes(terminated, truncated);
+    }
 }
 
 /// Uniform random control in [-1, 1]^C and priority uniform in (0, 1).

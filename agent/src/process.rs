@@ -285,10 +285,11 @@ impl Agent {
             self.receive(t, last)?;
             let resumed_here = self.resume_step == Some(t);
             if self.work.begin_step(t, resumed_here) {
-                match self.evaluation.as_mut() {
-                    Some(ev) => ev.observe(&self.work, cfg.learn.xi)?,
-                    None => self.work.observe(),
+                if let Some(ev) = self.evaluation.as_mut() {
+                    ev.observe(&self.work, cfg.learn.xi)?;
                 }
+                // An evaluated recurrent policy resets its memory at episode ends.
+                self.work.observe();
             }
             if self.work.policy.learns() && cfg.checkpoint_at(t) && !resumed_here {
                 self.checkpoint(t)?;

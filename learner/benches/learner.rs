@@ -46,7 +46,11 @@ fn main() {
         ("formation N=8", "formation-8-priority.toml"),
         ("multiwalker N=3", "multiwalker-3-priority.toml"),
     ] {
-        for (label, sets) in [("defaults", &[][..]), ("paper h256", PAPER_LEARN_OVERRIDES)] {
+        for (label, sets) in [
+            ("defaults", &[][..]),
+            ("defaults GRU", &["learn.recurrent=true"][..]),
+            ("paper h256", PAPER_LEARN_OVERRIDES),
+        ] {
             let name = format!("{env} {label}");
             if !name.contains(&filter) {
                 continue;

@@ -56,6 +56,11 @@ impl Learner {
                 named.push((format!("{prefix}/{name}"), t.detach().copy()));
             }
         }
+        if self.net.recurrent() {
+            for (name, v) in self.memory_parts() {
+                named.push((format!("memory/{name}"), Tensor::from_slice(v)));
+            }
+        }
         named.extend(self.adam_actor.state("adam_actor"));
         named.extend(self.adam_critic.state("adam_critic"));
         named.sort_by(|a, b| a.0.cmp(&b.0));
@@ -111,6 +116,29 @@ impl Learner {
         .map_err(|e| err(path, e))?
         .into_iter()
         .collect();
+        // A saved network variable this learner lacks means another architecture (the
+        // loop below catches the opposite).
+        let mine: Vec<String> = [
+            ("actor_vs", &self.net.actor_vs),
+            ("critic_vs", &self.net.critic_vs),
+        ]
+        .iter()
+        .flat_map(|(prefix, vs)| {
+            vs.variables()
+                .into_keys()
+                .map(move |n| format!("{prefix}/{n}"))
+        })
+        .collect();
+        if let Some(extra) = tensors
+            .keys()
+            .filter(|k| k.starts_with("actor_vs/") || k.starts_with("critic_vs/"))
+            .find(|k| !mine.contains(k))
+        {
+            return Err(err(
+                path,
+                format!("holds {extra}, which this learner lacks (another learn.recurrent, learn.input_layer_norm or learn.layers?)"),
+            ));
+        }
         tch::no_grad(|| -> Result<(), LearnError> {
             for (prefix, vs) in [
                 ("actor_vs", &self.net.actor_vs),
@@ -144,6 +172,29 @@ impl Learner {
             .map_err(|m| err(path, m))?;
         self.adam_actor.step = meta.progress.adam_steps.0;
         self.adam_critic.step = meta.progress.adam_steps.1;
+        if self.net.recurrent() {
+            let mut memory = self.memory.clone();
+            for (name, v) in memory.parts_mut() {
+                let key = format!("memory/{name}");
+                let saved = tensors
+                    .get(&key)
+                    .ok_or_else(|| err(path, format!("lacks {key}")))?;
+                let saved: Vec<f32> = Vec::try_from(saved.to_device(tch::Device::Cpu))
+                    .map_err(|e| err(path, format!("{key}: {e}")))?;
+                if saved.len() != v.len() {
+                    return Err(err(
+                        path,
+                        format!(
+                            "{key} holds {} values, this learner {}",
+                            saved.len(),
+                            v.len()
+                        ),
+                    ));
+                }
+                *v = saved;
+            }
+            self.memory = memory;
+        }
         self.progress = meta.progress;
         self.rollout = meta.rollout;
         Ok(meta.extra)

@@ -183,6 +183,69 @@ pub(crate) struct Progress {
     pub step_reward_control_sum: f64,
 }
 
+/// The GRU states of a recurrent learner (every vector empty for a feed-forward one).
+/// Kept out of [`Progress`], so that a feed-forward learner's checkpoint layout is what
+/// it was: the checkpoint holds these as tensors, and only when they exist.
+#[derive(Debug, Clone, Default)]
+pub(crate) struct Memory {
+    /// Each instance's current state, `[E, H]`, of the actor and of the critic.
+    pub actor: Vec<f32>,
+    pub critic: Vec<f32>,
+    /// The state each stored rollout step ran with, `[T·E, H]`: the update replays each
+    /// sequence from its first step's.
+    pub rollout_actor: Vec<f32>,
+    pub rollout_critic: Vec<f32>,
+    /// The actor's state in evaluation ([`Learner::act_mean`]); not checkpointed.
+    pub eval_actor: Vec<f32>,
+}
+
+impl Memory {
+    fn new(n_envs: usize, steps: usize, state_dim: usize) -> Self {
+        Self {
+            actor: vec![0.0; n_envs * state_dim],
+            critic: vec![0.0; n_envs * state_dim],
+            rollout_actor: vec![0.0; steps * n_envs * state_dim],
+            rollout_critic: vec![0.0; steps * n_envs * state_dim],
+            eval_actor: vec![0.0; n_envs * state_dim],
+        }
+    }
+}
+
+impl Memory {
+    /// What a checkpoint holds (the evaluation state aside), by name.
+    pub(crate) fn parts_mut(&mut self) -> [(&'static str, &mut Vec<f32>); 4] {
+        [
+            ("actor", &mut self.actor),
+            ("critic", &mut self.critic),
+            ("rollout_actor", &mut self.rollout_actor),
+            ("rollout_critic", &mut self.rollout_critic),
+        ]
+    }
+}
+
+impl Learner {
+    pub(crate) fn memory_parts(&self) -> [(&'static str, &[f32]); 4] {
+        let m = &self.memory;
+        [
+            ("actor", &m.actor),
+            ("critic", &m.critic),
+            ("rollout_actor", &m.rollout_actor),
+            ("rollout_critic", &m.rollout_critic),
+        ]
+    }
+}
+
+/// Zeroes the state rows of the instances whose episode ended.
+fn reset_ended(states: &mut [f32], ended: &[bool]) {
+    if states.is_empty() {
+        return;
+    }
+    let h = states.len() / ended.len();
+    for (row, _) in states.chunks_mut(h).zip(ended).filter(|(_, &end)| end) {
+        row.fill(0.0);
+    }
+}
+
 /// One agent's actor-critic and its PPO.
 pub struct Learner {
     pub(crate) cfg: LearnConfig,
@@ -193,6 +256,7 @@ pub struct Learner {
     pub(crate) adam_critic: Adam,
     pub(crate) rollout: Rollout,
     pub(crate) progress: Progress,
+    pub(crate) memory: Memory,
     rollout_started: Instant,
     normalized: Vec<f32>,
     /// Why `device = "cuda"` runs on the CPU, where it does.
@@ -225,7 +289,9 @@ impl Learner {
         }
         let adam_actor = Adam::new(&net.actor_vs, cfg.lr_actor);
         let adam_critic = Adam::new(&net.critic_vs, cfg.lr_critic);
+        let memory = Memory::new(shape.n_envs, cfg.rollout_steps, net.state_dim);
         Ok(Self {
+            memory,
             cfg: cfg.clone(),
             shape,
             device,
@@ -316,7 +382,24 @@ impl Learner {
             None
         };
 
-        let (mean, value) = tch::no_grad(|| (self.net.mean(&x), self.net.value(&x)));
+        let (h_actor, h_critic) = (
+            self.state(&self.memory.actor),
+            self.state(&self.memory.critic),
+        );
+        let (mean, value, h_actor, h_critic) = tch::no_grad(|| {
+            let (mean, h_actor) = self.net.mean_step(&x, &h_actor);
+            let (value, h_critic) = self.net.value_step(&x, &h_critic);
+            (mean, value, h_actor, h_critic)
+        });
+        if self.net.recurrent() {
+            // The states this step ran with go into the rollout; the next ones carry on.
+            let span = self.rollout.len * e * self.net.state_dim
+                ..(self.rollout.len + 1) * e * self.net.state_dim;
+            self.memory.rollout_actor[span.clone()].copy_from_slice(&self.memory.actor);
+            self.memory.rollout_critic[span].copy_from_slice(&self.memory.critic);
+            self.memory.actor = to_vec(&h_actor);
+            self.memory.critic = to_vec(&h_critic);
+        }
         let mean: Vec<f32> =
             Vec::try_from(mean.to_device(Device::Cpu).reshape([-1])).expect("f32 means");
         let value: Vec<f32> = Vec::try_from(value.to_device(Device::Cpu)).expect("f32 values");
@@ -377,6 +460,9 @@ impl Learner {
         if self.cfg.scale_rewards {
             self.progress.reward_scaler.scale(&mut learned, &done);
         }
+        // A new episode starts from an empty memory.
+        reset_ended(&mut self.memory.actor, &done);
+        reset_ended(&mut self.memory.critic, &done);
         self.rollout.reward_last(&learned, &done);
     }
 
@@ -392,9 +478,8 @@ impl Learner {
         } = self.shape;
         let a = self.shape.action_dim();
         let r = &self.rollout;
-        let last_values: Vec<f32> =
-            Vec::try_from(tch::no_grad(|| self.net.value(next_x)).to_device(Device::Cpu))
-                .expect("f32");
+        let h_critic = self.state(&self.memory.critic);
+        let last_values = to_vec(&tch::no_grad(|| self.net.value_step(next_x, &h_critic).0));
         let (advantages, returns) = gae(
             &r.rewards,
             &r.values,
@@ -411,26 +496,21 @@ impl Learner {
             self.adam_critic.lr = cfg.lr_critic * frac.max(0.0);
         }
         let n = r.len * e;
-        let dev = self.device;
-        // Every per-sample quantity in one [n, d + a + 4] tensor, so that a minibatch is
-        // one gather (the update is bound by per-call overhead, not arithmetic).
-        let column = |v: &[f32]| Tensor::from_slice(v).view([n as i64, 1]);
-        let b_all = Tensor::cat(
-            &[
-                Tensor::from_slice(&r.inputs[..n * d]).view([n as i64, d as i64]),
-                Tensor::from_slice(&r.actions[..n * a]).view([n as i64, a as i64]),
-                column(&r.log_probs[..n]),
-                column(&r.values[..n]),
-                column(&advantages),
-                column(&returns),
-            ],
-            1,
-        )
-        .to_device(dev);
+        let batches = Batches::new(
+            r,
+            &self.memory,
+            &advantages,
+            &returns,
+            self.net.state_dim,
+            if self.net.recurrent() { cfg.seq_len } else { 1 },
+            self.device,
+        );
         let (d, a) = (d as i64, a as i64);
 
-        let minibatch = n / cfg.minibatches;
-        let mut order: Vec<i64> = (0..n as i64).collect();
+        // A minibatch is whole sequences (single steps for a feed-forward learner).
+        let units = batches.units();
+        let minibatch = units / cfg.minibatches;
+        let mut order: Vec<i64> = (0..units as i64).collect();
         // Diagnostics of each minibatch of the epoch in progress, measured before its
         // step (CleanRL's): what is reported is the last epoch that ran.
         let mut epoch_diag: Vec<Diagnostics> = Vec::with_capacity(cfg.minibatches);
@@ -439,10 +519,9 @@ impl Learner {
             order.shuffle(&mut self.progress.rng);
             epoch_diag.clear();
             for mb in 0..cfg.minibatches {
-                let idx =
-                    Tensor::from_slice(&order[mb * minibatch..(mb + 1) * minibatch]).to_device(dev);
-                let batch = b_all.index_select(0, &idx);
-                let mb_inputs = batch.narrow(1, 0, d);
+                let idx = Tensor::from_slice(&order[mb * minibatch..(mb + 1) * minibatch])
+                    .to_device(self.device);
+                let (batch, mean, values) = batches.forward(&self.net, &idx);
                 let mb_actions = batch.narrow(1, d, a);
                 let mb_old_log_probs = batch.select(1, d + a);
                 let mb_old_values = batch.select(1, d + a + 1);
@@ -450,13 +529,11 @@ impl Learner {
                 let mb_returns = batch.select(1, d + a + 3);
                 let mb_adv = normalize_advantages(&mb_adv);
 
-                let mean = self.net.mean(&mb_inputs);
                 let new_log_probs = gaussian_log_prob(&mb_actions, &mean, &self.net.log_std)
                     .sum_dim_intlist(-1, false, Kind::Float);
                 let log_ratio = &new_log_probs - &mb_old_log_probs;
                 let ratio = log_ratio.exp();
                 let pg_loss = policy_loss(&ratio, &mb_adv, cfg.clip);
-                let values = self.net.value(&mb_inputs);
                 let v_loss = value_loss(
                     &values,
                     &mb_old_values,
@@ -578,8 +655,9 @@ impl Learner {
 
     /// Acts deterministically for evaluation: the mean action, controls clipped to
     /// [-1, 1], priority `σ(mean)` (0.5 for the baseline). Nothing is learned, sampled
-    /// or recorded; the input normalisation uses the statistics as trained.
-    pub fn act_mean(&self, inputs: &[f32], controls: &mut [f32], priorities: &mut [f32]) {
+    /// or recorded; the input normalisation uses the statistics as trained. A recurrent
+    /// actor carries its own evaluation state, reset by [`Learner::end_eval_episodes`].
+    pub fn act_mean(&mut self, inputs: &[f32], controls: &mut [f32], priorities: &mut [f32]) {
         let Shape {
             n_envs: e,
             control_dim: c,
@@ -587,7 +665,10 @@ impl Learner {
             ..
         } = self.shape;
         let a = self.shape.action_dim();
-        let mean = self.mean_action(inputs);
+        let (mean, next) = self.mean_from(inputs, &self.memory.eval_actor);
+        if self.net.recurrent() {
+            self.memory.eval_actor = next;
+        }
         for env in 0..e {
             priorities[env] = to_env_action(
                 &mean[env * a..(env + 1) * a],
@@ -597,9 +678,27 @@ impl Learner {
         }
     }
 
+    /// Ends the evaluation episodes of the instances marked: a recurrent actor starts
+    /// the next one from an empty state (nothing to do for a feed-forward one).
+    pub fn end_eval_episodes(&mut self, terminated: &[bool], truncated: &[bool]) {
+        let ended: Vec<bool> = terminated
+            .iter()
+            .zip(truncated)
+            .map(|(a, b)| a | b)
+            .collect();
+        reset_ended(&mut self.memory.eval_actor, &ended);
+    }
+
     /// The deterministic action means for E inputs (no sampling, statistics unchanged):
-    /// `[E, action_dim]`, raw (before clipping and squashing).
+    /// `[E, action_dim]`, raw (before clipping and squashing). A recurrent actor answers
+    /// from an empty state, as at the first step of an episode.
     pub fn mean_action(&self, inputs: &[f32]) -> Vec<f32> {
+        let empty = vec![0.0; self.memory.eval_actor.len()];
+        self.mean_from(inputs, &empty).0
+    }
+
+    /// Means for E raw inputs from actor state `h`, and the next state.
+    fn mean_from(&self, inputs: &[f32], h: &[f32]) -> (Vec<f32>, Vec<f32>) {
         let Shape {
             n_envs: e,
             input_dim: d,
@@ -612,29 +711,153 @@ impl Learner {
         let x = Tensor::from_slice(&x)
             .view([e as i64, d as i64])
             .to_device(self.device);
-        let mean = tch::no_grad(|| self.net.mean(&x));
-        Vec::try_from(mean.to_device(Device::Cpu).reshape([-1])).expect("f32")
+        let h = self.state(h);
+        let (mean, next) = tch::no_grad(|| self.net.mean_step(&x, &h));
+        (to_vec(&mean), to_vec(&next))
     }
 
-    /// exp(log π_now(a) − log π_at_collection(a)) for every stored sample: all ones
-    /// before any update (the first epoch's ratio), by construction.
+    /// exp(log π_now(a) − log π_at_collection(a)) for every stored sample, computed as
+    /// the update computes it (a recurrent actor replays its sequences): all ones before
+    /// any update (the first epoch's ratio), by construction. Step-major over sequences.
     pub fn rollout_ratios(&self) -> Vec<f32> {
-        let Shape { input_dim: d, .. } = self.shape;
-        let a = self.shape.action_dim();
-        let n = self.rollout.len * self.shape.n_envs;
-        let x = Tensor::from_slice(&self.rollout.inputs[..n * d])
-            .view([n as i64, d as i64])
-            .to_device(self.device);
-        let actions = Tensor::from_slice(&self.rollout.actions[..n * a])
-            .view([n as i64, a as i64])
-            .to_device(self.device);
-        let old = Tensor::from_slice(&self.rollout.log_probs[..n]).to_device(self.device);
+        let r = &self.rollout;
+        let n = r.len * self.shape.n_envs;
+        let zeros = vec![0.0; n];
+        // Whole sequences of seq_len when the rollout holds them, else one per instance.
+        let seq_len = match self.net.recurrent() {
+            true if r.len.is_multiple_of(self.cfg.seq_len) => self.cfg.seq_len,
+            true => r.len,
+            false => 1,
+        };
+        let batches = Batches::new(
+            r,
+            &self.memory,
+            &zeros,
+            &zeros,
+            self.net.state_dim,
+            seq_len,
+            self.device,
+        );
+        let all = Tensor::arange(batches.units() as i64, (Kind::Int64, self.device));
         let ratio = tch::no_grad(|| {
-            let lp = gaussian_log_prob(&actions, &self.net.mean(&x), &self.net.log_std)
+            let (batch, mean, _) = batches.forward(&self.net, &all);
+            let (d, a) = (self.shape.input_dim as i64, self.shape.action_dim() as i64);
+            let lp = gaussian_log_prob(&batch.narrow(1, d, a), &mean, &self.net.log_std)
                 .sum_dim_intlist(-1, false, Kind::Float);
-            (lp - old).exp()
+            (lp - batch.select(1, d + a)).exp()
         });
-        Vec::try_from(ratio.to_device(Device::Cpu)).expect("f32")
+        to_vec(&ratio)
+    }
+
+    /// A `[E, H]` state tensor on the learner's device (`[E, 0]` for a feed-forward one).
+    fn state(&self, h: &[f32]) -> Tensor {
+        Tensor::from_slice(h)
+            .view([self.shape.n_envs as i64, self.net.state_dim as i64])
+            .to_device(self.device)
+    }
+}
+
+/// A tensor's values, flat, on the host.
+fn to_vec(t: &Tensor) -> Vec<f32> {
+    Vec::try_from(t.to_device(Device::Cpu).reshape([-1])).expect("f32 tensor")
+}
+
+/// A rollout laid out for minibatches. Every per-sample quantity is in one tensor of
+/// rows `[inputs | actions | log-prob | value | advantage | return]`, so that a
+/// minibatch is one gather (the update is bound by per-call overhead, not arithmetic).
+/// A feed-forward learner draws single steps; a recurrent one draws whole sequences of
+/// `seq_len` steps of one instance, which it replays from their stored start states.
+struct Batches {
+    /// `[L, U, k]`: step l of unit u (L = 1 and U = T·E for single steps; else U = T/L·E
+    /// sequences, sequence s·E + e holding steps s·L.. of instance e).
+    rows: Tensor,
+    /// `[L, U]`: 0 where an episode starts at that step (the state is reset there).
+    keep: Tensor,
+    /// `[U, H]`: each sequence's first step's states, actor and critic.
+    h_actor: Tensor,
+    h_critic: Tensor,
+}
+
+impl Batches {
+    fn new(
+        r: &Rollout,
+        memory: &Memory,
+        advantages: &[f32],
+        returns: &[f32],
+        state_dim: usize,
+        seq_len: usize,
+        dev: Device,
+    ) -> Self {
+        let (e, t) = (r.n_envs as i64, r.len as i64);
+        let (n, d, a) = (t * e, r.input_dim as i64, r.action_dim as i64);
+        let column = |v: &[f32]| Tensor::from_slice(&v[..n as usize]).view([n, 1]);
+        let rows = Tensor::cat(
+            &[
+                Tensor::from_slice(&r.inputs[..(n * d) as usize]).view([n, d]),
+                Tensor::from_slice(&r.actions[..(n * a) as usize]).view([n, a]),
+                column(&r.log_probs),
+                column(&r.values),
+                column(advantages),
+                column(returns),
+            ],
+            1,
+        );
+        let l = seq_len as i64;
+        let s = t / l;
+        // Row t·E + e → [S, L, E, k] → [L, S, E, k] → [L, S·E, k].
+        let to_units = |x: Tensor, k: i64| -> Tensor {
+            x.view([s, l, e, k])
+                .permute([1, 0, 2, 3])
+                .reshape([l, s * e, k])
+        };
+        let width = rows.size()[1];
+        let rows = to_units(rows, width).to_device(dev);
+        // An episode starts at step t of instance e when step t − 1 ended one.
+        let keep: Vec<f32> = (0..n as usize)
+            .map(|i| match i.checked_sub(e as usize) {
+                Some(prev) if r.dones[prev] => 0.0,
+                _ => 1.0,
+            })
+            .collect();
+        let keep = to_units(Tensor::from_slice(&keep).view([n, 1]), 1)
+            .squeeze_dim(-1)
+            .to_device(dev);
+        let h = state_dim as i64;
+        let starts = |states: &[f32]| -> Tensor {
+            if h == 0 {
+                return Tensor::zeros([s * e, 0], (Kind::Float, dev));
+            }
+            to_units(
+                Tensor::from_slice(&states[..(n * h) as usize]).view([n, h]),
+                h,
+            )
+            .get(0)
+            .to_device(dev)
+        };
+        Self {
+            h_actor: starts(&memory.rollout_actor),
+            h_critic: starts(&memory.rollout_critic),
+            rows,
+            keep,
+        }
+    }
+
+    /// How many units (steps or sequences) there are to draw.
+    fn units(&self) -> usize {
+        self.rows.size()[1] as usize
+    }
+
+    /// The rows, action means and values of the units `idx`, each step-major
+    /// (`[L·|idx|, ..]`), from the networks as they are now.
+    fn forward(&self, net: &ActorCritic, idx: &Tensor) -> (Tensor, Tensor, Tensor) {
+        let rows = self.rows.index_select(1, idx);
+        let (l, u, k) = (rows.size()[0], rows.size()[1], rows.size()[2]);
+        let d = k - net.action_dim as i64 - 4;
+        let inputs = rows.narrow(2, 0, d);
+        let keep = self.keep.index_select(1, idx);
+        let mean = net.mean_sequences(&inputs, &self.h_actor.index_select(0, idx), &keep);
+        let values = net.value_sequences(&inputs, &self.h_critic.index_select(0, idx), &keep);
+        (rows.view([l * u, k]), mean, values)
     }
 }
 

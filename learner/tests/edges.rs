@@ -105,7 +105,7 @@ fn reward_scaler_divides_by_the_running_std_of_the_discounted_return() {
 
 #[test]
 fn the_mean_priority_is_the_logistic_of_the_priority_mean() {
-    let l = Learner::new(&config(), SHAPE, 80, 2, 0).unwrap();
+    let mut l = Learner::new(&config(), SHAPE, 80, 2, 0).unwrap();
     let x: Vec<f32> = (0..SHAPE.n_envs * 3)
         .map(|i| i as f32 * 0.1 - 0.5)
         .collect();

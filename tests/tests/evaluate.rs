@@ -30,13 +30,14 @@ fn evaluate(run: &Path, args: &[&str]) -> Output {
 
 /// A tiny Multiwalker learning run, trained to its end in the test folder `name`.
 fn trained(name: &str) -> std::path::PathBuf {
+    trained_with(name, &[])
+}
+
+/// The same with `extra` overrides.
+fn trained_with(name: &str, extra: &[&str]) -> std::path::PathBuf {
     let run = run_dir(name);
-    let o = deploy(
-        &smoke_config(),
-        &run,
-        TINY_MULTIWALKER,
-        Duration::from_secs(180),
-    );
+    let sets: Vec<&str> = TINY_MULTIWALKER.iter().chain(extra).copied().collect();
+    let o = deploy(&smoke_config(), &run, &sets, Duration::from_secs(180));
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     run
 }
@@ -199,4 +200,28 @@ fn evaluating_a_missing_checkpoint_is_a_config_error() {
     let o = evaluate(&scripted, &[]);
     assert_eq!(o.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&o.stderr).contains("no checkpoint of every process"));
+}
+
+#[test]
+fn a_recurrent_run_evaluates_deterministically_from_an_empty_memory_per_episode() {
+    let run = trained_with("eval-gru", &["learn.recurrent=true", "learn.seq_len=10"]);
+    let (a, b) = (run.join("eval-a"), run.join("eval-b"));
+    for out in [&a, &b] {
+        let o = evaluate(
+            &run,
+            &[
+                "--episodes",
+                "3",
+                "--seed",
+                "9",
+                "--out",
+                out.to_str().unwrap(),
+            ],
+        );
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    }
+    for file in ["eval.csv", "trace.csv", "episodes.csv"] {
+        assert_eq!(read_csv(&a.join(file)), read_csv(&b.join(file)), "{file}");
+    }
+    assert_eq!(read_csv(&a.join("eval.csv")).1.len(), 3);
 }

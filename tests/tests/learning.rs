@@ -106,16 +106,36 @@ fn round_robin_baseline_learns_without_a_priority_dimension() {
 
 #[test]
 fn killed_and_resumed_run_ends_exactly_like_the_uninterrupted_one() {
-    let sets = tiny(&["steps=1500", "seed=7"]);
-    let whole = run_dir("resume-whole");
-    let o = deploy(&smoke_config(), &whole, &sets, Duration::from_secs(300));
+    resumed_equals_whole("resume", &tiny(&["steps=1500", "seed=7"]));
+}
+
+/// The same with the paper's GRU layer: each agent's memory (its actor's and critic's
+/// state per instance) is in its checkpoint, so the resumed run acts as the whole one.
+#[test]
+fn a_recurrent_run_killed_and_resumed_ends_exactly_like_the_uninterrupted_one() {
+    resumed_equals_whole(
+        "resume-gru",
+        &tiny(&[
+            "steps=1500",
+            "seed=7",
+            "learn.recurrent=true",
+            "learn.seq_len=10",
+        ]),
+    );
+}
+
+/// Runs `sets` whole, and again killed (agent-1) after a common checkpoint and resumed;
+/// both must end with the same outputs, bit for bit.
+fn resumed_equals_whole(name: &str, sets: &[&str]) {
+    let whole = run_dir(&format!("{name}-whole"));
+    let o = deploy(&smoke_config(), &whole, sets, Duration::from_secs(300));
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
 
     // The same run, killed (agent-1, SIGKILL) once every process has checkpointed a
     // common step from 200 on (not 200 itself: on a loaded machine the poll can miss it
     // before later checkpoints prune it).
-    let cut = run_dir("resume-cut");
-    let mut child = deploy_command(&smoke_config(), &cut, &sets)
+    let cut = run_dir(&format!("{name}-cut"));
+    let mut child = deploy_command(&smoke_config(), &cut, sets)
         .stdout(Stdio::null())
         .stderr(Stdio::piped())
         .spawn()

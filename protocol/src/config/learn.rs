@@ -26,6 +26,15 @@ pub struct LearnConfig {
     pub activation: Activation,
     /// LayerNorm on the network input. Default false (paper: true).
     pub input_layer_norm: bool,
+    /// A GRU layer (width `hidden`) between the hidden layers and the output of actor
+    /// and critic, its state carried across the steps of an episode and reset at its
+    /// end, so the policy can remember what the radio delivered earlier. Default false
+    /// (paper: true).
+    pub recurrent: bool,
+    /// With `recurrent`: length of the sequences the update replays (backpropagation
+    /// through time over `seq_len` steps from the state stored at collection).
+    /// `rollout_steps` must be a multiple of it. Default 10 (the paper's code: 10).
+    pub seq_len: usize,
     /// Actor learning rate (Adam). Default 3e-4 (paper: 7e-4).
     pub lr_actor: f64,
     /// Critic learning rate (Adam). Default 1e-3 (paper: 7e-4).
@@ -87,9 +96,11 @@ pub struct LearnConfig {
 }
 
 /// The paper's learning configuration (EXPERIMENTS.md) as `--set` overrides of this
-/// project's defaults, except its GRU layer (not implemented): what an experiment file
-/// with `learning = "paper"` applies to each of its runs, and what the benchmarks apply
-/// to any config. The paper's code has no annealing, KL limit or log-std bounds.
+/// project's defaults, except its GRU layer (`learn.recurrent = true`, left out so that
+/// the runs and benchmarks made with these before it existed keep their meaning): what
+/// an experiment file with `learning = "paper"` applies to each of its runs, and what the
+/// benchmarks apply to any config. The paper's code has no annealing, KL limit or
+/// log-std bounds.
 pub const PAPER_LEARN_OVERRIDES: &[&str] = &[
     "learn.hidden=256",
     "learn.activation=\"relu\"",
@@ -124,6 +135,8 @@ impl Default for LearnConfig {
             layers: 2,
             activation: Activation::Tanh,
             input_layer_norm: false,
+            recurrent: false,
+            seq_len: 10,
             lr_actor: 3e-4,
             lr_critic: 1e-3,
             anneal_lr: true,
@@ -175,6 +188,22 @@ impl Config {
                 "learn.hidden = {} / learn.layers = {}: at most 4096 wide and 8 deep",
                 l.hidden, l.layers
             ));
+        }
+        if l.recurrent {
+            if l.seq_len == 0 || !l.rollout_steps.is_multiple_of(l.seq_len) {
+                return bad(format!(
+                    "learn.seq_len = {}: with learn.recurrent it must divide learn.rollout_steps = {}",
+                    l.seq_len, l.rollout_steps
+                ));
+            }
+            // A recurrent minibatch is whole sequences.
+            let sequences = l.rollout_steps / l.seq_len * self.n_envs;
+            if l.minibatches > sequences {
+                return bad(format!(
+                    "learn.minibatches = {}: a rollout has only {sequences} sequences of learn.seq_len = {} steps to share out",
+                    l.minibatches, l.seq_len
+                ));
+            }
         }
         // Advantages are normalised per minibatch: one sample has no spread (NaN).
         if 2 * l.minibatches > l.rollout_steps * self.n_envs {

@@ -87,6 +87,19 @@ fn every_documented_key_refuses_a_bad_value_naming_it() {
             &["learn.rollout_steps=4", "learn.minibatches=9"],
             "learn.minibatches = 9",
         ),
+        (
+            &["learn.recurrent=true", "learn.rollout_steps=375"],
+            "learn.seq_len = 10: with learn.recurrent it must divide learn.rollout_steps = 375",
+        ),
+        (
+            &["learn.recurrent=true", "learn.seq_len=0"],
+            "learn.seq_len = 0",
+        ),
+        (
+            &["learn.recurrent=true", "learn.seq_len=50", "learn.minibatches=9"],
+            "learn.minibatches = 9: a rollout has only 8 sequences",
+        ),
+        (&["learn.recurrent=1"], "recurrent"),
         (&["learn.clip=0.0"], "learn.clip = 0"),
         (&["learn.value_clip=-0.2"], "learn.value_clip = -0.2"),
         (&["learn.entropy_coef=-0.01"], "learn.entropy_coef = -0.01"),
