@@ -167,6 +167,7 @@ impl InboundThread {
                         continue;
                     }
                     tracing::info!("host {host}'s gateway is ready");
+                    self.shared.host_ready(&host);
                     ready.insert(host);
                     if publishers.is_none() && self.plan.others.iter().all(|h| ready.contains(h)) {
                         publishers = Some(self.open_publishers(&services)?);

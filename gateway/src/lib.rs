@@ -53,6 +53,8 @@ impl Failure {
 pub struct Shared {
     stop: AtomicBool,
     remote_ready: AtomicBool,
+    /// The other hosts whose gateway announced itself so far.
+    hosts_ready: Mutex<Vec<String>>,
     failure: Mutex<Option<Failure>>,
 }
 
@@ -68,6 +70,21 @@ impl Shared {
     }
     pub fn remote_ready(&self) -> bool {
         self.remote_ready.load(Ordering::SeqCst)
+    }
+    pub fn host_ready(&self, host: &str) {
+        let mut ready = self.hosts_ready.lock().unwrap_or_else(|p| p.into_inner());
+        if !ready.iter().any(|h| h == host) {
+            ready.push(host.to_string());
+        }
+    }
+    /// Of `hosts`, those whose gateway has not announced itself yet.
+    pub fn not_ready<'a>(&self, hosts: &'a [String]) -> Vec<&'a str> {
+        let ready = self.hosts_ready.lock().unwrap_or_else(|p| p.into_inner());
+        hosts
+            .iter()
+            .filter(|h| !ready.contains(h))
+            .map(|h| h.as_str())
+            .collect()
     }
     /// Records the first failure (later ones are consequences).
     pub fn fail(&self, f: Failure) {

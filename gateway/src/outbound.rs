@@ -311,9 +311,22 @@ impl Outbound<'_> {
                 ));
             }
             if let Some(gone) = self.local_gone(&iox)? {
+                // A local process waits timeouts.startup_s for its peers, the remote
+                // ones among them: it ending now is most likely that wait running out
+                // because a host never came up (exit 5, naming it), not a peer lost.
+                let missing = self.shared.not_ready(&self.plan.others);
+                if missing.is_empty() {
+                    return Err(Failure::new(
+                        3,
+                        format!("{gone} ended before the deployment formed"),
+                    ));
+                }
                 return Err(Failure::new(
-                    3,
-                    format!("{gone} ended before the other hosts were ready"),
+                    5,
+                    format!(
+                        "{gone} ended while host(s) {} had not come up (is each host started, with launch/deploy.sh CONFIG --host NAME, and can its gateway reach this one?)",
+                        missing.join(", ")
+                    ),
                 ));
             }
             std::thread::sleep(Duration::from_millis(10));

@@ -314,6 +314,39 @@ fn hosts_are_started_by_name_from_one_config() {
     }
 }
 
+#[test]
+fn a_host_started_alone_stops_naming_the_host_that_never_came_up() {
+    let out = run_dir("hosts-alone");
+    let started = std::time::Instant::now();
+    let a = start_host(
+        "a",
+        &out,
+        &with_port(free_port(), &["timeouts.startup_s=3"]),
+    );
+    let o = wait_for_end(a, &out, Duration::from_secs(60));
+    assert_eq!(
+        o.status.code(),
+        Some(1),
+        "{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    let gateway = log(&out, "gateway");
+    assert!(
+        gateway.contains("while host(s) b had not come up"),
+        "{gateway}"
+    );
+    // The local processes' own startup wait ran out first (exit 5), naming host b's.
+    // (world or arbiter, whichever's wait ends first; the other sees it gone).
+    let local = log(&out, "world") + &log(&out, "arbiter");
+    assert!(
+        local.contains("missing: agent-0") && local.contains("exit_code=5"),
+        "{local}"
+    );
+    assert!(started.elapsed() < Duration::from_secs(30));
+    assert_nothing_left(&out);
+    assert_no_stand_ins(&out);
+}
+
 /// Runs `launch/netns.sh ARGS`; false when it fails (not root, no `ip`).
 fn netns(args: &[&str]) -> bool {
     Command::new(root().join("launch/netns.sh"))
