@@ -42,25 +42,29 @@ fn trained_with(name: &str, extra: &[&str]) -> std::path::PathBuf {
     run
 }
 
+/// `run` evaluated twice (3 episodes, seed 9) into its `eval-a` and `eval-b`.
+fn evaluated_twice(run: &Path) -> (std::path::PathBuf, std::path::PathBuf) {
+    let (a, b) = (run.join("eval-a"), run.join("eval-b"));
+    for out in [&a, &b] {
+        let args = [
+            "--episodes",
+            "3",
+            "--seed",
+            "9",
+            "--out",
+            out.to_str().unwrap(),
+        ];
+        let o = evaluate(run, &args);
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    }
+    (a, b)
+}
+
 #[test]
 fn evaluation_is_deterministic_and_reports_episodes_and_a_trace() {
     let run = trained("eval-trained");
 
-    let (a, b) = (run.join("eval-a"), run.join("eval-b"));
-    for out in [&a, &b] {
-        let o = evaluate(
-            &run,
-            &[
-                "--episodes",
-                "3",
-                "--seed",
-                "9",
-                "--out",
-                out.to_str().unwrap(),
-            ],
-        );
-        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    }
+    let (a, b) = evaluated_twice(&run);
     for file in ["eval.csv", "trace.csv", "episodes.csv", "arbiter.csv"] {
         assert_eq!(read_csv(&a.join(file)), read_csv(&b.join(file)), "{file}");
     }
@@ -205,21 +209,7 @@ fn evaluating_a_missing_checkpoint_is_a_config_error() {
 #[test]
 fn a_recurrent_run_evaluates_deterministically_from_an_empty_memory_per_episode() {
     let run = trained_with("eval-gru", &["learn.recurrent=true", "learn.seq_len=10"]);
-    let (a, b) = (run.join("eval-a"), run.join("eval-b"));
-    for out in [&a, &b] {
-        let o = evaluate(
-            &run,
-            &[
-                "--episodes",
-                "3",
-                "--seed",
-                "9",
-                "--out",
-                out.to_str().unwrap(),
-            ],
-        );
-        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    }
+    let (a, b) = evaluated_twice(&run);
     for file in ["eval.csv", "trace.csv", "episodes.csv"] {
         assert_eq!(read_csv(&a.join(file)), read_csv(&b.join(file)), "{file}");
     }
