@@ -2,13 +2,15 @@
 //! baseline share this code (the baseline has no priority dimension).
 //!
 //! - [`device`]: CPU or CUDA (loading libtorch's CUDA backend when asked for).
-//! - [`nets`]: actor and critic MLPs (tch), orthogonal init, state-independent log-std.
+//! - [`nets`]: actor and critic (tch): MLP, optionally a GRU layer, orthogonal init,
+//!   state-independent log-std.
 //! - [`distribution`]: Gaussian control, logistic-squashed Gaussian priority.
 //! - [`normalize`]: running input normalisation, reward scaling.
 //! - [`buffer`]: the E × T rollout buffer and GAE(γ, λ).
 //! - [`alloc`]: keeps libtorch's freed blocks in the heap (no page faults per update).
 //! - [`adam`]: Adam on plain tensors (its state is checkpointed).
-//! - [`ppo`]: the [`Learner`]: acting, rollouts, the clipped PPO update, metrics.
+//! - [`ppo`]: the [`Learner`]: acting, rollouts, the clipped PPO update (on single steps,
+//!   or on sequences for a recurrent learner), metrics.
 //! - [`checkpoint`]: atomic save and exact restore of a learner.
 
 pub mod adam;
