@@ -57,7 +57,7 @@ impl Learner {
             }
         }
         if self.net.recurrent() {
-            for (name, v) in self.memory_parts() {
+            for (name, v) in self.memory.parts() {
                 named.push((format!("memory/{name}"), Tensor::from_slice(v)));
             }
         }

@@ -209,9 +209,7 @@ impl Memory {
             eval_actor: vec![0.0; n_envs * state_dim],
         }
     }
-}
 
-impl Memory {
     /// What a checkpoint holds (the evaluation state aside), by name.
     pub(crate) fn parts_mut(&mut self) -> [(&'static str, &mut Vec<f32>); 4] {
         [
@@ -221,16 +219,14 @@ impl Memory {
             ("rollout_critic", &mut self.rollout_critic),
         ]
     }
-}
 
-impl Learner {
-    pub(crate) fn memory_parts(&self) -> [(&'static str, &[f32]); 4] {
-        let m = &self.memory;
+    /// The same, to read.
+    pub(crate) fn parts(&self) -> [(&'static str, &[f32]); 4] {
         [
-            ("actor", &m.actor),
-            ("critic", &m.critic),
-            ("rollout_actor", &m.rollout_actor),
-            ("rollout_critic", &m.rollout_critic),
+            ("actor", &self.actor),
+            ("critic", &self.critic),
+            ("rollout_actor", &self.rollout_actor),
+            ("rollout_critic", &self.rollout_critic),
         ]
     }
 }
@@ -257,6 +253,8 @@ pub struct Learner {
     pub(crate) rollout: Rollout,
     pub(crate) progress: Progress,
     pub(crate) memory: Memory,
+    /// The `[E, 0]` state a feed-forward network is handed (made once: acting is hot).
+    no_state: Tensor,
     rollout_started: Instant,
     normalized: Vec<f32>,
     /// Why `device = "cuda"` runs on the CPU, where it does.
@@ -292,6 +290,7 @@ impl Learner {
         let memory = Memory::new(shape.n_envs, cfg.rollout_steps, net.state_dim);
         Ok(Self {
             memory,
+            no_state: Tensor::zeros([shape.n_envs as i64, 0], (Kind::Float, device)),
             cfg: cfg.clone(),
             shape,
             device,
@@ -751,6 +750,9 @@ impl Learner {
 
     /// A `[E, H]` state tensor on the learner's device (`[E, 0]` for a feed-forward one).
     fn state(&self, h: &[f32]) -> Tensor {
+        if !self.net.recurrent() {
+            return self.no_state.shallow_clone();
+        }
         Tensor::from_slice(h)
             .view([self.shape.n_envs as i64, self.net.state_dim as i64])
             .to_device(self.device)
