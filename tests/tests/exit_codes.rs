@@ -216,12 +216,13 @@ fn exit_8_a_non_finite_control_is_named_by_world_and_arbiter() {
             "{name}: {log}"
         );
     }
-    // The agents see world and arbiter gone (3), or, when one was still starting up as
-    // they left, that they never all appeared (5).
+    // The agents see world and arbiter gone (3: whichever their survey finds first),
+    // or, when one was still starting up as they left, that they never all appeared (5).
     for (name, code, log) in &ended[2..] {
         assert!(matches!(code, Some(3 | 5)), "{name}: {log}");
         assert!(
-            log.contains("world (exited or never started)"),
+            log.contains("world (exited or never started)")
+                || log.contains("arbiter (exited or never started)"),
             "{name}: {log}"
         );
     }
@@ -246,11 +247,12 @@ fn exit_8_an_observation_of_other_dimensions_is_refused_by_every_agent() {
     let ended = deployment_with_rogue("exit-8-dims", "dims");
     let refusal = "observation sample of an environment with 0-value observations and 0-value controls; this agent was built for 10 and 2";
     // An agent that read the observation exits 8 naming it; one still starting up when
-    // the others left sees them gone (3).
+    // the others left sees them gone (3), or, still waiting for all to appear, that
+    // they never all did (5).
     for (name, code, log) in &ended[1..] {
         match code {
             Some(8) => assert!(log.contains(refusal), "{name}: {log}"),
-            _ => assert_eq!(*code, Some(3), "{name}: {log}"),
+            _ => assert!(matches!(code, Some(3 | 5)), "{name}: {log}"),
         }
     }
     assert!(
