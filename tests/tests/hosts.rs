@@ -461,13 +461,14 @@ fn start_with_cut(
 
 #[test]
 fn a_partition_longer_than_peer_silence_stops_both_hosts_with_exit_4() {
-    // The link is cut for 12 s, 2 s into the run; peer_silence_s = 3: both sides name
+    // The link is cut for 12 s, 5 s into the run (time for host a to step first, also on
+    // a loaded machine, where 2 s was seen not to suffice); peer_silence_s = 3: both sides name
     // their silent peers (alive: their stand-ins are, and the link's lease of 8 s has not
     // run out when they give up) and stop; nothing is left on either host.
     let (ha, a, hb, b, mut relay) = start_with_cut(
         "hosts-cut",
         &["steps=100000000", "timeouts.peer_silence_s=3"],
-        2.0,
+        5.0,
         12.0,
     );
     let (oa, ob) = both_end((ha, &a), (hb, &b), Duration::from_secs(60));
