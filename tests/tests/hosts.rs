@@ -70,6 +70,14 @@ fn assert_nothing_left(out: &Path) {
 }
 
 /// Stand-ins are the gateway's children, not in `pids`: none may outlive the test.
+/// Nothing of the deployment is left in any of `outs`: no process, node or stand-in.
+fn assert_clean(outs: &[&Path]) {
+    for out in outs {
+        assert_nothing_left(out);
+        assert_no_stand_ins(out);
+    }
+}
+
 fn assert_no_stand_ins(out: &Path) {
     let run = std::fs::canonicalize(out).unwrap();
     let needle = format!("stand-in\0--run-dir\0{}\0", run.display());
@@ -148,10 +156,7 @@ fn a_learning_run_across_two_hosts_gives_the_outputs_of_one_host() {
     let (_, rows_b) = read_csv(&b.join("gateway.csv"));
     assert_eq!(messages(&rows_b, "sent", "actions"), 3 * 1501, "{rows_b:?}");
     assert_eq!(messages(&rows_b, "received", "obs"), 1501, "{rows_b:?}");
-    for out in [&a, &b] {
-        assert_nothing_left(out);
-        assert_no_stand_ins(out);
-    }
+    assert_clean(&[&a, &b]);
 }
 
 /// Starts both hosts on the smoke config, long enough to be killed mid-run, and waits
@@ -192,10 +197,7 @@ fn kill_on_b(name: &str, victim: &str) -> (String, String, PathBuf, PathBuf) {
         took < Duration::from_secs(15),
         "both hosts took {took:?} to stop"
     );
-    for out in [&a, &b] {
-        assert_nothing_left(out);
-        assert_no_stand_ins(out);
-    }
+    assert_clean(&[&a, &b]);
     (ea, eb, a, b)
 }
 
@@ -308,10 +310,7 @@ fn hosts_are_started_by_name_from_one_config() {
     assert_eq!(ob.status.code(), Some(1));
     let gateways = log(&a, "gateway") + &log(&b, "gateway");
     assert!(gateways.contains("runs another config"), "{gateways}");
-    for out in [&a, &b] {
-        assert_nothing_left(out);
-        assert_no_stand_ins(out);
-    }
+    assert_clean(&[&a, &b]);
 }
 
 #[test]
@@ -343,8 +342,7 @@ fn a_host_started_alone_stops_naming_the_host_that_never_came_up() {
         "{local}"
     );
     assert!(started.elapsed() < Duration::from_secs(30));
-    assert_nothing_left(&out);
-    assert_no_stand_ins(&out);
+    assert_clean(&[&out]);
 }
 
 /// Runs `launch/netns.sh ARGS`; false when it fails (not root, no `ip`).
@@ -422,10 +420,7 @@ fn across_two_network_namespaces_the_run_is_one_hosts() {
         on_wire > payload && payload > 0,
         "wire {on_wire} B, payload {payload} B"
     );
-    for out in [&a, &b] {
-        assert_nothing_left(out);
-        assert_no_stand_ins(out);
-    }
+    assert_clean(&[&a, &b]);
 }
 
 /// Starts host b connecting through `launch/linkdelay.py` (no delay), which cuts the
@@ -493,10 +488,7 @@ fn a_partition_longer_than_peer_silence_stops_both_hosts_with_exit_4() {
         std::fs::read_to_string(a.join("arbiter.csv.partial")).is_ok_and(|s| s.lines().count() > 2),
         "host a never stepped"
     );
-    for out in [&a, &b] {
-        assert_nothing_left(out);
-        assert_no_stand_ins(out);
-    }
+    assert_clean(&[&a, &b]);
 }
 
 #[test]
