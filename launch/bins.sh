@@ -11,3 +11,9 @@ if [ -z "${PDC_BIN_DIR:-}" ]; then
     }
     export PDC_BIN_DIR=$_pdc_root/target/release
 fi
+# physics = "box2d": the interpreter of launch/setup-box2d.sh's venv, where it exists and
+# PDC_BOX2D_PYTHON names no other.
+if [ -z "${PDC_BOX2D_PYTHON:-}" ]; then
+    _pdc_box2d="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)/.venv-box2d/bin/python"
+    [ -x "$_pdc_box2d" ] && export PDC_BOX2D_PYTHON=$_pdc_box2d
+fi

@@ -15,5 +15,8 @@ echo "== cargo clippy -D warnings"
 cargo clippy --release --workspace --all-targets --quiet -- -D warnings
 echo "== build binaries (release)"
 cargo build --release --workspace --bins --quiet
+echo "== PettingZoo's Box2D Multiwalker (physics = \"box2d\"), for its tests"
+PDC_BOX2D_PYTHON=$(launch/setup-box2d.sh)
+export PDC_BOX2D_PYTHON
 echo "== tests"
 PDC_BIN_DIR="$ROOT/target/release" cargo test --release --workspace

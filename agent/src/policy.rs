@@ -341,7 +341,7 @@ mod tests {
         let mut total = 0.0;
         for ep in 0..episodes {
             let mut rng = ChaCha8Rng::seed_from_u64(ep);
-            let mut env = make_env(cfg);
+            let mut env = make_env(cfg).unwrap();
             env.reset(&mut rng);
             for _ in 0..cfg.episode_steps() {
                 let all = (1u32 << n) - 1;

@@ -102,6 +102,37 @@ fn exit_2_names_the_bad_argument_or_config_value() {
     clean(&out);
 }
 
+/// `physics = "box2d"` whose interpreter cannot run PettingZoo's Multiwalker: the world
+/// stops before it joins, naming the interpreter and the script that installs it.
+#[test]
+fn exit_2_a_box2d_world_without_its_python_names_the_interpreter() {
+    let out = prepared(
+        "exit-2-box2d",
+        &[
+            "env=\"multiwalker\"",
+            "physics=\"box2d\"",
+            "policy.kind=\"random\"",
+        ],
+    );
+    let child = Command::new(bin_dir().join("world"))
+        .arg("--run-dir")
+        .arg(&out)
+        .env("PDC_BOX2D_PYTHON", "/nonexistent/python3")
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let o = finish(child, Duration::from_secs(30));
+    let log = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(2), "{log}");
+    assert!(
+        log.contains("physics = \"box2d\": cannot start /nonexistent/python3 (PDC_BOX2D_PYTHON)"),
+        "{log}"
+    );
+    assert!(log.contains("launch/setup-box2d.sh"), "{log}");
+    clean(&out);
+}
+
 #[test]
 fn exit_7_says_whether_reading_or_writing_failed() {
     let out = prepared("exit-7", &[]);

@@ -124,6 +124,22 @@ fn a_recurrent_run_killed_and_resumed_ends_exactly_like_the_uninterrupted_one() 
     );
 }
 
+/// The same on PettingZoo's own Box2D Multiwalker (`physics = "box2d"`): each
+/// instance's Python server is killed with its world, and the resumed world replays
+/// each unfinished episode from its checkpointed seed and actions.
+#[test]
+fn a_box2d_multiwalker_run_killed_and_resumed_ends_exactly_like_the_uninterrupted_one() {
+    resumed_equals_whole(
+        "resume-box2d",
+        &tiny(&[
+            "env=\"multiwalker\"",
+            "physics=\"box2d\"",
+            "steps=1500",
+            "seed=7",
+        ]),
+    );
+}
+
 /// Runs `sets` whole, and again killed (agent-1) after a common checkpoint and resumed;
 /// both must end with the same outputs, bit for bit.
 fn resumed_equals_whole(name: &str, sets: &[&str]) {

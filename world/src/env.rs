@@ -1,6 +1,6 @@
 //! The environment trait. One instance holds N agents; the world runs E of them.
 
-use protocol::config::{Config, EnvKind};
+use protocol::config::{Config, EnvKind, Physics};
 use protocol::limits::PAYLOAD_DIM;
 pub use protocol::messages::Dims;
 use rand_chacha::ChaCha8Rng;
@@ -92,18 +92,26 @@ pub fn dims(config: &Config) -> Dims {
     }
 }
 
-/// Builds one instance of the configured environment.
-pub fn make_env(config: &Config) -> Box<dyn Environment> {
-    match config.env {
-        EnvKind::Coverage => Box::new(Coverage::new(config.n_agents, config.n_landmarks())),
-        EnvKind::Formation => Box::new(Formation::new(config.n_agents)),
-        EnvKind::Multiwalker => Box::new(crate::multiwalker::Multiwalker::new(
+/// Builds one instance of the configured environment. Only `physics = "box2d"` can
+/// fail (its Python server may not start); the message says why.
+pub fn make_env(config: &Config) -> Result<Box<dyn Environment>, String> {
+    Ok(match (config.env, config.physics) {
+        (EnvKind::Coverage, _) => Box::new(Coverage::new(config.n_agents, config.n_landmarks())),
+        (EnvKind::Formation, _) => Box::new(Formation::new(config.n_agents)),
+        (EnvKind::Multiwalker, Physics::Rapier) => Box::new(crate::multiwalker::Multiwalker::new(
             crate::multiwalker::MultiwalkerParams {
                 forward_reward: config.forward_reward as f32,
                 ..crate::multiwalker::MultiwalkerParams::paper(config.n_agents)
             },
         )),
-    }
+        (EnvKind::Multiwalker, Physics::Box2d) => Box::new(
+            crate::multiwalker_box2d::Box2dMultiwalker::new(
+                config.n_agents,
+                config.forward_reward as f32,
+            )
+            .map_err(|e| format!("physics = \"box2d\": {e}"))?,
+        ),
+    })
 }
 
 #[cfg(test)]
@@ -129,7 +137,7 @@ mod tests {
                 d.obs <= MAX_OBS_DIM && d.control <= MAX_CONTROL_DIM,
                 "{env}: {d:?}"
             );
-            let mut instance = make_env(&config);
+            let mut instance = make_env(&config).unwrap();
             assert_eq!(instance.dims(), d, "{env}");
             instance.reset(&mut ChaCha8Rng::seed_from_u64(3));
             // Every value of the observation is written (none left at the NaN put there).

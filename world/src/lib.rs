@@ -5,6 +5,8 @@
 //! - [`coverage`]: Coverage Control.
 //! - [`formation`]: Formation Control.
 //! - [`multiwalker`]: Multiwalker on rapier2d (PettingZoo multiwalker_v9, the paper's variant).
+//! - [`multiwalker_box2d`]: the same Multiwalker on PettingZoo's own Box2D, a Python
+//!   process per instance (`physics = "box2d"`), to tell the two physics apart.
 //! - [`vec_env`]: E instances with auto-reset, episode bookkeeping and the shared reward.
 //! - [`process`]: the world process: its work per step, and its step loop over the ports.
 //!
@@ -15,6 +17,7 @@ pub mod coverage;
 pub mod env;
 pub mod formation;
 pub mod multiwalker;
+pub mod multiwalker_box2d;
 pub mod particle;
 pub mod process;
 pub mod render;

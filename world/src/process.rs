@@ -48,15 +48,16 @@ pub struct WorldStep {
 }
 
 impl WorldStep {
-    pub fn new(config: &protocol::Config) -> Self {
+    /// Fails only where an instance cannot be built (a Box2D server that does not start).
+    pub fn new(config: &protocol::Config) -> Result<Self, String> {
         let dims = crate::env::dims(config);
         let (n, e, c) = (config.n_agents, config.n_envs, dims.control);
-        Self {
-            envs: VecEnv::new(config),
+        Ok(Self {
+            envs: VecEnv::new(config)?,
             n_agents: n,
             dims,
             controls: vec![0.0; e * n * c],
-        }
+        })
     }
 
     /// The environment's dimensions (what every observation sample states).
@@ -141,7 +142,8 @@ impl World {
     /// Joins the deployment of `run` (from its checkpoint at `resume_step`, if given).
     pub fn open(run: RunDir, resume_step: Option<u64>) -> Result<Self, ProcessError> {
         let cfg = &run.config;
-        let mut work = WorldStep::new(cfg);
+        let mut work = WorldStep::new(cfg)
+            .map_err(|e| ProcessError::Config(protocol::config::ConfigError::Invalid(e)))?;
         let (mut n_episodes, mut return_sum) = (0, 0.0);
         let first_step = resume_step.unwrap_or(0);
         if let Some(step) = resume_step {

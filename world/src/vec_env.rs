@@ -66,7 +66,8 @@ pub struct VecEnv {
 }
 
 impl VecEnv {
-    pub fn new(config: &Config) -> Self {
+    /// E instances of the configured environment, each reset to its first episode.
+    pub fn new(config: &Config) -> Result<Self, String> {
         let e = config.n_envs;
         let threads = config.world_threads().min(e);
         let pool = (threads > 1).then(|| {
@@ -76,8 +77,21 @@ impl VecEnv {
                 .build()
                 .expect("the world's step threads start")
         });
+        // Built on the step threads: a Box2D instance waits for its Python server to
+        // import PettingZoo (about a second each).
+        let build = || {
+            use rayon::prelude::*;
+            (0..e)
+                .into_par_iter()
+                .map(|_| make_env(config))
+                .collect::<Result<Vec<_>, _>>()
+        };
+        let envs = match &pool {
+            Some(pool) => pool.install(build),
+            None => (0..e).map(|_| make_env(config)).collect::<Result<_, _>>(),
+        }?;
         let mut v = Self {
-            envs: (0..e).map(|_| make_env(config)).collect(),
+            envs,
             rngs: (0..e)
                 .map(|i| {
                     ChaCha8Rng::seed_from_u64(derive(config.seed, Stream::WorldInstance, i as u64))
@@ -95,7 +109,7 @@ impl VecEnv {
         for (env, rng) in v.envs.iter_mut().zip(v.rngs.iter_mut()) {
             env.reset(rng);
         }
-        v
+        Ok(v)
     }
 
     /// The whole state, for checkpoints: instances, random streams, episode counters.
@@ -251,7 +265,7 @@ mod tests {
 
     #[test]
     fn episodes_truncate_at_their_length_and_reset() {
-        let mut v = VecEnv::new(&config());
+        let mut v = VecEnv::new(&config()).unwrap();
         let controls = vec![0.3; 2 * 3 * 2];
         let mut ended = Vec::new();
         for _ in 0..60 {
@@ -264,7 +278,7 @@ mod tests {
 
     #[test]
     fn snapshot_restore_continues_identically() {
-        let mut a = VecEnv::new(&config());
+        let mut a = VecEnv::new(&config()).unwrap();
         let step = |v: &mut VecEnv, t: usize| v.step(&[(t as f32 * 0.3).cos(); 12], |_| {});
         for t in 0..37 {
             step(&mut a, t);
@@ -273,7 +287,8 @@ mod tests {
         let mut b = VecEnv::new(&Config {
             seed: 99,
             ..config()
-        });
+        })
+        .unwrap();
         b.restore(&snap).unwrap();
         let (mut oa, mut ob) = (vec![0.0; 10], vec![0.0; 10]);
         for t in 37..80 {
@@ -289,7 +304,7 @@ mod tests {
     #[test]
     fn same_seed_same_rollout() {
         let run = || {
-            let mut v = VecEnv::new(&config());
+            let mut v = VecEnv::new(&config()).unwrap();
             let mut obs = vec![0.0; 10];
             for t in 0..30 {
                 v.step(&[(t as f32 * 0.1).sin(); 12], |_| {});
@@ -312,7 +327,7 @@ mod tests {
                 n_envs: 14,
                 ..config()
             };
-            let v = VecEnv::new(&cfg);
+            let v = VecEnv::new(&cfg).unwrap();
             for e in 0..14 {
                 let mut obs = vec![0.0f32; 10];
                 v.instance(e).observe(0, &mut obs);
@@ -340,7 +355,7 @@ mod tests {
                 &[],
             )
             .unwrap();
-            let mut v = VecEnv::new(&cfg);
+            let mut v = VecEnv::new(&cfg).unwrap();
             assert_eq!(v.threads(), threads);
             let mut rng = ChaCha8Rng::seed_from_u64(5);
             let (mut results, mut ended, mut obs) = (Vec::new(), Vec::new(), vec![0.0; 17]);

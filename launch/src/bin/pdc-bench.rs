@@ -367,7 +367,7 @@ fn two_hosts(root: &std::path::Path, args: &Args) {
 /// `AgentStep`), in the order of the step protocol, with the samples in plain buffers.
 fn in_process_rate(config: &Config) -> f64 {
     let (n, e) = (config.n_agents, config.n_envs);
-    let mut world = WorldStep::new(config);
+    let mut world = WorldStep::new(config).expect("the world's instances build");
     let mut radio = RadioStep::new(config);
     let mut agents: Vec<AgentStep> = (0..n)
         .map(|i| AgentStep::new(config, i, make_policy(config, i).expect("scripted policy")))

@@ -53,6 +53,23 @@ impl EnvKind {
     }
 }
 
+/// The physics engine Multiwalker runs on.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Physics {
+    /// This project's port on rapier2d, in the world process.
+    #[default]
+    Rapier,
+    /// PettingZoo's multiwalker_v9 on Box2D 2.3.10, a Python process per instance.
+    Box2d,
+}
+
+impl Physics {
+    fn is_rapier(&self) -> bool {
+        *self == Physics::Rapier
+    }
+}
+
 /// How slots are assigned.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -203,6 +220,11 @@ pub struct Config {
     /// paper's; PettingZoo's default is 1).
     #[serde(default = "default_forward_reward")]
     pub forward_reward: f64,
+    /// Multiwalker only: the physics engine. `rapier` (default): this project's port on
+    /// rapier2d. `box2d`: PettingZoo's own multiwalker_v9 on pybox2d, one Python process
+    /// per instance (`launch/setup-box2d.sh` installs it), to tell the two physics apart.
+    #[serde(default, skip_serializing_if = "Physics::is_rapier")]
+    pub physics: Physics,
     /// Threads the world steps its E instances on; 0 (default) picks: Multiwalker uses
     /// the machine's cores (its physics is the critical path while agents wait), the
     /// particle environments 1 (a step is too short to share). Results do not depend on

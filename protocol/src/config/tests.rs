@@ -28,6 +28,10 @@ fn defaults_fill_in_and_round_trip() {
     assert_eq!(c.n_landmarks(), 3);
     let again = Config::from_toml(&c.to_toml(), "again", &[]).unwrap();
     assert_eq!(again, c);
+    // The default physics is not written, so configs of runs made before the key
+    // existed read the same.
+    assert_eq!(c.physics, Physics::Rapier);
+    assert!(!c.to_toml().contains("physics"));
 }
 
 #[test]
@@ -68,6 +72,11 @@ fn every_documented_key_refuses_a_bad_value_naming_it() {
         (&["slots=3"], "slots = 3"),
         (&["episode_steps=0"], "episode_steps = 0"),
         (&["forward_reward=-1.0"], "forward_reward = -1"),
+        (&["physics=\"havok\""], "unknown variant `havok`"),
+        (
+            &["physics=\"box2d\""],
+            "physics = \"box2d\" with env = \"coverage\": only multiwalker has another physics engine",
+        ),
         (&["landmarks=0"], "landmarks"),
         (&["policy.kind=\"oracle\""], "unknown variant `oracle`"),
         (&["learn.hidden=0"], "learn.hidden = 0"),

@@ -2,7 +2,7 @@
 //! [`crate::limits`], before anything starts. The `[learn]` and `[network]` sections'
 //! own checks are beside their schemas.
 
-use super::{Config, ConfigError, EnvKind, PolicyKind, MAX_RESTARTS};
+use super::{Config, ConfigError, EnvKind, Physics, PolicyKind, MAX_RESTARTS};
 use crate::limits::{MAX_AGENTS, MAX_ENVS, MAX_LANDMARKS, MAX_OBS_DIM};
 
 impl Config {
@@ -57,6 +57,12 @@ impl Config {
             return bad(format!(
                 "forward_reward = {}: must be a non-negative number",
                 self.forward_reward
+            ));
+        }
+        if self.physics == Physics::Box2d && self.env != EnvKind::Multiwalker {
+            return bad(format!(
+                "physics = \"box2d\" with env = \"{}\": only multiwalker has another physics engine",
+                self.env.name()
             ));
         }
         if let Some(0) = self.episode_steps {
