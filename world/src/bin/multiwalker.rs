@@ -7,6 +7,9 @@
 //! - `multiwalker control hold|gait [--steps 500]`: run a scripted controller; prints
 //!   how far the package got and whether anyone fell.
 //! - `multiwalker render --out DIR [--policy gait|hold|random] [--every 10]`: SVG frames.
+//! - `multiwalker compare random|hold|gait [--episodes 100]`: the same policy on this
+//!   port and on PettingZoo's own Box2D (`physics = "box2d"`; `PDC_BOX2D_PYTHON`):
+//!   episode lengths, how each ended, package displacement and return, per physics.
 //!
 //! Tuning aids: `MW_GAIT="period,amplitude,bend,lean[,backswing]"` overrides the gait;
 //! `MW_TRACE=1` prints every walker's hull pose and joint angles every 10 steps of
@@ -20,6 +23,7 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use world::controllers::{hold, pd, Gait, SPAWN_POSE};
 use world::multiwalker::{Multiwalker, MultiwalkerParams};
+use world::multiwalker_box2d::Box2dMultiwalker;
 use world::Environment;
 
 #[derive(Parser)]
@@ -50,6 +54,11 @@ enum Cmd {
         #[arg(long, default_value_t = 500)]
         steps: u32,
     },
+    Compare {
+        policy: String,
+        #[arg(long, default_value_t = 100)]
+        episodes: usize,
+    },
     Render {
         #[arg(long)]
         out: PathBuf,
@@ -63,7 +72,7 @@ enum Cmd {
 }
 
 /// Actions for all walkers at step t under a named policy.
-fn act(env: &Multiwalker, policy: &str, t: u32, rng: &mut ChaCha8Rng, out: &mut [f32]) {
+fn act(env: &dyn Environment, policy: &str, t: u32, rng: &mut ChaCha8Rng, out: &mut [f32]) {
     let mut obs = [0.0f32; 17];
     for w in 0..env.n_agents() {
         let a = match policy {
@@ -210,6 +219,23 @@ fn main() {
                 }
             );
         }
+        Cmd::Compare { policy, episodes } => {
+            for physics in ["rapier", "box2d"] {
+                let mut env: Box<dyn Environment> = if physics == "rapier" {
+                    Box::new(Multiwalker::new(params))
+                } else {
+                    Box::new(
+                        Box2dMultiwalker::new(args.walkers, params.forward_reward).unwrap_or_else(
+                            |e| {
+                                eprintln!("multiwalker compare: {e}");
+                                std::process::exit(2)
+                            },
+                        ),
+                    )
+                };
+                compare(env.as_mut(), &policy, episodes, args.seed, physics);
+            }
+        }
         Cmd::Render {
             out,
             policy,
@@ -245,6 +271,46 @@ fn main() {
             println!("{frames} SVG frames in {}", out.display());
         }
     }
+}
+
+/// `episodes` episodes of `policy` on `env` (of at most 500 steps, as the world's
+/// limit): one line of how long they lasted, how they ended, how far the package went.
+fn compare(env: &mut dyn Environment, policy: &str, episodes: usize, seed: u64, physics: &str) {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let mut actions = vec![0.0f32; 4 * env.n_agents()];
+    let (mut lengths, mut displacement, mut returns) = (Vec::new(), 0.0f64, 0.0f64);
+    let (mut falls, mut package, mut full) = (0, 0, 0);
+    for _ in 0..episodes {
+        env.reset(&mut rng);
+        let (mut t, mut ret) = (0u32, 0.0f64);
+        loop {
+            act(env, policy, t, &mut rng, &mut actions);
+            let (r, done) = env.step(&actions, &mut rng);
+            ret += r as f64;
+            t += 1;
+            if done || t >= 500 {
+                let facts = env.episode_facts();
+                displacement += facts.displacement as f64;
+                match (done, facts.fallen > 0) {
+                    (true, true) => falls += 1,
+                    (true, false) => package += 1,
+                    (false, _) => full += 1,
+                }
+                break;
+            }
+        }
+        lengths.push(t as f64);
+        returns += ret;
+    }
+    lengths.sort_by(f64::total_cmp);
+    let n = episodes as f64;
+    println!(
+        "{physics:>6}, {policy}, {episodes} episodes: length mean {:.1}, median {}; ended by a fall {falls}, by the package {package}, full length {full}; package displacement mean {:.2} m; return mean {:.1}",
+        lengths.iter().sum::<f64>() / n,
+        lengths[lengths.len() / 2],
+        displacement / n,
+        returns / n
+    );
 }
 
 /// One line per walker: hull pose, joint angles, contacts (for `MW_TRACE`).
