@@ -133,6 +133,56 @@ fn exit_2_a_box2d_world_without_its_python_names_the_interpreter() {
     clean(&out);
 }
 
+/// A Box2D server that dies mid-run (killed here): the world stops with exit 7, naming
+/// the server that stopped answering, and the deployment ends with nothing left.
+#[test]
+fn exit_7_a_box2d_server_that_dies_mid_run_is_named_by_the_world() {
+    let out = run_dir("exit-7-box2d");
+    let sets = [
+        "env=\"multiwalker\"",
+        "physics=\"box2d\"",
+        "policy.kind=\"random\"",
+        "steps=100000",
+    ];
+    let mut child = tests::deploy_command(&smoke_config(), &out, &sets)
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    tests::wait_until_stepping(&mut child, &out, Duration::from_secs(60));
+    let world = tests::pids(&out)
+        .into_iter()
+        .find(|(n, _)| n == "world")
+        .unwrap()
+        .1;
+    let servers = Command::new("pgrep")
+        .args(["-P", &world.to_string()])
+        .output()
+        .unwrap();
+    let server = String::from_utf8_lossy(&servers.stdout)
+        .lines()
+        .next()
+        .expect("the world has its Box2D servers")
+        .to_string();
+    Command::new("kill")
+        .args(["-KILL", &server])
+        .status()
+        .unwrap();
+    let o = tests::wait_for_end(child, &out, Duration::from_secs(60));
+    assert_eq!(o.status.code(), Some(1));
+    let processes = std::fs::read_to_string(out.join("processes.csv")).unwrap();
+    assert!(
+        processes
+            .lines()
+            .any(|l| l.starts_with(&format!("world,{world},7,"))),
+        "{processes}"
+    );
+    let log = std::fs::read_to_string(out.join("logs/world.log")).unwrap();
+    assert!(log.contains("stopped answering"), "{log}");
+    assert!(log.contains("signal: 9"), "{log}");
+    assert!(leftovers(&out).is_empty(), "{:?}", leftovers(&out));
+}
+
 #[test]
 fn exit_7_says_whether_reading_or_writing_failed() {
     let out = prepared("exit-7", &[]);

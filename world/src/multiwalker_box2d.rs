@@ -110,18 +110,25 @@ impl Server {
     }
 
     fn read(&mut self, buf: &mut [u8]) -> Result<(), String> {
-        self.from.read_exact(buf).map_err(|e| {
-            let exit = self
-                .child
-                .try_wait()
-                .ok()
-                .flatten()
-                .map_or(String::from("still running"), |s| s.to_string());
-            format!(
-                "the Box2D server ({}) stopped answering: {e} ({exit}; its stderr is the world's)",
-                self.python
-            )
-        })
+        let Err(e) = self.from.read_exact(buf) else {
+            return Ok(());
+        };
+        let exit = self.exit();
+        Err(format!(
+            "the Box2D server ({}) stopped answering: {e} ({exit}; its stderr is the world's)",
+            self.python
+        ))
+    }
+
+    /// How the server ended, waiting up to a second for a closed pipe's process to end.
+    fn exit(&mut self) -> String {
+        for _ in 0..20 {
+            if let Ok(Some(status)) = self.child.try_wait() {
+                return status.to_string();
+            }
+            std::thread::sleep(std::time::Duration::from_millis(50));
+        }
+        "still running".into()
     }
 
     fn u32(&mut self) -> Result<u32, String> {
@@ -209,11 +216,6 @@ impl Box2dMultiwalker {
                 ..Reply::default()
             },
         })
-    }
-
-    /// The package's x and each hull's x.
-    pub fn positions(&self) -> (f32, &[f32]) {
-        (self.last.package_x, &self.last.hull_x)
     }
 
     fn call(&mut self, request: &[u8]) -> Reply {
