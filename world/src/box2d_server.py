@@ -50,7 +50,21 @@ def proprioception(walker):
     ] + [0.0] * 10
 
 
+MOTORS = ((0, mw.SPEED_HIP), (1, mw.SPEED_KNEE), (2, mw.SPEED_HIP), (3, mw.SPEED_KNEE))
+
+
+def apply_action(walker, action):
+    # PettingZoo's motor settings in float arithmetic instead of eight numpy calls per
+    # walker (a sixth of a step): the same values bit for bit (the test checks).
+    for k, speed in MOTORS:
+        a = float(action[k])
+        joint = walker.joints[k]
+        joint.motorSpeed = float(speed * (1.0 if a > 0 else -1.0 if a < 0 else 0.0))
+        joint.maxMotorTorque = float(mw.MOTORS_TORQUE * min(abs(a), 1.0))
+
+
 mw.BipedalWalker.get_observation = proprioception
+mw.BipedalWalker.apply_action = apply_action
 
 env = mw.MultiWalkerEnv(
     n_walkers=N,
