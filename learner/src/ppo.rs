@@ -8,7 +8,7 @@
 
 use std::time::Instant;
 
-use protocol::config::LearnConfig;
+use protocol::config::{LearnConfig, PriorityRatio};
 use protocol::limits::MAX_CONTROL_DIM;
 use protocol::seeds::{self, Stream};
 use rand::seq::SliceRandom;
@@ -509,6 +509,22 @@ impl Learner {
         // A minibatch is whole sequences (single steps for a feed-forward learner).
         let units = batches.units();
         let minibatch = units / cfg.minibatches;
+        // With separate ratios, each part's log-probability under the policy that
+        // collected the rollout: one pass of the networks before any step (they are
+        // still that policy), `[L, U]` like the units, controls and priority.
+        let old_parts = (cfg.priority_ratio == PriorityRatio::Separate && self.shape.with_priority)
+            .then(|| {
+                let all = Tensor::arange(units as i64, (Kind::Int64, self.device));
+                tch::no_grad(|| {
+                    let (batch, mean, _) = batches.forward(&self.net, &all);
+                    let lp = gaussian_log_prob(&batch.narrow(1, d, a), &mean, &self.net.log_std);
+                    let (control, priority) = split_log_probs(&lp);
+                    (
+                        control.view([-1, units as i64]),
+                        priority.view([-1, units as i64]),
+                    )
+                })
+            });
         let mut order: Vec<i64> = (0..units as i64).collect();
         // Diagnostics of each minibatch of the epoch in progress, measured before its
         // step (CleanRL's): what is reported is the last epoch that ran.
@@ -528,11 +544,15 @@ impl Learner {
                 let mb_returns = batch.select(1, d + a + 3);
                 let mb_adv = normalize_advantages(&mb_adv);
 
-                let new_log_probs = gaussian_log_prob(&mb_actions, &mean, &self.net.log_std)
-                    .sum_dim_intlist(-1, false, Kind::Float);
-                let log_ratio = &new_log_probs - &mb_old_log_probs;
-                let ratio = log_ratio.exp();
-                let pg_loss = policy_loss(&ratio, &mb_adv, cfg.clip);
+                let new_log_probs = gaussian_log_prob(&mb_actions, &mean, &self.net.log_std);
+                let old = match &old_parts {
+                    None => OldLogProbs::Joint(mb_old_log_probs),
+                    Some((control, priority)) => OldLogProbs::Separate {
+                        control: control.index_select(1, &idx).reshape([-1]),
+                        priority: priority.index_select(1, &idx).reshape([-1]),
+                    },
+                };
+                let (log_ratio, pg_loss) = surrogate(&new_log_probs, &old, &mb_adv, cfg.clip);
                 let v_loss = value_loss(
                     &values,
                     &mb_old_values,
@@ -979,6 +999,54 @@ pub fn explained_variance(values: &[f32], returns: &[f32]) -> f64 {
     }
     let var_residual = var(&mut returns.iter().zip(values).map(|(&r, &v)| (r - v) as f64));
     1.0 - var_residual / var_returns
+}
+
+/// The log-probabilities under the policy that collected a minibatch's samples.
+pub enum OldLogProbs {
+    /// Summed over every action dimension, `[B]` (`learn.priority_ratio = "joint"`).
+    Joint(Tensor),
+    /// The controls' sum and the priority's (the last dimension), `[B]` each
+    /// (`"separate"`).
+    Separate { control: Tensor, priority: Tensor },
+}
+
+/// Per-dimension log-probabilities `[B, a]` → the controls' sum and the priority's
+/// (the last dimension), `[B]` each.
+pub fn split_log_probs(log_probs: &Tensor) -> (Tensor, Tensor) {
+    let a = log_probs.size()[1];
+    (
+        log_probs
+            .narrow(1, 0, a - 1)
+            .sum_dim_intlist(-1, false, Kind::Float),
+        log_probs.select(1, a - 1),
+    )
+}
+
+/// PPO's policy loss from the per-dimension log-probabilities `[B, a]` of the current
+/// policy: the clipped surrogate of the joint ratio, or the sum of one clipped
+/// surrogate per part (controls, priority) with the same advantages. Returns the joint
+/// log-ratio (what the approximate KL and the clip fraction are measured on, in
+/// either case) and the loss.
+pub fn surrogate(
+    log_probs: &Tensor,
+    old: &OldLogProbs,
+    advantages: &Tensor,
+    clip: f64,
+) -> (Tensor, Tensor) {
+    match old {
+        OldLogProbs::Joint(old) => {
+            let log_ratio = log_probs.sum_dim_intlist(-1, false, Kind::Float) - old;
+            let loss = policy_loss(&log_ratio.exp(), advantages, clip);
+            (log_ratio, loss)
+        }
+        OldLogProbs::Separate { control, priority } => {
+            let (new_control, new_priority) = split_log_probs(log_probs);
+            let (rc, rp) = (new_control - control, new_priority - priority);
+            let loss =
+                policy_loss(&rc.exp(), advantages, clip) + policy_loss(&rp.exp(), advantages, clip);
+            (rc + rp, loss)
+        }
+    }
 }
 
 /// Clipped surrogate: mean of max(−A·r, −A·clip(r, 1−ε, 1+ε)).

@@ -1,9 +1,9 @@
 //! Learning health over long runs: the KL limit, the log-std bounds and the metrics that
 //! show both (issue: learning that stays healthy for 10 M steps).
 
-use learner::ppo::{explained_variance, normalize_advantages, Diagnostics};
+use learner::ppo::{explained_variance, normalize_advantages, surrogate, Diagnostics, OldLogProbs};
 use learner::{Learner, Shape, UpdateStats, METRICS_HEADER};
-use protocol::config::LearnConfig;
+use protocol::config::{LearnConfig, PriorityRatio};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use tch::Tensor;
@@ -270,4 +270,113 @@ fn approximate_kl_and_clip_fraction_match_hand_values() {
     assert!((d.ratio_max - 0.5f64.exp()).abs() < 1e-6);
     let mean = lr.iter().map(|l| l.exp()).sum::<f64>() / 4.0;
     assert!((d.ratio_mean - mean).abs() < 1e-6);
+}
+
+#[test]
+fn separate_ratios_keep_the_controls_signal_when_the_priority_is_clipped() {
+    // One sample, two control dimensions and the priority, advantage +1. The controls'
+    // ratio is 1.1 (inside the clip of 0.2), the priority's 2 (outside): jointly 2.2,
+    // clipped, so the sample teaches nothing, not even to its controls.
+    let mut new = Tensor::from_slice(&[-1.0f32, -2.0, -0.5])
+        .view([1, 3])
+        .set_requires_grad(true);
+    let adv = Tensor::from_slice(&[1.0f32]);
+    let (control, priority) = (-3.0 - 1.1f32.ln(), -0.5 - 2.0f32.ln());
+    let cases = [
+        (
+            OldLogProbs::Joint(Tensor::from_slice(&[control + priority])),
+            -1.2,
+            [0.0, 0.0, 0.0],
+        ),
+        // Separate: the controls' surrogate is unclipped (−A·r = −1.1, gradient −1.1 on
+        // each control log-probability); the priority's is clipped at −1.2 with none.
+        (
+            OldLogProbs::Separate {
+                control: Tensor::from_slice(&[control]),
+                priority: Tensor::from_slice(&[priority]),
+            },
+            -2.3,
+            [-1.1, -1.1, 0.0],
+        ),
+    ];
+    for (old, loss_want, grad_want) in cases {
+        new.zero_grad();
+        let (log_ratio, loss) = surrogate(&new, &old, &adv, 0.2);
+        assert!(
+            (log_ratio.double_value(&[0]) - 2.2f64.ln()).abs() < 1e-5,
+            "joint log-ratio either way"
+        );
+        assert!(
+            (loss.double_value(&[]) - loss_want).abs() < 1e-5,
+            "{}",
+            loss.double_value(&[])
+        );
+        loss.backward();
+        let grad: Vec<f32> = Vec::try_from(new.grad().view([-1])).unwrap();
+        for (g, w) in grad.iter().zip(grad_want) {
+            assert!((*g as f64 - w).abs() < 1e-5, "{grad:?} vs {grad_want:?}");
+        }
+    }
+}
+
+#[test]
+fn separate_ratios_train_the_priority_method_and_leave_the_baseline_as_it_was() {
+    let separate = LearnConfig {
+        priority_ratio: PriorityRatio::Separate,
+        ..config()
+    };
+    // The parts recomputed before any step are the collecting policy's, sample by
+    // sample: the first minibatch's approximate KL is that of an unmoved policy, below
+    // a limit of 1e-6, so its step is taken (and the next is not: lr is large).
+    let limited = LearnConfig {
+        lr_actor: 0.05,
+        target_kl: 1e-6,
+        ..separate.clone()
+    };
+    let (_, stats) = train(&limited, 3, precise);
+    for s in &stats {
+        assert!(
+            s.epochs_run > 0.0 && s.epochs_run < 1.0,
+            "epochs run {}",
+            s.epochs_run
+        );
+    }
+    // The priority method: the update runs and it learns the task.
+    let (_, joint_stats) = train(&config(), 30, precise);
+    let (_, sep_stats) = train(&separate, 30, precise);
+    assert!(sep_stats
+        .iter()
+        .all(|s| s.approx_kl.is_finite() && s.approx_kl < 0.5));
+    assert_ne!(
+        joint_stats.last().unwrap().mean_return,
+        sep_stats.last().unwrap().mean_return,
+        "the setting changes the priority method's update"
+    );
+    let early = sep_stats[..5].iter().map(|s| s.mean_return).sum::<f64>() / 5.0;
+    let late = sep_stats[25..].iter().map(|s| s.mean_return).sum::<f64>() / 5.0;
+    assert!(late > early, "it learns: {early} -> {late}");
+
+    // The baseline has no priority dimension: both settings are the same learner, bit
+    // for bit.
+    let baseline = |cfg: &LearnConfig| {
+        tch::set_num_threads(1);
+        let shape = Shape {
+            with_priority: false,
+            ..SHAPE
+        };
+        let mut l = Learner::new(cfg, shape, 1_000_000, 11, 0).unwrap();
+        let (mut c, mut p) = (vec![0.0; 16], vec![0.0; 8]);
+        let mut out = Vec::new();
+        for t in 0..64 {
+            let x: Vec<f32> = (0..16).map(|i| ((i * 7 + t) as f32 * 0.31).sin()).collect();
+            if let Some(s) = l.act(&x, &mut c, &mut p) {
+                out.push(s.mean_return);
+            }
+            out.extend(c.iter().map(|&v| v as f64));
+            let r: Vec<f32> = (0..8).map(|i| -(c[2 * i] - x[2 * i]).abs()).collect();
+            l.observe(&r, &[true; 8], &[false; 8]);
+        }
+        out
+    };
+    assert_eq!(baseline(&config()), baseline(&separate));
 }

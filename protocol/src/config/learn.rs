@@ -13,6 +13,28 @@ pub enum Activation {
     Relu,
 }
 
+/// How the clipped surrogate treats the priority dimension (priority method).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum PriorityRatio {
+    /// One ratio over every action dimension, controls and priority together (the
+    /// usual diagonal-Gaussian PPO, and the paper's code): a sample whose priority moved
+    /// far is clipped for its controls too.
+    #[default]
+    Joint,
+    /// Two clipped surrogates, one over the controls' ratio and one over the priority's,
+    /// each with the same advantage: the factorised policy's parts are held to their
+    /// trust regions separately, so the priority head cannot clip away the controls'
+    /// learning signal (nor the reverse).
+    Separate,
+}
+
+impl PriorityRatio {
+    fn is_joint(&self) -> bool {
+        *self == PriorityRatio::Joint
+    }
+}
+
 /// `[learn]`: each agent's PPO learner (used when `policy.kind = "learned"`). Defaults
 /// are this project's; the paper's configuration is [`PAPER_LEARN_OVERRIDES`].
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -85,6 +107,11 @@ pub struct LearnConfig {
     pub priority_log_std_max: f64,
     /// ξ, the penalty per unit of continuous priority a_p. Default 0.05.
     pub xi: f64,
+    /// `joint` or `separate`: one PPO ratio over controls and priority, or one each
+    /// ([`PriorityRatio`]). Default joint (the paper's code); not written into a run's
+    /// config when it is the default, so earlier runs' configs read the same.
+    #[serde(skip_serializing_if = "PriorityRatio::is_joint")]
+    pub priority_ratio: PriorityRatio,
     /// Running normalisation of the policy input. Default true.
     pub normalize_obs: bool,
     /// Reward scaling by the running std of the discounted return. Default true.
@@ -159,6 +186,7 @@ impl Default for LearnConfig {
             priority_log_std_min: -2.5,
             priority_log_std_max: 0.5,
             xi: 0.05,
+            priority_ratio: PriorityRatio::Joint,
             normalize_obs: true,
             scale_rewards: true,
             checkpoint_every: 10,

@@ -32,6 +32,15 @@ fn defaults_fill_in_and_round_trip() {
     // existed read the same.
     assert_eq!(c.physics, Physics::Rapier);
     assert!(!c.to_toml().contains("physics"));
+    assert_eq!(c.learn.priority_ratio, PriorityRatio::Joint);
+    assert!(!c.to_toml().contains("priority_ratio"));
+    let separate = load(&["learn.priority_ratio=\"separate\""]).unwrap();
+    assert_eq!(separate.learn.priority_ratio, PriorityRatio::Separate);
+    assert!(separate.to_toml().contains("priority_ratio = \"separate\""));
+    assert_eq!(
+        Config::from_toml(&separate.to_toml(), "again", &[]).unwrap(),
+        separate
+    );
 }
 
 #[test]
@@ -73,6 +82,7 @@ fn every_documented_key_refuses_a_bad_value_naming_it() {
         (&["episode_steps=0"], "episode_steps = 0"),
         (&["forward_reward=-1.0"], "forward_reward = -1"),
         (&["physics=\"havok\""], "unknown variant `havok`"),
+        (&["learn.priority_ratio=\"both\""], "unknown variant `both`"),
         (
             &["physics=\"box2d\""],
             "physics = \"box2d\" with env = \"coverage\": only multiwalker has another physics engine",
