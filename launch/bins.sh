@@ -15,5 +15,9 @@ fi
 # PDC_BOX2D_PYTHON names no other.
 if [ -z "${PDC_BOX2D_PYTHON:-}" ]; then
     _pdc_box2d="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)/.venv-box2d/bin/python"
-    [ -x "$_pdc_box2d" ] && export PDC_BOX2D_PYTHON=$_pdc_box2d
+    # An if, not `[ … ] && export`: as the sourced file's last command a failed test
+    # would be its status, and would end a `set -e` caller without a word.
+    if [ -x "$_pdc_box2d" ]; then
+        export PDC_BOX2D_PYTHON=$_pdc_box2d
+    fi
 fi

@@ -215,3 +215,44 @@ fn a_recurrent_run_evaluates_deterministically_from_an_empty_memory_per_episode(
     }
     assert_eq!(read_csv(&a.join("eval.csv")).1.len(), 3);
 }
+
+#[test]
+fn the_launchers_run_on_without_a_box2d_venv_and_find_one_that_exists() {
+    // launch/bins.sh, which evaluate.sh, experiment.sh and reproduce.sh source under
+    // `set -e`, in a checkout without .venv-box2d (a fresh clone before
+    // launch/setup-box2d.sh): it must not end its caller; with one, it exports it.
+    let checkout = run_dir("bins-without-venv");
+    std::fs::create_dir_all(checkout.join("launch")).unwrap();
+    std::fs::copy(
+        root().join("launch/bins.sh"),
+        checkout.join("launch/bins.sh"),
+    )
+    .unwrap();
+    let source = |dir: &Path| {
+        Command::new("bash")
+            .arg("-c")
+            .arg("set -euo pipefail; source launch/bins.sh test; echo \"reached ${PDC_BOX2D_PYTHON:-none}\"")
+            .current_dir(dir)
+            .env("PDC_BIN_DIR", bin_dir())
+            .env_remove("PDC_BOX2D_PYTHON")
+            .output()
+            .unwrap()
+    };
+    let o = source(&checkout);
+    assert_eq!(
+        String::from_utf8_lossy(&o.stdout).trim(),
+        "reached none",
+        "{o:?}"
+    );
+    let python = checkout.join(".venv-box2d/bin/python");
+    std::fs::create_dir_all(python.parent().unwrap()).unwrap();
+    std::fs::write(&python, "#!/bin/sh\n").unwrap();
+    use std::os::unix::fs::PermissionsExt;
+    std::fs::set_permissions(&python, std::fs::Permissions::from_mode(0o755)).unwrap();
+    let o = source(&checkout);
+    assert_eq!(
+        String::from_utf8_lossy(&o.stdout).trim(),
+        format!("reached {}", python.display()),
+        "{o:?}"
+    );
+}
