@@ -7,6 +7,7 @@
 //! `−log(a_p(1−a_p))` is the same under the old and the new policy and cancels, so the
 //! learner works in z-space. [`squashed_log_prob`] gives the density of `a_p` itself.
 
+use protocol::config::PrioritySquash;
 use tch::Tensor;
 
 /// ln √(2π).
@@ -26,6 +27,17 @@ pub fn gaussian_entropy(log_std: &Tensor) -> Tensor {
 /// The priority in (0, 1) from its raw Gaussian sample.
 pub fn squash(z: f32) -> f32 {
     1.0 / (1.0 + (-z).exp())
+}
+
+/// The priority a_p in [0, 1] from its raw sample (or mean) `z`, as `squash` says.
+/// Either way PPO's ratio is taken over `z`'s Gaussian density: the logistic's Jacobian
+/// cancels in it, and the paper's clamp is a deterministic map of `z` that its code
+/// left out of the density (a clamped sample's gradient still flows through `z`).
+pub fn to_priority(z: f32, squash_kind: PrioritySquash) -> f32 {
+    match squash_kind {
+        PrioritySquash::Logistic => squash(z),
+        PrioritySquash::Clip => z.clamp(0.0, 1.0),
+    }
 }
 
 /// log p(a_p) of the squashed Gaussian (scalar).

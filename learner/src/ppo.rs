@@ -8,7 +8,7 @@
 
 use std::time::Instant;
 
-use protocol::config::{LearnConfig, PriorityRatio};
+use protocol::config::{LearnConfig, PriorityRatio, PrioritySquash};
 use protocol::limits::MAX_CONTROL_DIM;
 use protocol::seeds::{self, Stream};
 use rand::seq::SliceRandom;
@@ -19,7 +19,7 @@ use tch::{Device, Kind, Tensor};
 
 use crate::adam::Adam;
 use crate::buffer::{gae, Rollout};
-use crate::distribution::{gaussian_entropy, gaussian_log_prob, squash, LOG_SQRT_2PI};
+use crate::distribution::{gaussian_entropy, gaussian_log_prob, to_priority, LOG_SQRT_2PI};
 use crate::nets::ActorCritic;
 use crate::normalize::{RewardScaler, RunningMeanStd};
 
@@ -415,6 +415,7 @@ impl Learner {
             priorities[env] = to_env_action(
                 &raw[env * a..(env + 1) * a],
                 with_priority,
+                self.cfg.priority_squash,
                 &mut controls[env * c..(env + 1) * c],
             );
             self.progress.last_priority[env] = priorities[env];
@@ -692,6 +693,7 @@ impl Learner {
             priorities[env] = to_env_action(
                 &mean[env * a..(env + 1) * a],
                 with_priority,
+                self.cfg.priority_squash,
                 &mut controls[env * c..(env + 1) * c],
             );
         }
@@ -884,14 +886,20 @@ impl Batches {
 }
 
 /// One instance's raw action (Gaussian sample or mean) as the world and radio take it:
-/// controls clipped to [-1, 1] into `controls`; returns the priority `σ(z)` (0.5 for the
-/// baseline, which has no priority dimension).
-fn to_env_action(raw: &[f32], with_priority: bool, controls: &mut [f32]) -> f32 {
+/// controls clipped to [-1, 1] into `controls`; returns the priority (`σ(z)`, or
+/// `z` clamped to [0, 1], as `squash` says; 0.5 for the baseline, which has no priority
+/// dimension).
+fn to_env_action(
+    raw: &[f32],
+    with_priority: bool,
+    squash: PrioritySquash,
+    controls: &mut [f32],
+) -> f32 {
     for (u, &r) in controls.iter_mut().zip(raw) {
         *u = r.clamp(-1.0, 1.0);
     }
     if with_priority {
-        squash(raw[controls.len()])
+        to_priority(raw[controls.len()], squash)
     } else {
         0.5
     }

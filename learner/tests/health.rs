@@ -3,7 +3,7 @@
 
 use learner::ppo::{explained_variance, normalize_advantages, surrogate, Diagnostics, OldLogProbs};
 use learner::{Learner, Shape, UpdateStats, METRICS_HEADER};
-use protocol::config::{LearnConfig, PriorityRatio};
+use protocol::config::{LearnConfig, PriorityRatio, PrioritySquash};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use tch::Tensor;
@@ -379,4 +379,60 @@ fn separate_ratios_train_the_priority_method_and_leave_the_baseline_as_it_was() 
         out
     };
     assert_eq!(baseline(&config()), baseline(&separate));
+}
+
+/// The paper's clamped priority (`learn.priority_squash = "clip"`): a_p is the raw
+/// sample clamped to [0, 1], the mean action is the clamped mean, and because the
+/// lowest level is then exactly free, a head that only pays the penalty learns to ask
+/// for a_p = 0 outright, where the logistic one can only approach it.
+#[test]
+fn the_clamped_priority_is_the_raw_sample_clamped_and_its_lowest_level_is_free() {
+    tch::set_num_threads(1);
+    let e = SHAPE.n_envs;
+    let run = |squash: PrioritySquash| {
+        let cfg = LearnConfig {
+            priority_squash: squash,
+            xi: 1.0,
+            lr_actor: 3e-3,
+            ..config()
+        };
+        let mut l = Learner::new(&cfg, SHAPE, 1_000_000, 5, 0).unwrap();
+        let (mut c, mut p) = (vec![0.0; e * 2], vec![0.0; e]);
+        let mut last = Vec::new();
+        while l.updates() < 40 {
+            let x: Vec<f32> = (0..e * 2).map(|i| (i as f32 * 0.37).sin()).collect();
+            l.act(&x, &mut c, &mut p);
+            assert!(p.iter().all(|&v| (0.0..=1.0).contains(&v)), "{p:?}");
+            last.extend_from_slice(&p);
+            last.drain(..last.len().saturating_sub(8 * e));
+            // Only the penalty: the shared reward is constant.
+            l.observe(&[0.0; 8], &[true; 8], &[false; 8]);
+        }
+        let x: Vec<f32> = (0..e * 2).map(|i| (i as f32 * 0.37).sin()).collect();
+        let raw = l.mean_action(&x);
+        let (mut cm, mut pm) = (vec![0.0; e * 2], vec![0.0; e]);
+        l.act_mean(&x, &mut cm, &mut pm);
+        (last, raw, pm)
+    };
+    let (clip, raw, mean) = run(PrioritySquash::Clip);
+    for env in 0..e {
+        assert_eq!(
+            mean[env],
+            raw[env * 3 + 2].clamp(0.0, 1.0),
+            "instance {env}"
+        );
+    }
+    let zeros = clip.iter().filter(|&&v| v == 0.0).count() as f64 / clip.len() as f64;
+    assert!(
+        zeros > 0.9,
+        "clamped: {zeros} of the last samples at exactly 0"
+    );
+    let (logistic, raw, mean) = run(PrioritySquash::Logistic);
+    for env in 0..e {
+        let sigma = 1.0 / (1.0 + (-raw[env * 3 + 2]).exp());
+        assert!((mean[env] - sigma).abs() < 1e-6);
+    }
+    assert!(logistic.iter().all(|&v| v > 0.0), "σ(z) is never exactly 0");
+    let mean_of = |v: &[f32]| v.iter().sum::<f32>() / v.len() as f32;
+    assert!(mean_of(&clip) < mean_of(&logistic));
 }

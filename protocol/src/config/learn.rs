@@ -35,6 +35,26 @@ impl PriorityRatio {
     }
 }
 
+/// How the priority method maps its raw Gaussian sample `z` to a_p in [0, 1].
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum PrioritySquash {
+    /// `a_p = σ(z)`, in (0, 1), with the density's Jacobian accounted for
+    /// (EXPERIMENTS.md's requirement): every level costs some penalty, none is free.
+    #[default]
+    Logistic,
+    /// `a_p = clamp(z, 0, 1)`, as the paper's code did: half-lines of `z` map to exactly
+    /// 0 and exactly 1, so the lowest level costs no penalty at all. PPO still works on
+    /// the Gaussian log-density of `z` (the clamp does not enter the ratio).
+    Clip,
+}
+
+impl PrioritySquash {
+    fn is_logistic(&self) -> bool {
+        *self == PrioritySquash::Logistic
+    }
+}
+
 /// `[learn]`: each agent's PPO learner (used when `policy.kind = "learned"`). Defaults
 /// are this project's; the paper's configuration is [`PAPER_LEARN_OVERRIDES`].
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -112,6 +132,11 @@ pub struct LearnConfig {
     /// config when it is the default, so earlier runs' configs read the same.
     #[serde(skip_serializing_if = "PriorityRatio::is_joint")]
     pub priority_ratio: PriorityRatio,
+    /// `logistic` or `clip`: how the raw priority sample becomes a_p ([`PrioritySquash`]).
+    /// Default logistic; the paper's code clipped. Not written into a run's config when
+    /// it is the default.
+    #[serde(skip_serializing_if = "PrioritySquash::is_logistic")]
+    pub priority_squash: PrioritySquash,
     /// Running normalisation of the policy input. Default true.
     pub normalize_obs: bool,
     /// Reward scaling by the running std of the discounted return. Default true.
@@ -123,8 +148,9 @@ pub struct LearnConfig {
 }
 
 /// The paper's learning configuration (EXPERIMENTS.md) as `--set` overrides of this
-/// project's defaults, except its GRU layer (`learn.recurrent = true`, left out so that
-/// the runs and benchmarks made with these before it existed keep their meaning): what
+/// project's defaults, except its GRU layer (`learn.recurrent = true`) and its clamped
+/// priority (`learn.priority_squash = "clip"`), both left out so that the runs and
+/// benchmarks made with these before they existed keep their meaning: what
 /// an experiment file with `learning = "paper"` applies to each of its runs, and what the
 /// benchmarks apply to any config. The paper's code has no annealing, KL limit or
 /// log-std bounds.
@@ -187,6 +213,7 @@ impl Default for LearnConfig {
             priority_log_std_max: 0.5,
             xi: 0.05,
             priority_ratio: PriorityRatio::Joint,
+            priority_squash: PrioritySquash::Logistic,
             normalize_obs: true,
             scale_rewards: true,
             checkpoint_every: 10,

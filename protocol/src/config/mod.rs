@@ -25,7 +25,7 @@ mod tests;
 mod validate;
 
 pub use hosts::{GatewayConfig, HostConfig};
-pub use learn::{Activation, LearnConfig, PriorityRatio, PAPER_LEARN_OVERRIDES};
+pub use learn::{Activation, LearnConfig, PriorityRatio, PrioritySquash, PAPER_LEARN_OVERRIDES};
 pub use network::{BurstConfig, FaultWindow, NetworkConfig, NetworkSettings};
 use overrides::{apply_override, offending_line};
 

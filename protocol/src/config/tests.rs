@@ -41,6 +41,14 @@ fn defaults_fill_in_and_round_trip() {
         Config::from_toml(&separate.to_toml(), "again", &[]).unwrap(),
         separate
     );
+    assert_eq!(c.learn.priority_squash, PrioritySquash::Logistic);
+    assert!(!c.to_toml().contains("priority_squash"));
+    let clip = load(&["learn.priority_squash=\"clip\""]).unwrap();
+    assert_eq!(clip.learn.priority_squash, PrioritySquash::Clip);
+    assert_eq!(
+        Config::from_toml(&clip.to_toml(), "again", &[]).unwrap(),
+        clip
+    );
 }
 
 #[test]
@@ -83,6 +91,7 @@ fn every_documented_key_refuses_a_bad_value_naming_it() {
         (&["forward_reward=-1.0"], "forward_reward = -1"),
         (&["physics=\"havok\""], "unknown variant `havok`"),
         (&["learn.priority_ratio=\"both\""], "unknown variant `both`"),
+        (&["learn.priority_squash=\"tanh\""], "unknown variant `tanh`"),
         (
             &["physics=\"box2d\""],
             "physics = \"box2d\" with env = \"coverage\": only multiwalker has another physics engine",
