@@ -29,10 +29,10 @@ pub fn squash(z: f32) -> f32 {
     1.0 / (1.0 + (-z).exp())
 }
 
-/// The priority a_p in [0, 1] from its raw sample (or mean) `z`, as `squash` says.
+/// The priority a_p in [0, 1] from its raw sample (or mean) `z`, as `squash_kind` says.
 /// Either way PPO's ratio is taken over `z`'s Gaussian density: the logistic's Jacobian
-/// cancels in it, and the paper's clamp is a deterministic map of `z` that its code
-/// left out of the density (a clamped sample's gradient still flows through `z`).
+/// cancels in it, and the paper's clamp is a map of `z` its code left out of the
+/// density.
 pub fn to_priority(z: f32, squash_kind: PrioritySquash) -> f32 {
     match squash_kind {
         PrioritySquash::Logistic => squash(z),
