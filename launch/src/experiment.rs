@@ -8,6 +8,7 @@
 //! configs = ["../configs/coverage-3-priority.toml", "../configs/coverage-3-roundrobin.toml"]
 //! seeds = [1, 2, 3]
 //! learning = "defaults"                 # or "paper": PAPER_LEARN_OVERRIDES on every run
+//!                                       # ("paper-256": PAPER_256_LEARN_OVERRIDES)
 //! set = ["steps=100000"]                # overrides for every run (after `learning`)
 //! ```
 //!
@@ -17,7 +18,7 @@
 
 use std::path::{Path, PathBuf};
 
-use protocol::config::PAPER_LEARN_OVERRIDES;
+use protocol::config::{PAPER_256_LEARN_OVERRIDES, PAPER_LEARN_OVERRIDES};
 use protocol::peers::Role;
 use protocol::runtime::{ProcessError, CONFIG_FILE};
 use protocol::{Config, ConfigError};
@@ -30,8 +31,13 @@ pub enum Learning {
     /// This project's defaults (whatever each config says).
     #[default]
     Defaults,
-    /// The paper's, as [`PAPER_LEARN_OVERRIDES`] on top of each config.
+    /// The paper code's learner, as [`PAPER_LEARN_OVERRIDES`] on top of each config.
     Paper,
+    /// The first, incomplete reading of it (hidden 256, lr 7e-4, state-independent
+    /// log-std, no GRU), as [`PAPER_256_LEARN_OVERRIDES`]: what the studies made
+    /// before the paper's code was checked ran.
+    #[serde(rename = "paper-256")]
+    Paper256,
 }
 
 #[derive(Debug, Deserialize)]
@@ -117,6 +123,10 @@ pub fn load(path: &Path, runs_root: &Path, extra: &[String]) -> Result<Experimen
             let mut overrides: Vec<String> = match file.learning {
                 Learning::Defaults => Vec::new(),
                 Learning::Paper => PAPER_LEARN_OVERRIDES
+                    .iter()
+                    .map(|s| s.to_string())
+                    .collect(),
+                Learning::Paper256 => PAPER_256_LEARN_OVERRIDES
                     .iter()
                     .map(|s| s.to_string())
                     .collect(),

@@ -30,8 +30,8 @@ pub struct Adam {
 }
 
 impl Adam {
-    /// ε = 1e-5 as in CleanRL's PPO.
-    pub fn new(vs: &VarStore, lr: f64) -> Self {
+    /// `eps` is Adam's ε (`learn.adam_eps`: 1e-5, CleanRL's and the paper code's).
+    pub fn new(vs: &VarStore, lr: f64, eps: f64) -> Self {
         let mut vars: Vec<(String, Tensor)> = vs.variables().into_iter().collect();
         vars.sort_by(|a, b| a.0.cmp(&b.0));
         let (names, mut params): (Vec<String>, Vec<Tensor>) = vars.into_iter().unzip();
@@ -68,7 +68,7 @@ impl Adam {
             lr,
             beta1: 0.9,
             beta2: 0.999,
-            eps: 1e-5,
+            eps,
             step: 0,
             names,
             grad_addresses: Vec::new(),
@@ -210,7 +210,7 @@ mod tests {
         let mut reference: Vec<Tensor> = [&b, &w].iter().map(|t| t.detach().copy()).collect();
         let mut m: Vec<Tensor> = reference.iter().map(|t| t.zeros_like()).collect();
         let mut v: Vec<Tensor> = reference.iter().map(|t| t.zeros_like()).collect();
-        let mut adam = Adam::new(&vs, 0.01);
+        let mut adam = Adam::new(&vs, 0.01, 1e-5);
         let x = Tensor::from_slice(&[0.3f32, -0.7, 1.1]).view([1, 3]);
         for step in 1..=5 {
             adam.zero_grad();

@@ -16,6 +16,11 @@ pub struct Rollout {
     /// Raw (pre-clip, pre-squash) actions, `[T·E, action_dim]`.
     pub actions: Vec<f32>,
     pub log_probs: Vec<f32>,
+    /// Per dimension, `[T·E, action_dim]`, where the PPO ratio is taken per dimension
+    /// (`learn.priority_ratio = "per_dimension"`; empty otherwise). Checkpointed as a
+    /// tensor beside the metadata, so other learners' checkpoints keep their layout.
+    #[serde(skip)]
+    pub log_probs_dims: Vec<f32>,
     pub values: Vec<f32>,
     pub rewards: Vec<f32>,
     pub dones: Vec<bool>,
@@ -34,6 +39,7 @@ impl Rollout {
             inputs: vec![0.0; n * input_dim],
             actions: vec![0.0; n * action_dim],
             log_probs: vec![0.0; n],
+            log_probs_dims: Vec::new(),
             values: vec![0.0; n],
             rewards: vec![0.0; n],
             dones: vec![false; n],

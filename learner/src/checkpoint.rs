@@ -61,6 +61,13 @@ impl Learner {
                 named.push((format!("memory/{name}"), Tensor::from_slice(v)));
             }
         }
+        if let Some(vn) = &self.value_norm {
+            named.push(("value_norm/stats".to_string(), vn.stats.detach().copy()));
+        }
+        if !self.rollout.log_probs_dims.is_empty() {
+            let dims = Tensor::from_slice(&self.rollout.log_probs_dims);
+            named.push(("rollout/log_probs_dims".to_string(), dims));
+        }
         named.extend(self.adam_actor.state("adam_actor"));
         named.extend(self.adam_critic.state("adam_critic"));
         named.sort_by(|a, b| a.0.cmp(&b.0));
@@ -136,7 +143,7 @@ impl Learner {
         {
             return Err(err(
                 path,
-                format!("holds {extra}, which this learner lacks (another learn.recurrent, learn.input_layer_norm or learn.layers?)"),
+                format!("holds {extra}, which this learner lacks (another learn.recurrent, learn.input_layer_norm, learn.hidden_layer_norm, learn.log_std_head or learn.layers?)"),
             ));
         }
         tch::no_grad(|| -> Result<(), LearnError> {
@@ -170,6 +177,15 @@ impl Learner {
         self.adam_critic
             .load_state("adam_critic", &tensors)
             .map_err(|m| err(path, m))?;
+        if let Some(vn) = &mut self.value_norm {
+            let saved = tensors.get("value_norm/stats").ok_or_else(|| {
+                err(
+                    path,
+                    "lacks value_norm/stats (made without learn.value_norm?)",
+                )
+            })?;
+            tch::no_grad(|| vn.stats.copy_(saved));
+        }
         self.adam_actor.step = meta.progress.adam_steps.0;
         self.adam_critic.step = meta.progress.adam_steps.1;
         if self.net.recurrent() {
@@ -195,8 +211,19 @@ impl Learner {
             }
             self.memory = memory;
         }
+        let mut rollout = meta.rollout;
+        if !self.rollout.log_probs_dims.is_empty() {
+            let saved = tensors.get("rollout/log_probs_dims").ok_or_else(|| {
+                err(
+                    path,
+                    "lacks rollout/log_probs_dims (made with another learn.priority_ratio?)",
+                )
+            })?;
+            rollout.log_probs_dims = Vec::try_from(saved.to_device(tch::Device::Cpu))
+                .map_err(|e| err(path, format!("rollout/log_probs_dims: {e}")))?;
+        }
         self.progress = meta.progress;
-        self.rollout = meta.rollout;
+        self.rollout = rollout;
         Ok(meta.extra)
     }
 }

@@ -19,9 +19,16 @@ pub fn gaussian_log_prob(x: &Tensor, mean: &Tensor, log_std: &Tensor) -> Tensor 
     -((x - mean).square() / (var * 2.0)) - log_std - LOG_SQRT_2PI
 }
 
-/// Entropy of a diagonal Gaussian, summed over dimensions.
+/// Entropy of a diagonal Gaussian, summed over dimensions: of log-stds `[a]` (one
+/// distribution), or of `[B, a]` (one per row), then averaged over the rows.
 pub fn gaussian_entropy(log_std: &Tensor) -> Tensor {
-    (log_std + 0.5 + LOG_SQRT_2PI).sum(tch::Kind::Float)
+    let per_dim = log_std + 0.5 + LOG_SQRT_2PI;
+    match log_std.dim() {
+        1 => per_dim.sum(tch::Kind::Float),
+        _ => per_dim
+            .sum_dim_intlist(-1, false, tch::Kind::Float)
+            .mean(tch::Kind::Float),
+    }
 }
 
 /// The priority in (0, 1) from its raw Gaussian sample.

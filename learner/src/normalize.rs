@@ -1,8 +1,11 @@
 //! Running normalisers: of the policy input, and of rewards by the running standard
 //! deviation of the discounted return (as in CleanRL's `NormalizeObservation` and
-//! `NormalizeReward` wrappers). Plain f64 state, so checkpoints hold it exactly.
+//! `NormalizeReward` wrappers), plain f64 state, so checkpoints hold it exactly; and of
+//! the critic's targets ([`ValueNorm`], the paper code's), a tensor on the learner's
+//! device, updated inside the update without a round trip to the host.
 
 use serde::{Deserialize, Serialize};
+use tch::{Device, Kind, Tensor};
 
 /// Values are clipped to ±CLIP after normalisation.
 pub const CLIP: f32 = 10.0;
@@ -93,6 +96,69 @@ impl RewardScaler {
     }
 }
 
+/// The critic's targets normalised by debiased exponential running averages of the
+/// returns and of their squares (`learn.value_norm`; the paper code's `ValueNorm`:
+/// β = 0.99999 per update call, the debiasing weight clamped at 1e-5 below, the
+/// variance at 1e-2). The critic learns normalised returns; GAE denormalises its
+/// outputs.
+pub struct ValueNorm {
+    /// `[3]`: running mean, running mean of squares, debiasing weight (all start at 0).
+    pub stats: Tensor,
+}
+
+impl ValueNorm {
+    pub const BETA: f64 = 0.99999;
+
+    pub fn new(device: Device) -> Self {
+        Self {
+            stats: Tensor::zeros([3], (Kind::Float, device)),
+        }
+    }
+
+    /// Folds in a batch of returns (any shape).
+    pub fn update(&mut self, returns: &Tensor) {
+        tch::no_grad(|| {
+            let batch = Tensor::stack(
+                &[
+                    returns.mean(Kind::Float),
+                    returns.square().mean(Kind::Float),
+                    Tensor::ones([], (Kind::Float, self.stats.device())),
+                ],
+                0,
+            );
+            let _ = self.stats.g_mul_scalar_(Self::BETA);
+            let _ = self.stats.g_add_(&(batch * (1.0 - Self::BETA)));
+        });
+    }
+
+    /// Debiased mean and variance, 0-d tensors.
+    fn mean_var(&self) -> (Tensor, Tensor) {
+        let debias = self.stats.get(2).clamp_min(1e-5);
+        let mean = self.stats.get(0) / &debias;
+        let mean_sq = self.stats.get(1) / &debias;
+        let var = (mean_sq - mean.square()).clamp_min(1e-2);
+        (mean, var)
+    }
+
+    /// `(x − mean) / √var`.
+    pub fn normalize(&self, x: &Tensor) -> Tensor {
+        let (mean, var) = self.mean_var();
+        (x - mean) / var.sqrt()
+    }
+
+    /// Denormalises values in place on the host: `v · √var + mean`.
+    pub fn denormalize(&self, values: &mut [f32]) {
+        let (mean, var) = tch::no_grad(|| self.mean_var());
+        let (mean, std) = (
+            mean.double_value(&[]) as f32,
+            var.sqrt().double_value(&[]) as f32,
+        );
+        for v in values {
+            *v = *v * std + mean;
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -122,5 +188,30 @@ mod tests {
         rms.normalize(&mut x);
         assert!(x[0].abs() < 1e-4);
         assert_eq!(x[1], CLIP);
+    }
+
+    #[test]
+    fn value_norm_debiases_and_round_trips() {
+        let mut vn = ValueNorm::new(Device::Cpu);
+        // Before any update the debiasing weight is clamped: mean 0, variance 1e-2.
+        let mut v = vec![1.0f32, -2.0];
+        vn.denormalize(&mut v);
+        assert!(
+            (v[0] - 0.1).abs() < 1e-6 && (v[1] + 0.2).abs() < 1e-6,
+            "{v:?}"
+        );
+        // After one update the debiased statistics are the batch's own.
+        let returns = Tensor::from_slice(&[1.0f32, 3.0, 5.0, 7.0]);
+        vn.update(&returns);
+        let z: Vec<f32> = Vec::try_from(vn.normalize(&returns)).unwrap();
+        let std = 5.0f32.sqrt(); // population variance of 1, 3, 5, 7
+        for (z, r) in z.iter().zip([1.0f32, 3.0, 5.0, 7.0]) {
+            assert!((z - (r - 4.0) / std).abs() < 1e-3, "{z} for {r}");
+        }
+        let mut back = z.clone();
+        vn.denormalize(&mut back);
+        for (b, r) in back.iter().zip([1.0f32, 3.0, 5.0, 7.0]) {
+            assert!((b - r).abs() < 1e-3, "{b} for {r}");
+        }
     }
 }

@@ -8,7 +8,9 @@
 
 use std::time::Instant;
 
-use protocol::config::{LearnConfig, PriorityRatio, PrioritySquash};
+use protocol::config::{
+    AdvantageNorm, GradClip, LearnConfig, PriorityRatio, PrioritySquash, SequenceLayout,
+};
 use protocol::limits::MAX_CONTROL_DIM;
 use protocol::seeds::{self, Stream};
 use rand::seq::SliceRandom;
@@ -19,9 +21,9 @@ use tch::{Device, Kind, Tensor};
 
 use crate::adam::Adam;
 use crate::buffer::{gae, Rollout};
-use crate::distribution::{gaussian_entropy, gaussian_log_prob, to_priority, LOG_SQRT_2PI};
-use crate::nets::ActorCritic;
-use crate::normalize::{RewardScaler, RunningMeanStd};
+use crate::distribution::{gaussian_log_prob, to_priority, LOG_SQRT_2PI};
+use crate::nets::{ActorCritic, Gaussian};
+use crate::normalize::{RewardScaler, RunningMeanStd, ValueNorm};
 
 /// Errors of building or restoring a learner.
 #[derive(Debug, thiserror::Error)]
@@ -253,6 +255,15 @@ pub struct Learner {
     pub(crate) rollout: Rollout,
     pub(crate) progress: Progress,
     pub(crate) memory: Memory,
+    /// The critic's target normaliser (`learn.value_norm`).
+    pub(crate) value_norm: Option<ValueNorm>,
+    /// Mean over the instances of each dimension's log-std at the last action (the
+    /// linear head's; reported by [`Learner::log_std`]).
+    last_log_std: Vec<f32>,
+    /// Each epoch's unit order, in place of the drawn one (the paper check replays the
+    /// paper code's).
+    #[cfg(test)]
+    pub(crate) replay_orders: Vec<Vec<i64>>,
     /// The `[E, 0]` state a feed-forward network is handed (made once: acting is hot).
     no_state: Tensor,
     rollout_started: Instant,
@@ -276,25 +287,34 @@ impl Learner {
         let (device, cpu_fallback) = crate::device::select(&cfg.device);
         let a = shape.action_dim();
         let init_seed = seeds::derive(seed, Stream::LearnerInit, agent as u64);
-        let net = ActorCritic::new(shape.input_dim, a, cfg, device, init_seed);
-        if let (true, Some(init)) = (shape.with_priority, cfg.priority_log_std_init) {
-            tch::no_grad(|| {
-                let _ = net
-                    .log_std
-                    .narrow(0, shape.control_dim as i64, 1)
-                    .fill_(init);
-            });
-        }
-        let adam_actor = Adam::new(&net.actor_vs, cfg.lr_actor);
-        let adam_critic = Adam::new(&net.critic_vs, cfg.lr_critic);
+        let net = ActorCritic::new(
+            shape.input_dim,
+            a,
+            shape.control_dim,
+            cfg,
+            device,
+            init_seed,
+        );
+        let adam_actor = Adam::new(&net.actor_vs, cfg.lr_actor, cfg.adam_eps);
+        let adam_critic = Adam::new(&net.critic_vs, cfg.lr_critic, cfg.adam_eps);
         let memory = Memory::new(shape.n_envs, cfg.rollout_steps, net.state_dim);
         Ok(Self {
             memory,
+            value_norm: cfg.value_norm.then(|| ValueNorm::new(device)),
+            last_log_std: Vec::new(),
+            #[cfg(test)]
+            replay_orders: Vec::new(),
             no_state: Tensor::zeros([shape.n_envs as i64, 0], (Kind::Float, device)),
             cfg: cfg.clone(),
             shape,
             device,
-            rollout: Rollout::new(shape.n_envs, cfg.rollout_steps, shape.input_dim, a),
+            rollout: {
+                let mut r = Rollout::new(shape.n_envs, cfg.rollout_steps, shape.input_dim, a);
+                if cfg.priority_ratio == PriorityRatio::PerDimension {
+                    r.log_probs_dims = vec![0.0; shape.n_envs * cfg.rollout_steps * a];
+                }
+                r
+            },
             progress: Progress {
                 updates: 0,
                 steps: 0,
@@ -385,10 +405,11 @@ impl Learner {
             self.state(&self.memory.actor),
             self.state(&self.memory.critic),
         );
-        let (mean, value, h_actor, h_critic) = tch::no_grad(|| {
-            let (mean, h_actor) = self.net.mean_step(&x, &h_actor);
+        let (mean, log_std, value, h_actor, h_critic) = tch::no_grad(|| {
+            let (policy, h_actor) = self.net.policy_step(&x, &h_actor);
             let (value, h_critic) = self.net.value_step(&x, &h_critic);
-            (mean, value, h_actor, h_critic)
+            let log_std = policy.log_std_rows();
+            (policy.mean, log_std, value, h_actor, h_critic)
         });
         if self.net.recurrent() {
             // The states this step ran with go into the rollout; the next ones carry on.
@@ -402,15 +423,26 @@ impl Learner {
         let mean: Vec<f32> =
             Vec::try_from(mean.to_device(Device::Cpu).reshape([-1])).expect("f32 means");
         let value: Vec<f32> = Vec::try_from(value.to_device(Device::Cpu)).expect("f32 values");
-        let log_std: Vec<f32> =
-            Vec::try_from(self.net.log_std.detach().to_device(Device::Cpu)).expect("f32 log-std");
+        let log_std = to_vec(&log_std);
+        if self.net.log_std_parameter().is_none() {
+            self.last_log_std = (0..a)
+                .map(|k| (0..e).map(|env| log_std[env * a + k]).sum::<f32>() / e as f32)
+                .collect();
+        }
         let mut raw = vec![0.0f32; e * a];
         let mut log_probs = vec![0.0f32; e];
+        let per_dim_at = self.rollout.len * e * a;
+        let keep_dims = !self.rollout.log_probs_dims.is_empty();
         for env in 0..e {
             for k in 0..a {
                 let noise: f32 = StandardNormal.sample(&mut self.progress.rng);
-                raw[env * a + k] = mean[env * a + k] + log_std[k].exp() * noise;
-                log_probs[env] += -0.5 * noise * noise - log_std[k] - LOG_SQRT_2PI as f32;
+                let log_std = log_std[env * a + k];
+                raw[env * a + k] = mean[env * a + k] + log_std.exp() * noise;
+                let log_prob = -0.5 * noise * noise - log_std - LOG_SQRT_2PI as f32;
+                log_probs[env] += log_prob;
+                if keep_dims {
+                    self.rollout.log_probs_dims[per_dim_at + env * a + k] = log_prob;
+                }
             }
             priorities[env] = to_env_action(
                 &raw[env * a..(env + 1) * a],
@@ -467,7 +499,7 @@ impl Learner {
     }
 
     /// The clipped PPO update on the full rollout; `next_x` is the input after it.
-    fn update(&mut self, next_x: &Tensor) -> UpdateStats {
+    pub(crate) fn update(&mut self, next_x: &Tensor) -> UpdateStats {
         let rollout_s = self.rollout_started.elapsed().as_secs_f64();
         let started = Instant::now();
         let cfg = self.cfg.clone();
@@ -479,17 +511,27 @@ impl Learner {
         let a = self.shape.action_dim();
         let r = &self.rollout;
         let h_critic = self.state(&self.memory.critic);
-        let last_values = to_vec(&tch::no_grad(|| self.net.value_step(next_x, &h_critic).0));
-        let (advantages, returns) = gae(
+        let mut last_values = to_vec(&tch::no_grad(|| self.net.value_step(next_x, &h_critic).0));
+        // With value normalisation the critic's outputs are normalised returns: GAE
+        // works on their denormalised values (the normaliser as it stands now).
+        let mut values = r.values[..r.len * e].to_vec();
+        if let Some(vn) = &self.value_norm {
+            vn.denormalize(&mut values);
+            vn.denormalize(&mut last_values);
+        }
+        let (mut advantages, returns) = gae(
             &r.rewards,
-            &r.values,
+            &values,
             &r.dones,
             &last_values,
             cfg.gamma as f32,
             cfg.gae_lambda as f32,
         );
+        if cfg.advantage_norm == AdvantageNorm::Rollout {
+            normalize_rollout_advantages(&mut advantages);
+        }
 
-        let explained_variance = explained_variance(&r.values[..r.len * e], &returns);
+        let explained_variance = explained_variance(&values, &returns);
         if cfg.anneal_lr {
             let frac = 1.0 - self.progress.updates as f64 / self.progress.planned_updates as f64;
             self.adam_actor.lr = cfg.lr_actor * frac.max(0.0);
@@ -504,7 +546,8 @@ impl Learner {
             self.net.state_dim,
             if self.net.recurrent() { cfg.seq_len } else { 1 },
             self.device,
-        );
+        )
+        .laid_out(cfg.sequence_layout);
         let (d, a) = (d as i64, a as i64);
 
         // A minibatch is whole sequences (single steps for a feed-forward learner).
@@ -513,55 +556,77 @@ impl Learner {
         // With separate ratios, each part's log-probability under the policy that
         // collected the rollout: one pass of the networks before any step (they are
         // still that policy), `[L, U]` like the units, controls and priority.
-        let old_parts = (cfg.priority_ratio == PriorityRatio::Separate && self.shape.with_priority)
-            .then(|| {
-                let all = Tensor::arange(units as i64, (Kind::Int64, self.device));
-                tch::no_grad(|| {
-                    let (batch, mean, _) = batches.forward(&self.net, &all);
-                    let lp = gaussian_log_prob(&batch.narrow(1, d, a), &mean, &self.net.log_std);
-                    let (control, priority) = split_log_probs(&lp);
-                    (
-                        control.view([-1, units as i64]),
-                        priority.view([-1, units as i64]),
-                    )
-                })
-            });
+        // (Per-dimension ratios use the log-probabilities stored at collection, which
+        // travel with the rows.)
+        let separate = cfg.priority_ratio == PriorityRatio::Separate && self.shape.with_priority;
+        let old_parts = separate.then(|| {
+            let all = Tensor::arange(units as i64, (Kind::Int64, self.device));
+            tch::no_grad(|| {
+                let (batch, policy, _) = batches.forward(&self.net, &all);
+                let lp = gaussian_log_prob(&batch.narrow(1, d, a), &policy.mean, &policy.log_std);
+                let (control, priority) = split_log_probs(&lp);
+                (
+                    control.view([-1, units as i64]),
+                    priority.view([-1, units as i64]),
+                )
+            })
+        });
+        let mut last_policy_log_std: Option<Tensor> = None;
         let mut order: Vec<i64> = (0..units as i64).collect();
         // Diagnostics of each minibatch of the epoch in progress, measured before its
         // step (CleanRL's): what is reported is the last epoch that ran.
         let mut epoch_diag: Vec<Diagnostics> = Vec::with_capacity(cfg.minibatches);
         let mut steps_taken = 0usize;
-        'epochs: for _ in 0..cfg.epochs {
+        'epochs: for _epoch in 0..cfg.epochs {
             order.shuffle(&mut self.progress.rng);
+            #[cfg(test)]
+            if let Some(forced) = self.replay_orders.get(_epoch) {
+                order.clone_from(forced);
+            }
             epoch_diag.clear();
             for mb in 0..cfg.minibatches {
                 let idx = Tensor::from_slice(&order[mb * minibatch..(mb + 1) * minibatch])
                     .to_device(self.device);
-                let (batch, mean, values) = batches.forward(&self.net, &idx);
+                let (batch, policy, values) = batches.forward(&self.net, &idx);
                 let mb_actions = batch.narrow(1, d, a);
                 let mb_old_log_probs = batch.select(1, d + a);
                 let mb_old_values = batch.select(1, d + a + 1);
                 let mb_adv = batch.select(1, d + a + 2);
                 let mb_returns = batch.select(1, d + a + 3);
-                let mb_adv = normalize_advantages(&mb_adv);
+                let mb_adv = match cfg.advantage_norm {
+                    AdvantageNorm::Minibatch => normalize_advantages(&mb_adv),
+                    AdvantageNorm::Rollout => mb_adv,
+                };
 
-                let new_log_probs = gaussian_log_prob(&mb_actions, &mean, &self.net.log_std);
-                let old = match &old_parts {
-                    None => OldLogProbs::Joint(mb_old_log_probs),
-                    Some((control, priority)) => OldLogProbs::Separate {
+                let new_log_probs = gaussian_log_prob(&mb_actions, &policy.mean, &policy.log_std);
+                let old = match (&old_parts, cfg.priority_ratio) {
+                    (Some((control, priority)), _) => OldLogProbs::Separate {
                         control: control.index_select(1, &idx).reshape([-1]),
                         priority: priority.index_select(1, &idx).reshape([-1]),
                     },
+                    (None, PriorityRatio::PerDimension) => {
+                        OldLogProbs::PerDimension(batch.narrow(1, d + a + 4, a))
+                    }
+                    (None, _) => OldLogProbs::Joint(mb_old_log_probs),
                 };
                 let (log_ratio, pg_loss) = surrogate(&new_log_probs, &old, &mb_adv, cfg.clip);
+                // The value normaliser takes in every minibatch's returns before the
+                // critic is fitted to them, normalised (the paper code's order).
+                let mb_targets = match &mut self.value_norm {
+                    Some(vn) => {
+                        vn.update(&mb_returns);
+                        vn.normalize(&mb_returns)
+                    }
+                    None => mb_returns,
+                };
                 let v_loss = value_loss(
                     &values,
                     &mb_old_values,
-                    &mb_returns,
+                    &mb_targets,
                     cfg.value_clip,
-                    cfg.huber_value_loss,
+                    cfg.huber_value_loss.then_some(cfg.huber_delta),
                 );
-                let entropy = gaussian_entropy(&self.net.log_std);
+                let entropy = policy.entropy();
                 let loss = &pg_loss - &entropy * cfg.entropy_coef + &v_loss * cfg.value_coef;
 
                 let diag = Diagnostics::measure(&pg_loss, &v_loss, &entropy, &log_ratio, cfg.clip);
@@ -576,19 +641,34 @@ impl Learner {
                 self.adam_actor.zero_grad();
                 self.adam_critic.zero_grad();
                 loss.backward();
-                let scale = clip_scale(
-                    &[self.adam_actor.gradient(), self.adam_critic.gradient()],
-                    cfg.max_grad_norm,
-                );
-                self.adam_actor.step(scale);
-                self.adam_critic.step(scale);
+                let (actor_scale, critic_scale) = match cfg.grad_clip {
+                    GradClip::Global => {
+                        let scale = clip_scale(
+                            &[self.adam_actor.gradient(), self.adam_critic.gradient()],
+                            cfg.max_grad_norm,
+                        );
+                        (scale, scale)
+                    }
+                    GradClip::PerNetwork => (
+                        clip_scale(&[self.adam_actor.gradient()], cfg.max_grad_norm),
+                        clip_scale(&[self.adam_critic.gradient()], cfg.max_grad_norm),
+                    ),
+                };
+                self.adam_actor.step(actor_scale);
+                self.adam_critic.step(critic_scale);
                 self.project_log_std();
+                last_policy_log_std = Some(policy.log_std.detach());
                 steps_taken += 1;
             }
         }
         let reported = Diagnostics::mean(&epoch_diag);
-        let log_std: Vec<f32> =
-            Vec::try_from(self.net.log_std.detach().to_device(Device::Cpu)).expect("f32 log-std");
+        // The parameter after the update; the linear head's mean over the samples of
+        // the last minibatch that took a step (measured before it).
+        let log_std: Vec<f32> = match (self.net.log_std_parameter(), last_policy_log_std) {
+            (Some(p), _) => to_vec(&p.detach()),
+            (None, Some(rows)) => to_vec(&rows.mean_dim(0, false, Kind::Float)),
+            (None, None) => vec![f32::NAN; a as usize],
+        };
         let c = self.shape.control_dim;
         let mut log_std_control = [f64::NAN; MAX_CONTROL_DIM];
         for (k, v) in log_std[..c].iter().enumerate() {
@@ -652,25 +732,29 @@ impl Learner {
     fn project_log_std(&mut self) {
         let c = self.shape.control_dim as i64;
         let cfg = &self.cfg;
+        let Some(log_std) = self.net.log_std_parameter() else {
+            return; // the linear head is clamped in its forward pass
+        };
         tch::no_grad(|| {
-            let _ = self
-                .net
-                .log_std
+            let _ = log_std
                 .narrow(0, 0, c)
                 .clamp_(cfg.log_std_min, cfg.log_std_max);
             if self.shape.with_priority {
-                let _ = self
-                    .net
-                    .log_std
+                let _ = log_std
                     .narrow(0, c, 1)
                     .clamp_(cfg.priority_log_std_min, cfg.priority_log_std_max);
             }
         });
     }
 
-    /// The current log-std of every action dimension (control first, then priority).
+    /// The current log-std of every action dimension (control first, then priority):
+    /// the parameter's, or the linear head's mean over the instances at the last action
+    /// (empty before any).
     pub fn log_std(&self) -> Vec<f32> {
-        Vec::try_from(self.net.log_std.detach().to_device(Device::Cpu)).expect("f32 log-std")
+        match self.net.log_std_parameter() {
+            Some(p) => to_vec(&p.detach()),
+            None => self.last_log_std.clone(),
+        }
     }
 
     /// Acts deterministically for evaluation: the mean action, controls clipped to
@@ -733,8 +817,8 @@ impl Learner {
             .view([e as i64, d as i64])
             .to_device(self.device);
         let h = self.state(h);
-        let (mean, next) = tch::no_grad(|| self.net.mean_step(&x, &h));
-        (to_vec(&mean), to_vec(&next))
+        let (policy, next) = tch::no_grad(|| self.net.policy_step(&x, &h));
+        (to_vec(&policy.mean), to_vec(&next))
     }
 
     /// exp(log π_now(a) − log π_at_collection(a)) for every stored sample, computed as
@@ -758,12 +842,13 @@ impl Learner {
             self.net.state_dim,
             seq_len,
             self.device,
-        );
+        )
+        .laid_out(self.cfg.sequence_layout);
         let all = Tensor::arange(batches.units() as i64, (Kind::Int64, self.device));
         let ratio = tch::no_grad(|| {
-            let (batch, mean, _) = batches.forward(&self.net, &all);
+            let (batch, policy, _) = batches.forward(&self.net, &all);
             let (d, a) = (self.shape.input_dim as i64, self.shape.action_dim() as i64);
-            let lp = gaussian_log_prob(&batch.narrow(1, d, a), &mean, &self.net.log_std)
+            let lp = gaussian_log_prob(&batch.narrow(1, d, a), &policy.mean, &policy.log_std)
                 .sum_dim_intlist(-1, false, Kind::Float);
             (lp - batch.select(1, d + a)).exp()
         });
@@ -787,7 +872,8 @@ fn to_vec(t: &Tensor) -> Vec<f32> {
 }
 
 /// A rollout laid out for minibatches. Every per-sample quantity is in one tensor of
-/// rows `[inputs | actions | log-prob | value | advantage | return]`, so that a
+/// rows `[inputs | actions | log-prob | value | advantage | return | per-dimension
+/// log-probs (where the rollout keeps them)]`, so that a
 /// minibatch is one gather (the update is bound by per-call overhead, not arithmetic).
 /// A feed-forward learner draws single steps; a recurrent one draws whole sequences of
 /// `seq_len` steps of one instance, which it replays from their stored start states.
@@ -800,6 +886,10 @@ struct Batches {
     /// `[U, H]`: each sequence's first step's states, actor and critic.
     h_actor: Tensor,
     h_critic: Tensor,
+    /// `learn.sequence_layout = "interleaved"`: a minibatch's sequences are read as the
+    /// paper's code reads them ([`SequenceLayout::Interleaved`]).
+    interleaved: bool,
+    input_dim: i64,
 }
 
 impl Batches {
@@ -815,17 +905,18 @@ impl Batches {
         let (e, t) = (r.n_envs as i64, r.len as i64);
         let (n, d, a) = (t * e, r.input_dim as i64, r.action_dim as i64);
         let column = |v: &[f32]| Tensor::from_slice(&v[..n as usize]).view([n, 1]);
-        let rows = Tensor::cat(
-            &[
-                Tensor::from_slice(&r.inputs[..(n * d) as usize]).view([n, d]),
-                Tensor::from_slice(&r.actions[..(n * a) as usize]).view([n, a]),
-                column(&r.log_probs),
-                column(&r.values),
-                column(advantages),
-                column(returns),
-            ],
-            1,
-        );
+        let mut columns = vec![
+            Tensor::from_slice(&r.inputs[..(n * d) as usize]).view([n, d]),
+            Tensor::from_slice(&r.actions[..(n * a) as usize]).view([n, a]),
+            column(&r.log_probs),
+            column(&r.values),
+            column(advantages),
+            column(returns),
+        ];
+        if !r.log_probs_dims.is_empty() {
+            columns.push(Tensor::from_slice(&r.log_probs_dims[..(n * a) as usize]).view([n, a]));
+        }
+        let rows = Tensor::cat(&columns, 1);
         let l = seq_len as i64;
         let s = t / l;
         // Row t·E + e → [S, L, E, k] → [L, S, E, k] → [L, S·E, k].
@@ -863,6 +954,15 @@ impl Batches {
             h_critic: starts(&memory.rollout_critic),
             rows,
             keep,
+            interleaved: false,
+            input_dim: d,
+        }
+    }
+
+    fn laid_out(self, layout: SequenceLayout) -> Self {
+        Self {
+            interleaved: layout == SequenceLayout::Interleaved && self.rows.size()[0] > 1,
+            ..self
         }
     }
 
@@ -871,17 +971,29 @@ impl Batches {
         self.rows.size()[1] as usize
     }
 
-    /// The rows, action means and values of the units `idx`, each step-major
+    /// The rows, policy and values of the units `idx`, each step-major
     /// (`[L·|idx|, ..]`), from the networks as they are now.
-    fn forward(&self, net: &ActorCritic, idx: &Tensor) -> (Tensor, Tensor, Tensor) {
-        let rows = self.rows.index_select(1, idx);
+    fn forward(&self, net: &ActorCritic, idx: &Tensor) -> (Tensor, Gaussian, Tensor) {
+        let mut rows = self.rows.index_select(1, idx);
         let (l, u, k) = (rows.size()[0], rows.size()[1], rows.size()[2]);
-        let d = k - net.action_dim as i64 - 4;
+        let d = self.input_dim;
+        let mut keep = self.keep.index_select(1, idx);
+        let mut h_actor = self.h_actor.index_select(0, idx);
+        let mut h_critic = self.h_critic.index_select(0, idx);
+        if self.interleaved {
+            // The chunks end to end, read step-major; the state each replay starts
+            // from is reset where its first sample starts an episode (the code's
+            // `hxs * masks[0]`).
+            rows = rows.permute([1, 0, 2]).reshape([l, u, k]);
+            keep = keep.permute([1, 0]).reshape([l, u]);
+            let first = keep.get(0).unsqueeze(-1);
+            h_actor = h_actor * &first;
+            h_critic = h_critic * first;
+        }
         let inputs = rows.narrow(2, 0, d);
-        let keep = self.keep.index_select(1, idx);
-        let mean = net.mean_sequences(&inputs, &self.h_actor.index_select(0, idx), &keep);
-        let values = net.value_sequences(&inputs, &self.h_critic.index_select(0, idx), &keep);
-        (rows.view([l * u, k]), mean, values)
+        let policy = net.policy_sequences(&inputs, &h_actor, &keep);
+        let values = net.value_sequences(&inputs, &h_critic, &keep);
+        (rows.view([l * u, k]), policy, values)
     }
 }
 
@@ -988,6 +1100,18 @@ impl Diagnostics {
     }
 }
 
+/// Advantages normalised in place over the whole rollout: mean 0 and population std 1
+/// (+1e-5), as the paper's code does before its epochs.
+pub fn normalize_rollout_advantages(adv: &mut [f32]) {
+    let n = adv.len() as f64;
+    let mean = adv.iter().map(|&x| x as f64).sum::<f64>() / n;
+    let var = adv.iter().map(|&x| (x as f64 - mean).powi(2)).sum::<f64>() / n;
+    let std = var.sqrt() + 1e-5;
+    for x in adv {
+        *x = ((*x as f64 - mean) / std) as f32;
+    }
+}
+
 /// Advantages normalised to mean 0 and (sample) std 1 within the minibatch.
 pub fn normalize_advantages(adv: &Tensor) -> Tensor {
     (adv - adv.mean(Kind::Float)) / (adv.std(true) + 1e-8)
@@ -1016,6 +1140,8 @@ pub enum OldLogProbs {
     /// The controls' sum and the priority's (the last dimension), `[B]` each
     /// (`"separate"`).
     Separate { control: Tensor, priority: Tensor },
+    /// Every dimension's, `[B, a]` (`"per_dimension"`).
+    PerDimension(Tensor),
 }
 
 /// Per-dimension log-probabilities `[B, a]` → the controls' sum and the priority's
@@ -1054,6 +1180,19 @@ pub fn surrogate(
                 policy_loss(&rc.exp(), advantages, clip) + policy_loss(&rp.exp(), advantages, clip);
             (rc + rp, loss)
         }
+        OldLogProbs::PerDimension(old) => {
+            // Σ over dimensions of each one's clipped surrogate, averaged over samples.
+            let log_ratio = log_probs - old;
+            let ratio = log_ratio.exp();
+            let adv = advantages.unsqueeze(-1);
+            let unclipped = -&adv * &ratio;
+            let clipped = -adv * ratio.clamp(1.0 - clip, 1.0 + clip);
+            let loss = unclipped
+                .max_other(&clipped)
+                .sum_dim_intlist(-1, false, Kind::Float)
+                .mean(Kind::Float);
+            (log_ratio.sum_dim_intlist(-1, false, Kind::Float), loss)
+        }
     }
 }
 
@@ -1065,22 +1204,25 @@ pub fn policy_loss(ratio: &Tensor, advantages: &Tensor, clip: f64) -> Tensor {
 }
 
 /// Value loss, clipped around the rollout's values when `clip > 0`: ½·mean of
-/// max(ℓ(v − R), ℓ(v_clipped − R)) with ℓ squared error or Huber (δ = 1).
+/// max(ℓ(v − R), ℓ(v_clipped − R)) with ℓ the squared error, or twice the Huber loss
+/// of δ = `huber` where it is given (so that both are ½ e² near 0).
 pub fn value_loss(
     values: &Tensor,
     old_values: &Tensor,
     returns: &Tensor,
     clip: f64,
-    huber: bool,
+    huber: Option<f64>,
 ) -> Tensor {
     let loss = |v: &Tensor| {
         let err = v - returns;
-        if huber {
-            let abs = err.abs();
-            // tch: a.where_self(cond, b) = where(cond, a, b).
-            (err.square() * 0.5).where_self(&abs.le(1.0), &(&abs - 0.5)) * 2.0
-        } else {
-            err.square()
+        match huber {
+            Some(delta) => {
+                let abs = err.abs();
+                // tch: a.where_self(cond, b) = where(cond, a, b).
+                let linear = (&abs - delta / 2.0) * delta;
+                (err.square() * 0.5).where_self(&abs.le(delta), &linear) * 2.0
+            }
+            None => err.square(),
         }
     };
     let unclipped = loss(values);

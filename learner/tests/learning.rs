@@ -90,11 +90,11 @@ fn clipped_losses_match_hand_computation() {
     // sample 1: (1−2)² = 1, clipped v = 0.2 → (0.2−2)² = 3.24 → 3.24
     // sample 2: (3−0)² = 9, clipped v = 0.2 → 0.04 → 9
     let expected = 0.5 * (3.24 + 9.0) / 2.0;
-    assert!((value_loss(&v, &old, &ret, 0.2, false).double_value(&[]) - expected).abs() < 1e-5);
+    assert!((value_loss(&v, &old, &ret, 0.2, None).double_value(&[]) - expected).abs() < 1e-5);
     // Huber (δ = 1, scaled ×2 to match the squared loss near 0): ℓ(e) = e² for |e| ≤ 1,
     // 2|e| − 1 beyond. Sample 1: max(ℓ(−1), ℓ(−1.8)) = max(1, 2.6); sample 2: max(ℓ(3), ℓ(0.2)) = 5.
     let expected = 0.5 * (2.6 + 5.0) / 2.0;
-    assert!((value_loss(&v, &old, &ret, 0.2, true).double_value(&[]) - expected).abs() < 1e-5);
+    assert!((value_loss(&v, &old, &ret, 0.2, Some(1.0)).double_value(&[]) - expected).abs() < 1e-5);
 }
 
 #[test]

@@ -8,7 +8,7 @@ use std::process::Command;
 use std::time::Instant;
 
 use clap::Parser;
-use protocol::config::{Config, PAPER_LEARN_OVERRIDES};
+use protocol::config::{Config, PAPER_256_LEARN_OVERRIDES, PAPER_LEARN_OVERRIDES};
 use tch::{Device, Kind, Tensor};
 
 #[derive(Parser)]
@@ -37,16 +37,16 @@ fn main() {
     println!("single-thread f32 matmul (5250x256 @ 256x256): {gflops:.1} GFLOP/s");
     let cases: [(&str, &str, &[&str], &[&str]); 9] = [
         (
-            "multiwalker N=3 paper h256",
+            "multiwalker N=3 paper-256",
             "multiwalker-3-priority.toml",
-            PAPER_LEARN_OVERRIDES,
+            PAPER_256_LEARN_OVERRIDES,
             &[],
         ),
         (
-            "multiwalker N=3 paper h64",
+            "multiwalker N=3 paper code",
             "multiwalker-3-priority.toml",
             PAPER_LEARN_OVERRIDES,
-            &["learn.hidden=64"],
+            &[],
         ),
         (
             "multiwalker N=3 defaults",
@@ -55,16 +55,16 @@ fn main() {
             &[],
         ),
         (
-            "formation N=8 paper h256",
+            "formation N=8 paper-256",
             "formation-8-priority.toml",
-            PAPER_LEARN_OVERRIDES,
+            PAPER_256_LEARN_OVERRIDES,
             &[],
         ),
         (
-            "formation N=8 paper h64",
+            "formation N=8 paper code",
             "formation-8-priority.toml",
             PAPER_LEARN_OVERRIDES,
-            &["learn.hidden=64"],
+            &[],
         ),
         (
             "formation N=8 defaults",
@@ -73,16 +73,16 @@ fn main() {
             &[],
         ),
         (
-            "coverage N=3 paper h256",
+            "coverage N=3 paper-256",
             "coverage-3-priority.toml",
-            PAPER_LEARN_OVERRIDES,
+            PAPER_256_LEARN_OVERRIDES,
             &[],
         ),
         (
-            "coverage N=3 paper h64",
+            "coverage N=3 paper code",
             "coverage-3-priority.toml",
             PAPER_LEARN_OVERRIDES,
-            &["learn.hidden=64"],
+            &[],
         ),
         (
             "coverage N=3 defaults",

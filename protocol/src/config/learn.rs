@@ -27,6 +27,10 @@ pub enum PriorityRatio {
     /// trust regions separately, so the priority head cannot clip away the controls'
     /// learning signal (nor the reverse).
     Separate,
+    /// One clipped surrogate per action dimension, each on that dimension's own ratio,
+    /// summed over dimensions (the paper's code: its `FixedNormal.log_probs` keeps the
+    /// dimensions apart, `r_mappo_pri.py` clips the `[B, a]` ratios and sums them).
+    PerDimension,
 }
 
 impl PriorityRatio {
@@ -55,6 +59,86 @@ impl PrioritySquash {
     }
 }
 
+/// Where the policy's log-std comes from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum LogStdHead {
+    /// One state-independent parameter per action dimension, started at
+    /// `log_std_init` and projected into its bounds after every Adam step.
+    #[default]
+    Parameter,
+    /// A linear layer of the actor's features, beside the mean's and initialised like
+    /// it (orthogonal, gain 0.01, bias 0: log-std ≈ 0 at the start), clamped into its
+    /// bounds in the forward pass: the spread depends on the state (the paper's code,
+    /// `DiagGaussian`, clamped to [-6, 2]).
+    Linear,
+}
+
+impl LogStdHead {
+    fn is_parameter(&self) -> bool {
+        *self == LogStdHead::Parameter
+    }
+}
+
+/// How the gradient-norm clip (`max_grad_norm`) is taken.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum GradClip {
+    /// One norm over actor and critic together (CleanRL's).
+    #[default]
+    Global,
+    /// Actor and critic each clipped to `max_grad_norm` on their own (the paper's code:
+    /// one `clip_grad_norm_` per network).
+    PerNetwork,
+}
+
+impl GradClip {
+    fn is_global(&self) -> bool {
+        *self == GradClip::Global
+    }
+}
+
+/// How a recurrent update lays out the sequences it replays.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum SequenceLayout {
+    /// Each replayed sequence is `seq_len` consecutive steps of one instance, from the
+    /// state stored at its first step.
+    #[default]
+    Chunks,
+    /// The paper code's layout: its `recurrent_generator` stacks the minibatch's chunks
+    /// chunk-major (`np.stack` without `axis=1`) and its GRU reads them step-major, so
+    /// replayed "sequence" j at time i is the sample at position i·N + j of the chunks
+    /// laid end to end (N chunks in the minibatch), from chunk j's stored state. The
+    /// GRU's memory in the update is then not the memory the policy acted with; the
+    /// losses still pair each output with its own sample.
+    Interleaved,
+}
+
+impl SequenceLayout {
+    fn is_chunks(&self) -> bool {
+        *self == SequenceLayout::Chunks
+    }
+}
+
+/// Over which samples advantages are normalised to mean 0 and std 1.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum AdvantageNorm {
+    /// Each minibatch on its own, sample std + 1e-8 (CleanRL's).
+    #[default]
+    Minibatch,
+    /// The whole rollout once before the epochs, population std + 1e-5 (the paper's
+    /// code, `R_MAPPO.train`).
+    Rollout,
+}
+
+impl AdvantageNorm {
+    fn is_minibatch(&self) -> bool {
+        *self == AdvantageNorm::Minibatch
+    }
+}
+
 /// `[learn]`: each agent's PPO learner (used when `policy.kind = "learned"`). Defaults
 /// are this project's; the paper's configuration is [`PAPER_LEARN_OVERRIDES`].
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -77,6 +161,11 @@ pub struct LearnConfig {
     /// through time over `seq_len` steps from the state stored at collection).
     /// `rollout_steps` must be a multiple of it. Default 10 (the paper's code: 10).
     pub seq_len: usize,
+    /// With `recurrent`: `chunks` or `interleaved` ([`SequenceLayout`]). Default chunks
+    /// (paper's code: interleaved). Not written into a run's config when it is the
+    /// default.
+    #[serde(skip_serializing_if = "SequenceLayout::is_chunks")]
+    pub sequence_layout: SequenceLayout,
     /// Actor learning rate (Adam). Default 3e-4 (paper: 7e-4).
     pub lr_actor: f64,
     /// Critic learning rate (Adam). Default 1e-3 (paper: 7e-4).
@@ -108,15 +197,42 @@ pub struct LearnConfig {
     pub value_coef: f64,
     /// Huber instead of squared value loss. Default false (paper: true).
     pub huber_value_loss: bool,
-    /// Global gradient-norm clip. Default 0.5.
+    /// δ of the Huber value loss (quadratic within ±δ, linear beyond). Default 1
+    /// (paper's code: 10, `huber_delta`).
+    pub huber_delta: f64,
+    /// Value normalisation: the critic predicts returns normalised by a running mean
+    /// and variance of the returns (debiased exponential averages, β = 0.99999, updated
+    /// with every minibatch's returns), and GAE denormalises its outputs. Default false
+    /// (paper's code: true, `use_valuenorm`, `utils/valuenorm.py`).
+    pub value_norm: bool,
+    /// Gradient-norm clip. Default 0.5 (paper's code: 0.1).
     pub max_grad_norm: f64,
-    /// Initial log standard deviation of every action dimension. Default -0.5.
+    /// `global` or `per_network` ([`GradClip`]). Default global (paper's code:
+    /// per_network). Not written into a run's config when it is the default.
+    #[serde(skip_serializing_if = "GradClip::is_global")]
+    pub grad_clip: GradClip,
+    /// `minibatch` or `rollout` ([`AdvantageNorm`]). Default minibatch (paper's code:
+    /// rollout). Not written into a run's config when it is the default.
+    #[serde(skip_serializing_if = "AdvantageNorm::is_minibatch")]
+    pub advantage_norm: AdvantageNorm,
+    /// Adam's ε. Default 1e-5 (paper's code: 1e-5, `opti_eps`).
+    pub adam_eps: f64,
+    /// A LayerNorm after every hidden layer's activation and after the GRU (the
+    /// paper's code: `MLPLayer`, `RNNLayer`). Default false (paper: true).
+    pub hidden_layer_norm: bool,
+    /// `parameter` or `linear` ([`LogStdHead`]). Default parameter (paper's code:
+    /// linear). Not written into a run's config when it is the default.
+    #[serde(skip_serializing_if = "LogStdHead::is_parameter")]
+    pub log_std_head: LogStdHead,
+    /// Initial log standard deviation of every action dimension (the parameter head;
+    /// the linear head starts near 0). Default -0.5.
     pub log_std_init: f64,
     /// Initial log-std of the priority dimension alone (z-space), when it should start
     /// elsewhere than the controls. Default: unset, `log_std_init`.
     pub priority_log_std_init: Option<f64>,
-    /// Bounds of the control dimensions' log-std, enforced after every Adam step.
-    /// Default [-2.5, 0]: the world clips controls to [-1, 1], so a spread above 1 only
+    /// Bounds of the control dimensions' log-std: enforced after every Adam step (the
+    /// parameter head), or by a clamp in the forward pass (the linear head). Default
+    /// [-2.5, 0] (paper's code: a clamp to [-6, 2]): the world clips controls to [-1, 1], so a spread above 1 only
     /// saturates them, and below e^-2.5 the ratio of a tiny step explodes.
     pub log_std_min: f64,
     pub log_std_max: f64,
@@ -147,14 +263,70 @@ pub struct LearnConfig {
     pub device: String,
 }
 
-/// The paper's learning configuration (EXPERIMENTS.md) as `--set` overrides of this
-/// project's defaults, except its GRU layer (`learn.recurrent = true`) and its clamped
-/// priority (`learn.priority_squash = "clip"`), both left out so that the runs and
-/// benchmarks made with these before they existed keep their meaning: what
-/// an experiment file with `learning = "paper"` applies to each of its runs, and what the
-/// benchmarks apply to any config. The paper's code has no annealing, KL limit or
-/// log-std bounds.
+/// The paper code's learner (GitHub GQYXYH/etc_ippop, its defaults in
+/// `algorithms/mappo/config.py`, the priority method's `r_mappo_pri.py`,
+/// `r_actor_critic_dpo_pri.py` and `utils/distributions.py`) as `--set` overrides of this
+/// project's defaults: what an experiment file with `learning = "paper"` applies to each
+/// of its runs, and what the benchmarks apply to any config. Checked number for number
+/// against that code by `learner/tests/paper_fixture.rs`.
+///
+/// Where it still differs from that code, and why:
+/// - T = 380 steps per rollout (14 × 380 samples per update): the code's default is
+///   25 × 5 per rollout thread and its command line for the paper is not in the
+///   repository; 375 is what the plotted quantity implies, rounded up to a multiple of
+///   the code's 10-step chunks, because the code cuts its chunks from the instances laid
+///   end to end, so that with 375 some chunks run one instance's GRU state into the
+///   next instance's first steps; here every chunk is 10 steps of one instance.
+/// - Each agent's critic sees its own input (independent critic, as the code's IPPO).
+/// - Its value loss and policy loss mask agents removed after a fall
+///   (`active_masks`); here an episode ends on any fall, so there is nothing to mask.
+/// - The priority is clamped to [0, 1] by the world's radio here as there, but the
+///   code's GRU and heads run in float32 on its own random streams: a run is not the
+///   code's run sample for sample, only its learner.
 pub const PAPER_LEARN_OVERRIDES: &[&str] = &[
+    "learn.hidden=64",
+    "learn.layers=2",
+    "learn.activation=\"relu\"",
+    "learn.input_layer_norm=true",
+    "learn.hidden_layer_norm=true",
+    "learn.recurrent=true",
+    "learn.seq_len=10",
+    "learn.sequence_layout=\"interleaved\"",
+    "learn.log_std_head=\"linear\"",
+    "learn.log_std_min=-6",
+    "learn.log_std_max=2",
+    "learn.priority_log_std_min=-6",
+    "learn.priority_log_std_max=2",
+    "learn.priority_squash=\"clip\"",
+    "learn.priority_ratio=\"per_dimension\"",
+    "learn.lr_actor=5e-4",
+    "learn.lr_critic=5e-4",
+    "learn.adam_eps=1e-5",
+    "learn.anneal_lr=false",
+    "learn.rollout_steps=380",
+    "learn.epochs=15",
+    "learn.minibatches=1",
+    "learn.clip=0.2",
+    "learn.value_clip=0.2",
+    "learn.entropy_coef=0.015",
+    "learn.value_coef=0.5",
+    "learn.target_kl=0",
+    "learn.huber_value_loss=true",
+    "learn.huber_delta=10",
+    "learn.value_norm=true",
+    "learn.max_grad_norm=0.1",
+    "learn.grad_clip=\"per_network\"",
+    "learn.advantage_norm=\"rollout\"",
+    "learn.normalize_obs=false",
+    "learn.scale_rewards=false",
+];
+
+/// The first reading of the paper's learner (from an incomplete list), kept so that the
+/// studies made with it keep their meaning: `learning = "paper-256"`. Hidden 256, ReLU,
+/// input LayerNorm, lr 7e-4, T = 375, 15 epochs of one minibatch, entropy 0.015, Huber
+/// (δ = 1), no annealing, KL limit or log-std bounds, a state-independent log-std, no
+/// GRU, no value normalisation, this project's input and reward normalisation.
+pub const PAPER_256_LEARN_OVERRIDES: &[&str] = &[
     "learn.hidden=256",
     "learn.activation=\"relu\"",
     "learn.input_layer_norm=true",
@@ -190,6 +362,7 @@ impl Default for LearnConfig {
             input_layer_norm: false,
             recurrent: false,
             seq_len: 10,
+            sequence_layout: SequenceLayout::Chunks,
             lr_actor: 3e-4,
             lr_critic: 1e-3,
             anneal_lr: true,
@@ -204,7 +377,14 @@ impl Default for LearnConfig {
             target_kl: 0.03,
             value_coef: 0.5,
             huber_value_loss: false,
+            huber_delta: 1.0,
+            value_norm: false,
             max_grad_norm: 0.5,
+            grad_clip: GradClip::Global,
+            advantage_norm: AdvantageNorm::Minibatch,
+            adam_eps: 1e-5,
+            hidden_layer_norm: false,
+            log_std_head: LogStdHead::Parameter,
             log_std_init: -0.5,
             priority_log_std_init: None,
             log_std_min: -2.5,
@@ -272,6 +452,8 @@ impl Config {
             ("lr_actor", l.lr_actor),
             ("lr_critic", l.lr_critic),
             ("max_grad_norm", l.max_grad_norm),
+            ("huber_delta", l.huber_delta),
+            ("adam_eps", l.adam_eps),
         ] {
             if !(v.is_finite() && v > 0.0) {
                 return bad(format!("learn.{name} = {v}: must be positive"));

@@ -25,7 +25,10 @@ mod tests;
 mod validate;
 
 pub use hosts::{GatewayConfig, HostConfig};
-pub use learn::{Activation, LearnConfig, PriorityRatio, PrioritySquash, PAPER_LEARN_OVERRIDES};
+pub use learn::{
+    Activation, AdvantageNorm, GradClip, LearnConfig, LogStdHead, PriorityRatio, PrioritySquash,
+    SequenceLayout, PAPER_256_LEARN_OVERRIDES, PAPER_LEARN_OVERRIDES,
+};
 pub use network::{BurstConfig, FaultWindow, NetworkConfig, NetworkSettings};
 use overrides::{apply_override, offending_line};
 

@@ -296,11 +296,26 @@ fn paper_setting_configs_use_the_default_learning_and_take_the_paper_overrides()
         assert_eq!(file.learn, defaults, "{name}");
         let paper = Config::load(&path, &sets).unwrap();
         assert_eq!(
-            (paper.learn.hidden, paper.learn.epochs),
-            (256, 15),
+            (
+                paper.learn.hidden,
+                paper.learn.epochs,
+                paper.learn.recurrent
+            ),
+            (64, 15, true),
             "{name}"
         );
+        assert_eq!(paper.learn.log_std_head, LogStdHead::Linear, "{name}");
         assert_eq!(paper.learn.target_kl, 0.0, "{name}");
+        let old: Vec<String> = PAPER_256_LEARN_OVERRIDES
+            .iter()
+            .map(|s| s.to_string())
+            .collect();
+        let old = Config::load(&path, &old).unwrap();
+        assert_eq!(
+            (old.learn.hidden, old.learn.recurrent),
+            (256, false),
+            "{name}"
+        );
     }
 }
 
