@@ -11,7 +11,7 @@ use std::path::PathBuf;
 use std::time::Instant;
 
 use learner::{Learner, Shape};
-use protocol::config::{Config, PAPER_LEARN_OVERRIDES};
+use protocol::config::{Config, PAPER_256_LEARN_OVERRIDES, PAPER_LEARN_OVERRIDES};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
@@ -49,7 +49,8 @@ fn main() {
         for (label, sets) in [
             ("defaults", &[][..]),
             ("defaults GRU", &["learn.recurrent=true"][..]),
-            ("paper h256", PAPER_LEARN_OVERRIDES),
+            ("paper-256", PAPER_256_LEARN_OVERRIDES),
+            ("paper code", PAPER_LEARN_OVERRIDES),
         ] {
             let name = format!("{env} {label}");
             if !name.contains(&filter) {

@@ -987,8 +987,8 @@ impl Batches {
             rows = rows.permute([1, 0, 2]).reshape([l, u, k]);
             keep = keep.permute([1, 0]).reshape([l, u]);
             let first = keep.get(0).unsqueeze(-1);
-            h_actor = h_actor * &first;
-            h_critic = h_critic * first;
+            h_actor *= &first;
+            h_critic *= first;
         }
         let inputs = rows.narrow(2, 0, d);
         let policy = net.policy_sequences(&inputs, &h_actor, &keep);

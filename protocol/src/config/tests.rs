@@ -332,3 +332,49 @@ fn the_priority_head_may_start_below_the_controls() {
     let again = Config::from_toml(&c.to_toml(), "again", &[]).unwrap();
     assert_eq!(again, c);
 }
+
+/// The paper code's learner keys: each reads and writes back, an unknown value is
+/// refused naming it, and at their defaults the enums are not written (so the configs
+/// of runs made before them read the same).
+#[test]
+fn the_paper_code_learner_keys_round_trip_and_refuse_unknown_values() {
+    let sets: Vec<String> = PAPER_LEARN_OVERRIDES
+        .iter()
+        .map(|s| s.to_string())
+        .collect();
+    let c = load(&sets.iter().map(String::as_str).collect::<Vec<_>>()).unwrap();
+    let l = &c.learn;
+    assert_eq!(l.log_std_head, LogStdHead::Linear);
+    assert_eq!(l.grad_clip, GradClip::PerNetwork);
+    assert_eq!(l.advantage_norm, AdvantageNorm::Rollout);
+    assert_eq!(l.sequence_layout, SequenceLayout::Interleaved);
+    assert_eq!(l.priority_ratio, PriorityRatio::PerDimension);
+    assert!(l.value_norm && l.hidden_layer_norm && !l.normalize_obs && !l.scale_rewards);
+    assert_eq!(
+        (l.huber_delta, l.max_grad_norm, l.lr_actor),
+        (10.0, 0.1, 5e-4)
+    );
+    let again = Config::from_toml(&c.to_toml(), "again", &[]).unwrap();
+    assert_eq!(again, c);
+    let defaults = load(&[]).unwrap().to_toml();
+    for key in [
+        "log_std_head",
+        "grad_clip",
+        "advantage_norm",
+        "sequence_layout",
+    ] {
+        assert!(!defaults.contains(key), "{key} written at its default");
+    }
+    for (set, named) in [
+        ("learn.log_std_head=\"tanh\"", "tanh"),
+        ("learn.grad_clip=\"both\"", "both"),
+        ("learn.sequence_layout=\"shuffled\"", "shuffled"),
+    ] {
+        let e = load(&[set]).unwrap_err().to_string();
+        assert!(e.contains(named), "{set}: {e}");
+    }
+    for set in ["learn.huber_delta=0", "learn.adam_eps=-1"] {
+        let e = load(&[set]).unwrap_err().to_string();
+        assert!(e.contains("must be positive"), "{set}: {e}");
+    }
+}
