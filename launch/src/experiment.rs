@@ -403,11 +403,23 @@ mod tests {
         let r = &e.runs[3];
         assert_eq!(r.config.seed, 2);
         assert_eq!(r.config.steps, 800);
-        assert_eq!(r.config.learn.hidden, 256, "the paper's learning");
+        assert_eq!(
+            (r.config.learn.hidden, r.config.learn.recurrent),
+            (64, true),
+            "the paper code's learner"
+        );
         assert_eq!(r.config.network.p_loss, 0.4);
         assert_eq!(r.dir, d.join("runs/t/b-s2"));
         assert_eq!(r.env_steps(), 1600);
         assert_eq!(r.overrides.last().unwrap(), "seed=2");
+        let first = write(
+            &d,
+            "f.toml",
+            "name = \"f\"\nconfigs = [\"a.toml\"]\nseeds = [1]\nlearning = \"paper-256\"\n",
+        );
+        let f = load(&first, &d.join("runs"), &[]).unwrap();
+        let l = &f.runs[0].config.learn;
+        assert_eq!((l.hidden, l.recurrent), (256, false), "the first reading");
         std::fs::remove_dir_all(&d).unwrap();
     }
 
