@@ -203,6 +203,157 @@ pub struct Waiter {
 /// The run folder's subfolder of wait announcements (`waiting/ROLE`).
 pub const WAITING_DIR: &str = "waiting";
 
+/// What a process announces in `waiting/ROLE`: the step it waits at and the roles it
+/// waits for, and, once it has decided that they are silent, its verdict. A process
+/// writes the verdict before it drops its node, so a peer that finds it gone (absent or
+/// dead, whichever `Node::list` reads during its teardown) reads why it left.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Announcement {
+    pub step: u64,
+    pub awaited: Vec<Role>,
+    pub verdict: Option<Verdict>,
+}
+
+/// A silence verdict: the silent roots and the waiting processes it was reached through.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Verdict {
+    pub roots: Vec<Role>,
+    pub via: Vec<Role>,
+}
+
+impl Announcement {
+    /// `STEP ROLE...` and, with a verdict, a second line `silent ROLE... via ROLE...`.
+    pub fn to_text(&self) -> String {
+        let mut text = format!(
+            "{} {}\n",
+            self.step,
+            names(&self.awaited).replace(", ", " ")
+        );
+        if let Some(v) = &self.verdict {
+            text.push_str(&format!(
+                "silent {} via {}\n",
+                names(&v.roots).replace(", ", " "),
+                names(&v.via).replace(", ", " ")
+            ));
+        }
+        text
+    }
+
+    /// Reads [`Announcement::to_text`]'s form; roles not in `known` are dropped, and
+    /// text that is not an announcement reads as None.
+    pub fn parse(text: &str, known: &[Role]) -> Option<Self> {
+        let role = |name: &str| known.iter().copied().find(|r| r.node_name() == name);
+        let mut lines = text.lines();
+        let mut first = lines.next()?.split_whitespace();
+        let step = first.next()?.parse().ok()?;
+        let awaited = first.filter_map(role).collect();
+        let verdict = lines.next().and_then(|line| {
+            let rest = line.strip_prefix("silent")?;
+            let (roots, via) = rest.split_once(" via").unwrap_or((rest, ""));
+            Some(Verdict {
+                roots: roots.split_whitespace().filter_map(role).collect(),
+                via: via.split_whitespace().filter_map(role).collect(),
+            })
+        });
+        Some(Self {
+            step,
+            awaited,
+            verdict,
+        })
+    }
+}
+
+/// Follows the announced waits from `awaited` to the processes that are silent without
+/// waiting on anyone: `(roots, via)`, `me` left out. Where every path ends in a cycle of
+/// waits, everyone on it is named. `announced(r)` is r's announcement, if any.
+pub fn silent_roots(
+    awaited: Vec<Role>,
+    me: Option<Role>,
+    announced: &dyn Fn(Role) -> Option<Announcement>,
+) -> (Vec<Role>, Vec<Role>) {
+    let (mut roots, mut via, mut seen) = (Vec::new(), Vec::new(), Vec::new());
+    let mut queue: std::collections::VecDeque<Role> = awaited.into_iter().collect();
+    while let Some(r) = queue.pop_front() {
+        if seen.contains(&r) || Some(r) == me {
+            continue;
+        }
+        seen.push(r);
+        match announced(r) {
+            Some(a) if !a.awaited.is_empty() => {
+                via.push(r);
+                queue.extend(a.awaited);
+            }
+            _ => roots.push(r),
+        }
+    }
+    if roots.is_empty() {
+        seen.sort();
+        return (seen, Vec::new());
+    }
+    roots.sort();
+    via.sort();
+    (roots, via)
+}
+
+/// What a survey that found peers gone blames, from the announcements alone: peers gone
+/// with a silence verdict hand it over when every root they named (this process aside)
+/// is alive; a peer gone without one is reported as it was found (died, or exited).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum Blame {
+    /// The verdicts of the gone peers: these roots are silent, reached through `via`.
+    Silent { roots: Vec<Role>, via: Vec<Role> },
+    /// These peers are gone and left no verdict that holds.
+    Gone(Vec<(Role, PeerState)>),
+}
+
+/// [`Blame`] for the peers `gone` (none alive), given who is `alive` now.
+pub fn blame(
+    gone: &[(Role, PeerState)],
+    me: Option<Role>,
+    alive: &dyn Fn(Role) -> bool,
+    announced: &dyn Fn(Role) -> Option<Announcement>,
+) -> Blame {
+    let verdicts: Vec<(Role, Option<Verdict>)> = gone
+        .iter()
+        .map(|&(r, _)| (r, announced(r).and_then(|a| a.verdict)))
+        .collect();
+    if verdicts.iter().all(|(_, v)| v.is_some()) {
+        let (mut roots, mut via) = (Vec::new(), Vec::new());
+        for (r, v) in &verdicts {
+            let v = v.as_ref().expect("checked");
+            roots.extend(v.roots.iter().copied().filter(|&x| Some(x) != me));
+            via.extend(v.via.iter().copied().filter(|&x| Some(x) != me));
+            via.push(*r);
+        }
+        roots.sort();
+        roots.dedup();
+        via.sort();
+        via.dedup();
+        via.retain(|r| !roots.contains(r));
+        if !roots.is_empty() && roots.iter().all(|&r| alive(r)) {
+            return Blame::Silent { roots, via };
+        }
+    }
+    let without: Vec<(Role, PeerState)> = gone
+        .iter()
+        .copied()
+        .filter(|&(r, _)| {
+            let verdict = verdicts
+                .iter()
+                .find(|(g, _)| *g == r)
+                .and_then(|(_, v)| v.as_ref());
+            verdict.is_none()
+        })
+        .collect();
+    // Every gone peer left a verdict, but one of its roots is no longer alive: that root
+    // is gone too, and the survey names it; report them all as found.
+    Blame::Gone(if without.is_empty() {
+        gone.to_vec()
+    } else {
+        without
+    })
+}
+
 /// A wait longer than this is announced in the waiting folder (a normal step takes
 /// microseconds to milliseconds; announcing is a file write, off the hot path).
 const ANNOUNCE_AFTER: Duration = Duration::from_secs(1);
@@ -234,10 +385,14 @@ impl Waiter {
         self
     }
 
-    fn announce_wait(&self, step: u64, awaited: &[Role]) {
+    fn announce_wait(&self, step: u64, awaited: &[Role], verdict: Option<Verdict>) {
         if let Some((dir, me)) = &self.announce {
-            let text = format!("{step} {}\n", names(awaited).replace(", ", " "));
-            let _ = crate::runtime::atomic_write(&dir.join(me.node_name()), text.as_bytes());
+            let a = Announcement {
+                step,
+                awaited: awaited.to_vec(),
+                verdict,
+            };
+            let _ = crate::runtime::atomic_write(&dir.join(me.node_name()), a.to_text().as_bytes());
         }
     }
 
@@ -247,46 +402,16 @@ impl Waiter {
         }
     }
 
-    /// The roles `role` announced it waits for (None: it is not waiting, or announces
-    /// nothing).
-    fn announced_wait(&self, role: Role) -> Option<Vec<Role>> {
+    /// What `role` announced (None: it is not waiting, or announces nothing).
+    fn announced(&self, role: Role) -> Option<Announcement> {
         let (dir, me) = self.announce.as_ref()?;
         let text = std::fs::read_to_string(dir.join(role.node_name())).ok()?;
         let known: Vec<Role> = self.peers.iter().copied().chain([*me]).collect();
-        Some(
-            text.split_whitespace()
-                .skip(1)
-                .filter_map(|name| known.iter().copied().find(|r| r.node_name() == name))
-                .collect(),
-        )
+        Announcement::parse(&text, &known)
     }
 
-    /// Follows the announced waits from `awaited` to the processes that are silent
-    /// without waiting on anyone: `(roots, via)`. Where every path ends in a cycle of
-    /// waits, everyone on it is named.
-    fn silent_roots(&self, awaited: Vec<Role>) -> (Vec<Role>, Vec<Role>) {
-        let me = self.announce.as_ref().map(|(_, me)| *me);
-        let (mut roots, mut via, mut seen) = (Vec::new(), Vec::new(), Vec::new());
-        let mut queue: std::collections::VecDeque<Role> = awaited.into_iter().collect();
-        while let Some(r) = queue.pop_front() {
-            if seen.contains(&r) || Some(r) == me {
-                continue;
-            }
-            seen.push(r);
-            match self.announced_wait(r) {
-                Some(next) if !next.is_empty() => {
-                    via.push(r);
-                    queue.extend(next);
-                }
-                _ => roots.push(r),
-            }
-        }
-        if roots.is_empty() {
-            return (seen, Vec::new());
-        }
-        roots.sort();
-        via.sort();
-        (roots, via)
+    fn me(&self) -> Option<Role> {
+        self.announce.as_ref().map(|(_, me)| *me)
     }
 
     /// Waits for every port of the deployment (bounded by `timeouts.startup_s`).
@@ -383,8 +508,20 @@ impl Waiter {
                 });
             }
             if !announced && start.elapsed() >= ANNOUNCE_AFTER {
-                self.announce_wait(step, &silent());
+                self.announce_wait(step, &silent(), None);
                 announced = true;
+            }
+            // This process's own deadline first: a peer that leaves in the same moment
+            // must not turn its verdict into "gone".
+            if start.elapsed() >= self.peer_silence {
+                let (peers, via) = silent_roots(silent(), self.me(), &|r| self.announced(r));
+                break Err(PeerError::Silent {
+                    waiting: waiting.to_string(),
+                    step,
+                    silence_s: self.peer_silence.as_secs_f64(),
+                    peers,
+                    via,
+                });
             }
             if last_survey.elapsed() >= self.liveness_poll {
                 last_survey = Instant::now();
@@ -393,7 +530,7 @@ impl Waiter {
                     Ok(s) => s,
                     Err(m) => break Err(ipc(m)),
                 };
-                let alive = |r: &Role| surveyed.contains(&(*r, PeerState::Alive));
+                let alive = |r: Role| surveyed.contains(&(r, PeerState::Alive));
                 let gone: Vec<(Role, PeerState)> = surveyed
                     .iter()
                     .copied()
@@ -408,43 +545,34 @@ impl Waiter {
                     if allow_exited && gone.iter().all(|&(_, s)| s == PeerState::Absent) {
                         break Ok(false);
                     }
-                    // Peers that left while announcing a wait stopped for silence (or
-                    // because of it) a moment before this process would have: if their
-                    // waits lead to live processes, those are the silent ones.
-                    let left_waiting = gone
-                        .iter()
-                        .all(|&(r, s)| s == PeerState::Absent && self.announced_wait(r).is_some());
-                    if left_waiting {
-                        let (roots, via) =
-                            self.silent_roots(gone.iter().map(|&(r, _)| r).collect());
-                        if !roots.is_empty() && roots.iter().all(alive) {
-                            break Err(PeerError::Silent {
+                    break Err(
+                        match blame(&gone, self.me(), &alive, &|r| self.announced(r)) {
+                            Blame::Silent { roots, via } => PeerError::Silent {
                                 waiting: waiting.to_string(),
                                 step,
                                 silence_s: start.elapsed().as_secs_f64(),
                                 peers: roots,
                                 via,
-                            });
-                        }
-                    }
-                    break Err(PeerError::Gone {
-                        waiting: waiting.to_string(),
-                        step,
-                        peers: gone,
-                    });
+                            },
+                            Blame::Gone(peers) => PeerError::Gone {
+                                waiting: waiting.to_string(),
+                                step,
+                                peers,
+                            },
+                        },
+                    );
                 }
             }
-            if start.elapsed() >= self.peer_silence {
-                let (peers, via) = self.silent_roots(silent());
-                break Err(PeerError::Silent {
-                    waiting: waiting.to_string(),
-                    step,
-                    silence_s: self.peer_silence.as_secs_f64(),
-                    peers,
-                    via,
-                });
-            }
         };
+        // A silence verdict goes into this process's announcement before it returns (and
+        // so before its node is dropped): whoever finds it gone reads who was silent.
+        if let Err(PeerError::Silent { peers, via, .. }) = &result {
+            let verdict = Verdict {
+                roots: peers.clone(),
+                via: via.clone(),
+            };
+            self.announce_wait(step, &silent(), Some(verdict));
+        }
         // A wait that ended well is news no more; a failed one stays announced, so that
         // the others still see what this process was waiting for.
         if announced && result.is_ok() {
@@ -552,5 +680,181 @@ mod tests {
             text.find("agent-2 (died)").unwrap() < text.find("arbiter").unwrap(),
             "{text}"
         );
+    }
+
+    use Role::{Agent, Arbiter, World};
+
+    /// Announcements as a table of (role, awaited, verdict roots), each read back
+    /// through its text form as the processes read it.
+    fn table(rows: &[(Role, &[Role], Option<&[Role]>)]) -> impl Fn(Role) -> Option<Announcement> {
+        let rows: Vec<(Role, Announcement)> = rows
+            .iter()
+            .map(|&(r, awaited, verdict)| {
+                let a = Announcement {
+                    step: 7,
+                    awaited: awaited.to_vec(),
+                    verdict: verdict.map(|roots| Verdict {
+                        roots: roots.to_vec(),
+                        via: vec![],
+                    }),
+                };
+                (r, Announcement::parse(&a.to_text(), &Role::all(4)).unwrap())
+            })
+            .collect();
+        move |r: Role| rows.iter().find(|(x, _)| *x == r).map(|(_, a)| a.clone())
+    }
+
+    /// The roles of a graph's rows: world, arbiter, agents.
+    const ORDER: [Role; 5] = [World, Arbiter, Agent(0), Agent(1), Agent(2)];
+
+    const NONE: &[Role] = &[];
+
+    #[test]
+    fn announcements_round_trip_through_their_text() {
+        let known = Role::all(3);
+        for a in [
+            Announcement {
+                step: 12,
+                awaited: vec![Agent(0), Agent(2)],
+                verdict: None,
+            },
+            Announcement {
+                step: 3,
+                awaited: vec![World],
+                verdict: Some(Verdict {
+                    roots: vec![Agent(1)],
+                    via: vec![World, Arbiter],
+                }),
+            },
+            Announcement {
+                step: 0,
+                awaited: vec![],
+                verdict: Some(Verdict {
+                    roots: vec![Agent(1)],
+                    via: vec![],
+                }),
+            },
+        ] {
+            assert_eq!(Announcement::parse(&a.to_text(), &known), Some(a.clone()));
+        }
+        assert_eq!(Announcement::parse("", &known), None);
+        assert_eq!(Announcement::parse("not a step\n", &known), None);
+    }
+
+    /// Wait-for graphs and the roots each one blames, from the world's point of view
+    /// (the world waits for what the first column says).
+    #[test]
+    fn silent_roots_follow_the_announced_waits() {
+        // (announcements: world, arbiter, agent-0, agent-1, agent-2; world awaits;
+        //  expected roots; expected via)
+        type Case = (
+            [&'static [Role]; 5],
+            &'static [Role],
+            &'static [Role],
+            &'static [Role],
+        );
+        let cases: [Case; 5] = [
+            // Nobody else waits: the awaited are the roots.
+            (
+                [NONE, NONE, NONE, NONE, NONE],
+                &[Agent(1)],
+                &[Agent(1)],
+                NONE,
+            ),
+            // The arbiter waits on agent-1: through the arbiter to agent-1.
+            (
+                [NONE, &[Agent(1)], NONE, NONE, NONE],
+                &[Arbiter],
+                &[Agent(1)],
+                &[Arbiter],
+            ),
+            // A chain: arbiter -> agent-0 -> agent-2.
+            (
+                [NONE, &[Agent(0)], &[Agent(2)], NONE, NONE],
+                &[Arbiter],
+                &[Agent(2)],
+                &[Arbiter, Agent(0)],
+            ),
+            // Waits back on the world itself: the world is never its own root.
+            (
+                [NONE, &[World], NONE, NONE, NONE],
+                &[Arbiter, Agent(1)],
+                &[Agent(1)],
+                &[Arbiter],
+            ),
+            // A cycle between two agents: both named.
+            (
+                [NONE, NONE, &[Agent(1)], &[Agent(0)], NONE],
+                &[Agent(0)],
+                &[Agent(0), Agent(1)],
+                NONE,
+            ),
+        ];
+        for (i, (graph, awaited, roots, via)) in cases.iter().enumerate() {
+            let rows: Vec<(Role, &[Role], Option<&[Role]>)> = ORDER
+                .iter()
+                .zip(graph)
+                .map(|(&r, &w)| (r, w, None))
+                .collect();
+            let announced = table(&rows);
+            let got = silent_roots(awaited.to_vec(), Some(World), &announced);
+            assert_eq!(got, (roots.to_vec(), via.to_vec()), "case {i}");
+        }
+    }
+
+    /// Whatever state a gone peer is read in, its verdict decides the blame.
+    #[test]
+    fn a_gone_peers_verdict_hands_over_its_root_whether_it_reads_absent_or_dead() {
+        let rows: Vec<(Role, &[Role], Option<&[Role]>)> = vec![
+            (World, &[Agent(1)], Some(&[Agent(1)])),
+            (Arbiter, NONE, None),
+            (Agent(0), NONE, None),
+            (Agent(1), NONE, None),
+        ];
+        let announced = table(&rows);
+        let alive = |r: Role| r == Agent(1) || r == Agent(0);
+        for state in [PeerState::Absent, PeerState::Dead] {
+            let b = blame(&[(World, state)], Some(Arbiter), &alive, &announced);
+            assert_eq!(
+                b,
+                Blame::Silent {
+                    roots: vec![Agent(1)],
+                    via: vec![World]
+                },
+                "{state:?}"
+            );
+        }
+        // Gone without a verdict: reported as found.
+        let b = blame(
+            &[(Agent(0), PeerState::Dead)],
+            Some(Arbiter),
+            &alive,
+            &announced,
+        );
+        assert_eq!(b, Blame::Gone(vec![(Agent(0), PeerState::Dead)]));
+        // One with a verdict, one without: the one without is the news.
+        let b = blame(
+            &[(World, PeerState::Absent), (Agent(0), PeerState::Dead)],
+            Some(Arbiter),
+            &alive,
+            &announced,
+        );
+        assert_eq!(b, Blame::Gone(vec![(Agent(0), PeerState::Dead)]));
+        // The verdict's root is gone too: nothing is handed over.
+        let b = blame(
+            &[(World, PeerState::Absent)],
+            Some(Arbiter),
+            &|_| false,
+            &announced,
+        );
+        assert_eq!(b, Blame::Gone(vec![(World, PeerState::Absent)]));
+        // A verdict naming this process is not handed back to it.
+        let b = blame(
+            &[(World, PeerState::Dead)],
+            Some(Agent(1)),
+            &alive,
+            &announced,
+        );
+        assert_eq!(b, Blame::Gone(vec![(World, PeerState::Dead)]));
     }
 }
