@@ -356,3 +356,292 @@ mod tests {
         std::fs::remove_dir_all(&dir).unwrap();
     }
 }
+
+/// One run's finals: agent 0's last `fraction` of updates, summarised
+/// (`pdc-plots finals`).
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct RunFinals {
+    pub setting: String,
+    pub method: String,
+    pub seed: u64,
+    /// Environment steps the run reached, and the updates summarised.
+    pub env_steps: u64,
+    pub updates: usize,
+    /// The paper's quantity (375 × mean reward per step), mean over those updates.
+    pub paper: f64,
+    /// Mean return of the episodes that finished in them (updates without one skipped).
+    pub episode_return: f64,
+    /// Median approximate KL and mean clip fraction.
+    pub approx_kl_median: f64,
+    pub clip_frac: f64,
+    /// Range of every control dimension's log-std, and the priority's mean (NaN for the
+    /// baseline).
+    pub log_std_min: f64,
+    pub log_std_max: f64,
+    pub log_std_priority: f64,
+    /// Share of each 3-bit level among the priorities chosen (NaN for the baseline).
+    pub levels: [f64; 8],
+}
+
+/// Column names of a finals row ([`RunFinals`], serialised).
+pub const FINALS_HEADER: [&str; 20] = [
+    "setting",
+    "method",
+    "seed",
+    "env_steps",
+    "updates",
+    "paper",
+    "episode_return",
+    "approx_kl_median",
+    "clip_frac",
+    "log_std_min",
+    "log_std_max",
+    "log_std_priority",
+    "level0",
+    "level1",
+    "level2",
+    "level3",
+    "level4",
+    "level5",
+    "level6",
+    "level7",
+];
+
+/// Reads a run folder's finals (its metrics, final or `.partial`).
+pub fn run_finals(dir: &Path, fraction: f64) -> Result<RunFinals, String> {
+    let name = dir
+        .file_name()
+        .unwrap_or_default()
+        .to_string_lossy()
+        .to_string();
+    let (setting, method, seed) =
+        parse_run_name(&name).ok_or_else(|| format!("{}: not a run folder name", dir.display()))?;
+    let file = dir.join("metrics-agent-0.csv");
+    let file = if file.exists() {
+        file
+    } else {
+        dir.join("metrics-agent-0.csv.partial")
+    };
+    let mut reader =
+        csv::Reader::from_path(&file).map_err(|e| format!("{}: {e}", file.display()))?;
+    let headers = reader
+        .headers()
+        .map_err(|e| format!("{}: {e}", file.display()))?
+        .clone();
+    let mut rows: Vec<BTreeMap<String, f64>> = Vec::new();
+    for record in reader.records() {
+        let Ok(record) = record else { break };
+        if record.len() != headers.len() {
+            break; // a row being written when the file was read
+        }
+        let row = headers
+            .iter()
+            .zip(record.iter())
+            .map(|(h, v)| (h.to_string(), v.parse::<f64>().unwrap_or(f64::NAN)))
+            .collect();
+        rows.push(row);
+    }
+    if rows.is_empty() {
+        return Err(format!("{}: no updates yet", file.display()));
+    }
+    let k = ((rows.len() as f64 * fraction).ceil() as usize).clamp(1, rows.len());
+    let last = &rows[rows.len() - k..];
+    let values = |col: &str| -> Vec<f64> {
+        last.iter()
+            .filter_map(|r| r.get(col).copied())
+            .filter(|v| v.is_finite())
+            .collect()
+    };
+    let mean = |v: Vec<f64>| match v.len() {
+        0 => f64::NAN,
+        n => v.iter().sum::<f64>() / n as f64,
+    };
+    let mut kl = values("approx_kl");
+    kl.sort_by(f64::total_cmp);
+    let control: Vec<f64> = (0..4)
+        .flat_map(|c| values(&format!("log_std_c{c}")))
+        .collect();
+    let counts: Vec<f64> = (0..8)
+        .map(|l| values(&format!("level{l}")).iter().sum())
+        .collect();
+    let total: f64 = counts.iter().sum();
+    let with_priority = !values("log_std_priority").is_empty();
+    let mut levels = [f64::NAN; 8];
+    if with_priority && total > 0.0 {
+        for (share, count) in levels.iter_mut().zip(&counts) {
+            *share = count / total;
+        }
+    }
+    Ok(RunFinals {
+        setting,
+        method,
+        seed,
+        env_steps: rows
+            .last()
+            .and_then(|r| r.get("env_steps"))
+            .copied()
+            .unwrap_or(0.0) as u64,
+        updates: k,
+        paper: mean(values("step_reward")) * PAPER_EPISODE_LENGTH,
+        episode_return: mean(values("mean_return")),
+        approx_kl_median: if kl.is_empty() {
+            f64::NAN
+        } else {
+            kl[kl.len() / 2]
+        },
+        clip_frac: mean(values("clip_frac")),
+        log_std_min: control.iter().copied().fold(f64::INFINITY, f64::min),
+        log_std_max: control.iter().copied().fold(f64::NEG_INFINITY, f64::max),
+        log_std_priority: mean(values("log_std_priority")),
+        levels,
+    })
+}
+
+/// The same-seed differences priority − round-robin of the paper's quantity in one
+/// setting: per seed, then their mean and 95 % t-interval (NaN bounds below 2 seeds).
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct Paired {
+    pub setting: String,
+    /// The seed, or "mean" for the summary row.
+    pub seed: String,
+    pub priority: f64,
+    pub round_robin: f64,
+    pub difference: f64,
+    pub ci_low: f64,
+    pub ci_high: f64,
+}
+
+pub const PAIRED_HEADER: [&str; 7] = [
+    "setting",
+    "seed",
+    "priority",
+    "round_robin",
+    "difference",
+    "ci_low",
+    "ci_high",
+];
+
+/// Two-sided 95 % quantiles of Student's t for 1..=10 degrees of freedom.
+const T95: [f64; 10] = [
+    12.706, 4.303, 3.182, 2.776, 2.571, 2.447, 2.365, 2.306, 2.262, 2.228,
+];
+
+/// Pairs the runs of each setting by seed (the methods `priority` and `roundrobin`).
+pub fn paired(finals: &[RunFinals]) -> Vec<Paired> {
+    let mut out = Vec::new();
+    let mut settings: Vec<&str> = finals.iter().map(|f| f.setting.as_str()).collect();
+    settings.dedup();
+    for setting in settings {
+        let find = |method: &str, seed: u64| {
+            finals
+                .iter()
+                .find(|f| f.setting == setting && f.method == method && f.seed == seed)
+        };
+        let mut diffs = Vec::new();
+        let (mut sum_p, mut sum_r) = (0.0, 0.0);
+        for f in finals
+            .iter()
+            .filter(|f| f.setting == setting && f.method == "priority")
+        {
+            let Some(r) = find("roundrobin", f.seed) else {
+                continue;
+            };
+            diffs.push(f.paper - r.paper);
+            sum_p += f.paper;
+            sum_r += r.paper;
+            out.push(Paired {
+                setting: setting.to_string(),
+                seed: f.seed.to_string(),
+                priority: f.paper,
+                round_robin: r.paper,
+                difference: f.paper - r.paper,
+                ci_low: f64::NAN,
+                ci_high: f64::NAN,
+            });
+        }
+        let n = diffs.len();
+        if n == 0 {
+            continue;
+        }
+        let mean = diffs.iter().sum::<f64>() / n as f64;
+        let half = if (2..=T95.len() + 1).contains(&n) {
+            let sd =
+                (diffs.iter().map(|d| (d - mean).powi(2)).sum::<f64>() / (n - 1) as f64).sqrt();
+            T95[n - 2] * sd / (n as f64).sqrt()
+        } else {
+            f64::NAN
+        };
+        out.push(Paired {
+            setting: setting.to_string(),
+            seed: "mean".into(),
+            priority: sum_p / n as f64,
+            round_robin: sum_r / n as f64,
+            difference: mean,
+            ci_low: mean - half,
+            ci_high: mean + half,
+        });
+    }
+    out
+}
+
+#[cfg(test)]
+mod finals_tests {
+    use super::*;
+
+    #[test]
+    fn finals_summarise_the_last_tenth_and_pairs_take_a_t_interval() {
+        let dir = std::env::temp_dir().join(format!("pdc-finals-{}", std::process::id()));
+        let run = dir.join("mw-3-priority-s1");
+        std::fs::create_dir_all(&run).unwrap();
+        let mut text = String::from(
+            "update,env_steps,step_reward,mean_return,approx_kl,clip_frac,log_std_c0,log_std_c1,log_std_priority,level0,level7\n",
+        );
+        for u in 1..=20 {
+            // The last two of 20 updates are the last tenth.
+            let late = u > 18;
+            let r = if late { 1.0 } else { 0.0 };
+            text.push_str(&format!(
+                "{u},{},{r},{},{},0.1,-0.5,{},-1,{},1\n",
+                u * 100,
+                if late { "5" } else { "NaN" },
+                u as f64 / 100.0,
+                if late { "0.5" } else { "-3" },
+                if late { 3 } else { 0 },
+            ));
+        }
+        std::fs::write(run.join("metrics-agent-0.csv"), text).unwrap();
+        let f = run_finals(&run, 0.1).unwrap();
+        assert_eq!(
+            (f.setting.as_str(), f.method.as_str(), f.seed),
+            ("mw-3", "priority", 1)
+        );
+        assert_eq!((f.env_steps, f.updates), (2000, 2));
+        assert_eq!(f.paper, 375.0);
+        assert_eq!(f.episode_return, 5.0);
+        assert_eq!(f.approx_kl_median, 0.2); // of 0.19 and 0.20, the upper
+        assert_eq!((f.log_std_min, f.log_std_max), (-0.5, 0.5));
+        assert_eq!(f.levels[0], 0.75);
+        std::fs::remove_dir_all(&dir).unwrap();
+
+        let mk = |method: &str, seed: u64, paper: f64| RunFinals {
+            method: method.into(),
+            seed,
+            paper,
+            ..f.clone()
+        };
+        let rows = paired(&[
+            mk("priority", 1, 10.0),
+            mk("priority", 2, 20.0),
+            mk("roundrobin", 1, 8.0),
+            mk("roundrobin", 2, 14.0),
+        ]);
+        assert_eq!(rows.len(), 3);
+        let mean = &rows[2];
+        assert_eq!((mean.seed.as_str(), mean.difference), ("mean", 4.0));
+        // Differences 2 and 6: sd 2√2, half-width 12.706 · 2√2 / √2.
+        assert!(
+            (mean.ci_high - (4.0 + 12.706 * 2.0)).abs() < 1e-9,
+            "{mean:?}"
+        );
+    }
+}

@@ -684,9 +684,12 @@ mod tests {
 
     use Role::{Agent, Arbiter, World};
 
-    /// Announcements as a table of (role, awaited, verdict roots), each read back
+    /// One announcement of a table: (role, awaited, verdict roots).
+    type Row = (Role, &'static [Role], Option<&'static [Role]>);
+
+    /// Announcements as a table of rows, each read back
     /// through its text form as the processes read it.
-    fn table(rows: &[(Role, &[Role], Option<&[Role]>)]) -> impl Fn(Role) -> Option<Announcement> {
+    fn table(rows: &[Row]) -> impl Fn(Role) -> Option<Announcement> {
         let rows: Vec<(Role, Announcement)> = rows
             .iter()
             .map(|&(r, awaited, verdict)| {
@@ -791,7 +794,7 @@ mod tests {
             ),
         ];
         for (i, (graph, awaited, roots, via)) in cases.iter().enumerate() {
-            let rows: Vec<(Role, &[Role], Option<&[Role]>)> = ORDER
+            let rows: Vec<Row> = ORDER
                 .iter()
                 .zip(graph)
                 .map(|(&r, &w)| (r, w, None))
@@ -805,7 +808,7 @@ mod tests {
     /// Whatever state a gone peer is read in, its verdict decides the blame.
     #[test]
     fn a_gone_peers_verdict_hands_over_its_root_whether_it_reads_absent_or_dead() {
-        let rows: Vec<(Role, &[Role], Option<&[Role]>)> = vec![
+        let rows: Vec<Row> = vec![
             (World, &[Agent(1)], Some(&[Agent(1)])),
             (Arbiter, NONE, None),
             (Agent(0), NONE, None),

@@ -77,6 +77,15 @@ enum Cmd {
         #[arg(long, default_value = "results")]
         out: PathBuf,
     },
+    /// Each run's finals (last tenth of agent 0's updates: the paper's quantity, episode
+    /// return, KL, clip fraction, log-std range, priority levels) and the same-seed
+    /// differences of the paper's quantity with their 95 % interval: `finals.csv` and
+    /// `paired.csv`. Unfinished runs count as far as they got (their env steps say).
+    Finals {
+        exp_dir: PathBuf,
+        #[arg(long, default_value = "results")]
+        out: PathBuf,
+    },
 }
 
 fn main() -> ExitCode {
@@ -98,6 +107,7 @@ fn run(args: Args) -> Result<(), String> {
             bins,
         } => figure4(&exp_dir, &out, &name, bins),
         Cmd::Bandwidth { exp_dir, out } => bandwidth(&exp_dir, &out),
+        Cmd::Finals { exp_dir, out } => finals(&exp_dir, &out),
         Cmd::Figure5 { trace, out, name } => figure5(&trace, &out, &name),
         Cmd::Animation {
             eval_dir,
@@ -710,6 +720,60 @@ fn draw_trace<DB: DrawingBackend>(
     }
     root.present().map_err(err)?;
     Ok(())
+}
+
+fn finals(exp_dir: &Path, out: &Path) -> Result<(), String> {
+    std::fs::create_dir_all(out).map_err(|e| format!("{}: {e}", out.display()))?;
+    let mut rows = Vec::new();
+    for dirs in results::group_runs(exp_dir)?.values() {
+        for dir in dirs {
+            match results::run_finals(dir, 0.1) {
+                Ok(f) => rows.push(f),
+                Err(e) => eprintln!("pdc-plots finals: skipping {e}"),
+            }
+        }
+    }
+    rows.sort_by(|a, b| (&a.setting, a.seed, &a.method).cmp(&(&b.setting, b.seed, &b.method)));
+    let paired = results::paired(&rows);
+    write_csv(
+        &out.join("finals.csv"),
+        &results::FINALS_HEADER,
+        rows.iter().map(finals_row),
+    )?;
+    write_csv(&out.join("paired.csv"), &results::PAIRED_HEADER, &paired)?;
+    for p in &paired {
+        println!(
+            "{} seed {}: priority {:.1}, round-robin {:.1}, difference {:+.1} [{:.1}, {:.1}]",
+            p.setting, p.seed, p.priority, p.round_robin, p.difference, p.ci_low, p.ci_high
+        );
+    }
+    Ok(())
+}
+
+/// A finals row flat (the levels one column each), as FINALS_HEADER names them.
+fn finals_row(f: &results::RunFinals) -> Vec<String> {
+    let mut row = vec![
+        f.setting.clone(),
+        f.method.clone(),
+        f.seed.to_string(),
+        f.env_steps.to_string(),
+        f.updates.to_string(),
+    ];
+    row.extend(
+        [
+            f.paper,
+            f.episode_return,
+            f.approx_kl_median,
+            f.clip_frac,
+            f.log_std_min,
+            f.log_std_max,
+            f.log_std_priority,
+        ]
+        .iter()
+        .chain(&f.levels)
+        .map(|v| format!("{v:.4}")),
+    );
+    row
 }
 
 fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), String> {
