@@ -172,7 +172,7 @@ pub struct LearnConfig {
     pub lr_critic: f64,
     /// Anneal both learning rates linearly to 0 over the run. Default true (paper:
     /// false): without it the late updates of a 10 M-step Multiwalker run stop being
-    /// small steps (README, Learning health).
+    /// small steps (results/LEARNING-HEALTH.md).
     pub anneal_lr: bool,
     /// Discount γ. Default 0.99.
     pub gamma: f64,
