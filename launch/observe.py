@@ -125,7 +125,11 @@ def open_services(node, wait_s):
                 if time.monotonic() > deadline:
                     fail(2, f"no deployment's service {name} within {wait_s} s ({type(e).__name__}: {e})")
                 time.sleep(0.05)
-        subscribers.append(service.subscriber_builder().create())
+        try:
+            subscribers.append(service.subscriber_builder().create())
+        except Exception as e:  # e.g. ExceedsMaxSupportedSubscribers: all 4 seats taken
+            fail(6, f"cannot subscribe to {name} ({type(e).__name__}: {e}); the services "
+                 "leave room for 4 observers, and that many may already be attached")
     return subscribers
 
 

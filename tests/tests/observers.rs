@@ -98,3 +98,60 @@ fn an_observer_of_a_folder_without_a_deployment_exits_2_naming_it() {
     assert_eq!(o.status.code(), Some(2), "{stderr}");
     assert!(stderr.contains("iceoryx2.toml: not found"), "{stderr}");
 }
+
+/// Four observers hold every seat the services leave for outside subscribers: a fifth
+/// is told so and exits 6 (observe.py's documented iceoryx2-failure code), with no
+/// Python traceback, and the run goes on.
+#[test]
+fn a_fifth_observer_is_refused_with_a_message_and_exit_6() {
+    let out = run_dir("observe-fifth");
+    let mut child = deploy_command(&smoke_config(), &out, &["steps=100000000"])
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    wait_until_stepping(&mut child, &out, Duration::from_secs(30));
+    let mut seated = Vec::new();
+    for k in 0..OBSERVERS {
+        let log = out.join(format!("observer-{k}.out"));
+        let observer = Command::new(python())
+            .arg(root().join("launch/observe.py"))
+            .arg(&out)
+            .args(["--every", "1000", "--wait-s", "20"])
+            .stdout(std::fs::File::create(&log).unwrap())
+            .stderr(Stdio::null())
+            .spawn()
+            .expect("python with iceoryx2 (launch/setup.sh installs it)");
+        seated.push((observer, log));
+    }
+    // Each prints "attached to" once it holds its three subscriptions.
+    let start = std::time::Instant::now();
+    while !seated
+        .iter()
+        .all(|(_, log)| std::fs::read_to_string(log).is_ok_and(|t| t.contains("attached to")))
+    {
+        assert!(
+            start.elapsed() < Duration::from_secs(30),
+            "the four observers did not all attach within 30 s"
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    let fifth = Command::new(python())
+        .arg(root().join("launch/observe.py"))
+        .arg(&out)
+        .args(["--wait-s", "20"])
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&fifth.stderr);
+    assert_eq!(fifth.status.code(), Some(6), "{stderr}");
+    assert!(
+        stderr.contains("room for 4 observers") && !stderr.contains("Traceback"),
+        "{stderr}"
+    );
+    assert!(child.try_wait().unwrap().is_none(), "the run goes on");
+    for (mut observer, _) in seated {
+        let _ = observer.kill();
+        let _ = observer.wait();
+    }
+    stop_deployment(&mut child, &out);
+}
