@@ -96,12 +96,9 @@ pub fn run(request: RunRequest) -> u8 {
 
 /// Takes the run folder's exclusive lock (flock) before any file in it is touched.
 fn lock_folder(out: &Path) -> Result<File, Exit> {
-    std::fs::create_dir_all(out).map_err(|e| {
-        Exit(
-            2,
-            format!("cannot create run folder {}: {e}", out.display()),
-        )
-    })?;
+    // An I/O failure (7), as the README's exit codes say, not a bad argument.
+    std::fs::create_dir_all(out)
+        .map_err(|e| Exit(7, format!("cannot write run folder {}: {e}", out.display())))?;
     let path = out.join(LOCK_FILE);
     let mut file = OpenOptions::new()
         .read(true)

@@ -204,6 +204,19 @@ fn a_second_deployment_into_a_running_folder_is_refused() {
         config_before,
         "the running deployment's config is untouched"
     );
+    // Nor can a --resume take the folder while it runs.
+    let resume = std::process::Command::new(root().join("launch/deploy.sh"))
+        .arg("--resume")
+        .arg(&out)
+        .env("PDC_BIN_DIR", bin_dir())
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&resume.stderr);
+    assert_eq!(resume.status.code(), Some(2), "--resume: {stderr}");
+    assert!(
+        stderr.contains(&format!("in use by pid {}", first.id())),
+        "--resume: {stderr}"
+    );
     std::process::Command::new("kill")
         .args(["-INT", &first.id().to_string()])
         .status()

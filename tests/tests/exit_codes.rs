@@ -8,7 +8,7 @@ use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Output, Stdio};
 use std::time::{Duration, Instant};
 
-use tests::{bin_dir, leftovers, run_dir, smoke_config};
+use tests::{bin_dir, deploy, leftovers, run_dir, smoke_config};
 
 /// A prepared run folder of the smoke config (N = 3) with `sets`.
 fn prepared(name: &str, sets: &[&str]) -> PathBuf {
@@ -366,4 +366,28 @@ fn exit_6_a_service_iceoryx2_cannot_open() {
     assert_eq!(code, Some(6), "{log}");
     assert!(log.contains("iceoryx2 service pdc/obs"), "{log}");
     clean(&out);
+}
+
+/// `deploy.sh` (`deployctl run`) into a run folder that cannot be made: exit 7 (I/O),
+/// naming the folder.
+#[test]
+fn exit_7_a_run_folder_that_cannot_be_written() {
+    let dir = run_dir("exit7-run-folder");
+    std::fs::create_dir_all(&dir).unwrap();
+    let file = dir.join("a-file");
+    std::fs::write(&file, "").unwrap();
+    // Below a regular file no folder can be made, whoever runs the test (root too).
+    let out = file.join("run");
+    let o = deploy(
+        &smoke_config(),
+        &out,
+        &["steps=10"],
+        Duration::from_secs(60),
+    );
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(7), "{stderr}");
+    assert!(
+        stderr.contains(&format!("cannot write run folder {}", out.display())),
+        "{stderr}"
+    );
 }

@@ -233,3 +233,42 @@ fn sigint_stops_a_deployment_started_with_sigint_ignored() {
     all_gone_within(&out, Duration::from_secs(1));
     assert!(leftovers(&out).is_empty(), "{:?}", leftovers(&out));
 }
+
+/// SIGTERM, as SIGINT, ends a supervised deployment with 130, and neither is followed by
+/// a restart, even with restarts allowed: a stop asked for is not a failure.
+#[test]
+fn sigterm_and_sigint_give_130_and_never_a_restart() {
+    for signal in ["-TERM", "-INT"] {
+        let out = run_dir(&format!("supervise-stop{signal}"));
+        let mut child = deploy_command(
+            &smoke_config(),
+            &out,
+            &["steps=100000000", "supervise.restarts=3"],
+        )
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+        wait_until_stepping(&mut child, &out, Duration::from_secs(30));
+        let first: Vec<(String, u32)> = pids(&out);
+        std::process::Command::new("kill")
+            .args([signal, &child.id().to_string()])
+            .status()
+            .unwrap();
+        let o = wait_for_end(child, &out, Duration::from_secs(20));
+        let stderr = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(130), "{signal}: {stderr}");
+        assert!(
+            !stderr.contains("restart"),
+            "{signal} was followed by a restart: {stderr}"
+        );
+        // The processes that ran are the first ones: none was started again.
+        assert_eq!(pids(&out), first, "{signal}: {stderr}");
+        all_gone_within(&out, Duration::from_secs(1));
+        assert!(
+            leftovers(&out).is_empty(),
+            "{signal}: {:?}",
+            leftovers(&out)
+        );
+    }
+}
