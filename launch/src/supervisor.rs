@@ -325,6 +325,8 @@ impl Deployment {
         // After a failure: TERM the rest at `grace`, KILL 5 s later.
         let mut term_at: Option<tokio::time::Instant> = None;
         let mut kill_at: Option<tokio::time::Instant> = None;
+        // Whether the KILL of whoever outlived its TERM by 5 s has gone out.
+        let mut killed = false;
         let far = tokio::time::Instant::now() + Duration::from_secs(86_400 * 365);
         while !children.is_empty() {
             tokio::select! {
@@ -336,7 +338,12 @@ impl Deployment {
                         Err(_) => 1,
                     };
                     self.append_row("processes.csv", &PROCESSES_HEADER, &(&child.name, child.pid, code, now_ms()))?;
-                    if code != 0 && !interrupted {
+                    if killed && code == 128 + libc::SIGKILL {
+                        say(format!(
+                            "{} (pid {}) did not stop within 5 s of SIGTERM: killed",
+                            child.name, child.pid
+                        ));
+                    } else if code != 0 && !interrupted {
                         if code > 128 {
                             say(format!("{} (pid {}) was killed by signal {}", child.name, child.pid, code - 128));
                         } else {
@@ -360,6 +367,7 @@ impl Deployment {
                 }
                 _ = tokio::time::sleep_until(kill_at.unwrap_or(far)), if kill_at.is_some() => {
                     kill_at = None;
+                    killed = true;
                     signal_all(&children, libc::SIGKILL);
                 }
                 _ = progress.tick() => {

@@ -272,3 +272,55 @@ fn sigterm_and_sigint_give_130_and_never_a_restart() {
         );
     }
 }
+
+/// The grace watchdog: a process that ignores SIGTERM is killed 5 s after it, and named.
+/// agent-1 is a wrapper that ignores SIGTERM and stays (the real agent under it leaves
+/// when its peers do).
+#[test]
+fn a_process_ignoring_sigterm_is_killed_five_seconds_later_and_named() {
+    let out = run_dir("supervise-ignores-term");
+    let bins = out.with_extension("bin");
+    let _ = std::fs::remove_dir_all(&bins);
+    std::fs::create_dir_all(&bins).unwrap();
+    for name in ["world", "arbiter", "deployctl"] {
+        std::os::unix::fs::symlink(bin_dir().join(name), bins.join(name)).unwrap();
+    }
+    let wrapper = bins.join("agent");
+    std::fs::write(
+        &wrapper,
+        format!(
+            "#!/bin/sh\ncase \" $* \" in *\" --id 1 \"*) ;; *) exec '{real}' \"$@\" ;; esac\ntrap '' TERM\n'{real}' \"$@\"\nsleep 60\n",
+            real = bin_dir().join("agent").display()
+        ),
+    )
+    .unwrap();
+    use std::os::unix::fs::PermissionsExt;
+    std::fs::set_permissions(&wrapper, std::fs::Permissions::from_mode(0o755)).unwrap();
+    let mut child = deploy_command(&smoke_config(), &out, &["steps=100000000"])
+        .env("PDC_BIN_DIR", &bins)
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    wait_until_stepping(&mut child, &out, Duration::from_secs(30));
+    let started = Instant::now();
+    std::process::Command::new("kill")
+        .args(["-TERM", &child.id().to_string()])
+        .status()
+        .unwrap();
+    let o = wait_for_end(child, &out, Duration::from_secs(30));
+    let took = started.elapsed();
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(130), "{stderr}");
+    assert!(
+        stderr.contains("agent-1 (pid")
+            && stderr.contains("did not stop within 5 s of SIGTERM: killed"),
+        "{stderr}"
+    );
+    assert!(
+        took >= Duration::from_secs(5) && took < Duration::from_secs(15),
+        "stopped after {took:?}: {stderr}"
+    );
+    all_gone_within(&out, Duration::from_secs(5));
+    let _ = std::fs::remove_dir_all(&bins);
+}
