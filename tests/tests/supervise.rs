@@ -324,3 +324,37 @@ fn a_process_ignoring_sigterm_is_killed_five_seconds_later_and_named() {
     all_gone_within(&out, Duration::from_secs(5));
     let _ = std::fs::remove_dir_all(&bins);
 }
+
+/// Every process of a run killed with -9 at once (the supervisor too) leaves dead
+/// iceoryx2 nodes behind; a deployment into the same folder cleans them and runs.
+#[test]
+fn a_deploy_after_every_process_was_killed_cleans_what_they_left_and_runs() {
+    let out = run_dir("supervise-all-killed");
+    let mut child = deploy_command(&smoke_config(), &out, &["steps=100000000"])
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    wait_until_stepping(&mut child, &out, Duration::from_secs(30));
+    let mut victims: Vec<String> = pids(&out).iter().map(|(_, p)| p.to_string()).collect();
+    victims.push(supervisor_pid(&out).to_string());
+    std::process::Command::new("kill")
+        .arg("-KILL")
+        .args(&victims)
+        .status()
+        .unwrap();
+    let _ = child.wait();
+    all_gone_within(&out, Duration::from_secs(5));
+    assert!(
+        !leftovers(&out).is_empty(),
+        "a kill -9 of every process leaves its shared memory behind"
+    );
+    let o = deploy(
+        &smoke_config(),
+        &out,
+        &["steps=200"],
+        Duration::from_secs(60),
+    );
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert!(leftovers(&out).is_empty(), "{:?}", leftovers(&out));
+}
