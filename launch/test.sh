@@ -15,6 +15,12 @@ echo "== cargo clippy -D warnings"
 cargo clippy --release --workspace --all-targets --quiet -- -D warnings
 echo "== build binaries (release)"
 cargo build --release --workspace --bins --quiet
+# pdc-plots draws its text in DejaVu Sans (Debian's fonts-dejavu-core).
+if [ -z "${PDC_FONT:-}" ] && [ ! -e /usr/share/fonts/truetype/dejavu/DejaVuSans.ttf ] && command -v apt-get >/dev/null; then
+    echo "== installing fonts-dejavu-core (pdc-plots' figures)"
+    (apt-get install -y -qq fonts-dejavu-core >/dev/null 2>&1 || { apt-get update -qq >/dev/null 2>&1 && apt-get install -y -qq fonts-dejavu-core >/dev/null 2>&1; }) ||
+        echo "test.sh: could not install fonts-dejavu-core; figure tests check the error message only" >&2
+fi
 echo "== PettingZoo's Box2D Multiwalker (physics = \"box2d\"), for its tests"
 PDC_BOX2D_PYTHON=$(launch/setup-box2d.sh)
 export PDC_BOX2D_PYTHON

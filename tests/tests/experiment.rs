@@ -325,3 +325,92 @@ fn reproduce_for_slurm_submits_every_array_then_a_dependent_report() {
     assert_eq!(o.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&o.stderr).contains("--budget must be short or full"));
 }
+
+/// `pdc-plots` on a tiny real experiment (one setting, both methods, two seeds):
+/// `figure4`, `bandwidth` and `finals` write their files, and the finals' paper
+/// quantity is the runs' own metrics read by hand (375 × the mean step reward of the
+/// last tenth of agent 0's updates).
+#[test]
+fn pdc_plots_reads_a_tiny_experiment_as_its_runs_wrote_it() {
+    let base = run_dir("experiment-plots");
+    std::fs::create_dir_all(&base).unwrap();
+    let smoke = std::fs::read_to_string(smoke_config()).unwrap();
+    for (name, method) in [
+        ("tiny-priority", "priority"),
+        ("tiny-roundrobin", "round_robin"),
+    ] {
+        let text = smoke.replace("method = \"priority\"", &format!("method = \"{method}\""));
+        std::fs::write(base.join(format!("{name}.toml")), text).unwrap();
+    }
+    let exp = base.join("plots.toml");
+    let sets = [
+        "policy.kind=\"learned\"",
+        "n_envs=4",
+        "steps=1000",
+        "learn.hidden=16",
+        "learn.rollout_steps=50",
+        "learn.epochs=2",
+        "learn.minibatches=2",
+    ];
+    std::fs::write(
+        &exp,
+        format!(
+            "name = \"plots\"\nconfigs = [\"tiny-priority.toml\", \"tiny-roundrobin.toml\"]\nseeds = [1, 2]\nset = {sets:?}\n"
+        ),
+    )
+    .unwrap();
+    let runs_root = base.join("runs");
+    let o = run_to_end(runner(&exp, &runs_root, &[]));
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let exp_dir = runs_root.join("plots");
+    let out = base.join("results");
+    // Figures need a font (launch/test.sh installs Debian's fonts-dejavu-core); without
+    // one pdc-plots must say so.
+    let font = std::env::var("PDC_FONT")
+        .unwrap_or_else(|_| "/usr/share/fonts/truetype/dejavu/DejaVuSans.ttf".into());
+    let has_font = Path::new(&font).exists();
+    for args in [
+        vec!["figure4", "--name", "tiny", "--bins", "5"],
+        vec!["bandwidth"],
+        vec!["finals"],
+    ] {
+        let o = Command::new(bin_dir().join("pdc-plots"))
+            .args(&args)
+            .arg(&exp_dir)
+            .arg("--out")
+            .arg(&out)
+            .output()
+            .unwrap();
+        let stderr = String::from_utf8_lossy(&o.stderr);
+        if args[0] == "figure4" && !has_font {
+            eprintln!("no font at {font}: figure4 checked for its message only");
+            assert!(!o.status.success() && stderr.contains("font"), "{stderr}");
+            continue;
+        }
+        assert!(o.status.success(), "pdc-plots {args:?}: {stderr}");
+    }
+    let mut files = vec!["bandwidth.csv", "finals.csv", "paired.csv"];
+    if has_font {
+        files.extend(["tiny.csv", "tiny.svg"]);
+    }
+    for file in files {
+        assert!(out.join(file).exists(), "{file} written");
+    }
+    let (header, rows) = read_csv(&out.join("finals.csv"));
+    assert_eq!(rows.len(), 4, "{rows:?}");
+    let col = |name: &str| header.iter().position(|h| h == name).unwrap();
+    for row in &rows {
+        let run = format!("tiny-{}-s{}", row[col("method")], row[col("seed")]);
+        let (mh, mrows) = read_csv(&exp_dir.join(&run).join("metrics-agent-0.csv"));
+        let rewards = column(&mh, &mrows, "step_reward");
+        let k = (rewards.len() as f64 * 0.1).ceil() as usize;
+        let by_hand = 375.0 * rewards[rewards.len() - k..].iter().sum::<f64>() / k as f64;
+        let written: f64 = row[col("paper")].parse().unwrap();
+        assert!(
+            (written - by_hand).abs() < 1e-3,
+            "{run}: {written} vs {by_hand}"
+        );
+    }
+    let (_, paired) = read_csv(&out.join("paired.csv"));
+    assert_eq!(paired.len(), 3, "two seeds and their mean: {paired:?}");
+}
