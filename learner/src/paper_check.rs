@@ -292,3 +292,57 @@ fn each_switched_back_choice_breaks_the_match() {
         eprintln!("{switch}: {dev:?}");
     }
 }
+
+/// A fresh learner at `learning = "paper"` starts as the paper code's does (the fixture
+/// loads its weights, so it cannot see this): the log-std head's bias at 0 (log-std ≈ 0,
+/// std ≈ 1), both actor heads orthogonal with gain 0.01 (each row of norm 0.01), the
+/// critic's with gain 1, every LayerNorm the identity.
+#[test]
+fn a_fresh_paper_learner_starts_as_the_paper_code_does() {
+    let cfg = paper_config(&[]);
+    let shape = Shape {
+        n_envs: E,
+        input_dim: D,
+        control_dim: A - 1,
+        with_priority: true,
+    };
+    let learner = Learner::new(&cfg, shape, 1_000, 7, 0).expect("learner");
+    let vars: HashMap<String, Tensor> = learner
+        .net
+        .actor_vs
+        .variables()
+        .into_iter()
+        .chain(learner.net.critic_vs.variables())
+        .collect();
+    let get = |k: &str| vars.get(k).unwrap_or_else(|| panic!("no variable {k}"));
+    let row_norms = |t: &Tensor| floats(&t.square().sum_dim_intlist(-1, false, Kind::Float).sqrt());
+    for (head, gain) in [
+        ("actor.out.weight", 0.01),
+        ("actor.log_std_out.weight", 0.01),
+        ("critic.out.weight", 1.0),
+    ] {
+        for norm in row_norms(get(head)) {
+            assert!(
+                (norm as f64 - gain).abs() < 1e-4 * gain.max(1.0),
+                "{head}: row norm {norm}"
+            );
+        }
+    }
+    for bias in [
+        "actor.out.bias",
+        "actor.log_std_out.bias",
+        "critic.out.bias",
+    ] {
+        assert!(floats(get(bias)).iter().all(|&b| b == 0.0), "{bias}");
+    }
+    for name in ["input_norm", "norm0", "norm1", "gru_norm"] {
+        for net in ["actor", "critic"] {
+            assert!(floats(get(&format!("{net}.{name}.weight")))
+                .iter()
+                .all(|&w| w == 1.0));
+            assert!(floats(get(&format!("{net}.{name}.bias")))
+                .iter()
+                .all(|&b| b == 0.0));
+        }
+    }
+}

@@ -10,6 +10,10 @@ use tests::*;
 const SETS: &[&str] = &["steps=40000", "seed=3"];
 const OBSERVERS: usize = 4; // protocol::services::OBSERVERS
 
+/// The tests that start four Python observers beside a deployment run one at a time:
+/// side by side on two cores, eight interpreters starting at once starve the runs.
+static ONE_AT_A_TIME: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
 fn python() -> std::path::PathBuf {
     std::env::var_os("PDC_PYTHON")
         .map(Into::into)
@@ -30,6 +34,7 @@ fn parse(line: &str) -> Option<(u64, Vec<u8>)> {
 
 #[test]
 fn four_observers_print_the_wire_and_do_not_change_the_run() {
+    let _serial = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
     let reference = run_dir("observe-reference");
     let o = deploy(&smoke_config(), &reference, SETS, Duration::from_secs(180));
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
@@ -104,6 +109,7 @@ fn an_observer_of_a_folder_without_a_deployment_exits_2_naming_it() {
 /// Python traceback, and the run goes on.
 #[test]
 fn a_fifth_observer_is_refused_with_a_message_and_exit_6() {
+    let _serial = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
     let out = run_dir("observe-fifth");
     let mut child = deploy_command(&smoke_config(), &out, &["steps=100000000"])
         .stdout(Stdio::null())

@@ -293,6 +293,7 @@ pub const PAPER_LEARN_OVERRIDES: &[&str] = &[
     "learn.seq_len=10",
     "learn.sequence_layout=\"interleaved\"",
     "learn.log_std_head=\"linear\"",
+    "learn.log_std_init=0",
     "learn.log_std_min=-6",
     "learn.log_std_max=2",
     "learn.priority_log_std_min=-6",
