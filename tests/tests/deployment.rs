@@ -69,15 +69,12 @@ fn n3_e4_takes_every_step_and_every_agent_gets_deliveries() {
     let saving = arbiter["saving_vs_full"].as_float().unwrap();
     assert!((saving - (1.0 - 18.125 / 51.0)).abs() < 1e-9);
 
-    for agent in 0..3 {
+    // Each frame reaches the 2 others with p = 0.8 after a 0.8 priority round, about
+    // 1600 × 0.8 × 2/3 ≈ 850 per agent; the seed fixes every draw, so exactly these.
+    for (agent, expected) in [(0, 803), (1, 776), (2, 867)] {
         let s = read_toml(&out.join(format!("agent-{agent}_summary.toml")));
         let received = s["frames_received"].as_integer().unwrap();
-        // Each frame reaches the 2 others with p = 0.8 after a 0.8 priority round: expect
-        // about 1600 × 0.8 × 2/3 ≈ 850 per agent; far from zero either way.
-        assert!(
-            received > 400,
-            "agent {agent} received only {received} frames"
-        );
+        assert_eq!(received, expected, "agent {agent}: frames received");
     }
     let (_, procs) = read_csv(&out.join("processes.csv"));
     assert_eq!(procs.len(), 5);
