@@ -15,6 +15,12 @@ echo "== cargo clippy -D warnings"
 cargo clippy --release --workspace --all-targets --quiet -- -D warnings
 echo "== build binaries (release)"
 cargo build --release --workspace --bins --quiet
+# The two-namespace test needs ip(8) (Debian's iproute2) when run as root.
+if [ "$(id -u)" = 0 ] && ! command -v ip >/dev/null && command -v apt-get >/dev/null; then
+    echo "== installing iproute2 (the network-namespace test)"
+    (apt-get install -y -qq iproute2 >/dev/null 2>&1 || { apt-get update -qq >/dev/null 2>&1 && apt-get install -y -qq iproute2 >/dev/null 2>&1; }) ||
+        echo "test.sh: could not install iproute2; the network-namespace test will fail" >&2
+fi
 # pdc-plots draws its text in DejaVu Sans (Debian's fonts-dejavu-core).
 if [ -z "${PDC_FONT:-}" ] && [ ! -e /usr/share/fonts/truetype/dejavu/DejaVuSans.ttf ] && command -v apt-get >/dev/null; then
     echo "== installing fonts-dejavu-core (pdc-plots' figures)"

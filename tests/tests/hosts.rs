@@ -358,11 +358,18 @@ fn netns(args: &[&str]) -> bool {
 fn across_two_network_namespaces_the_run_is_one_hosts() {
     // Two network namespaces joined by a veth pair: host a has only 10.77.0.1, host b
     // only 10.77.0.2; the gateways can reach each other only over that wire. Needs
-    // root (`ip netns add`): elsewhere this test says so and checks nothing.
+    // root (`ip netns add`). As root (CI) a failure to make them fails the test; not as
+    // root it is skipped, and says so.
     let tag = format!("t{}", std::process::id() % 100_000);
     if !netns(&["up", &tag]) {
         netns(&["down", &tag]);
-        eprintln!("skipped: launch/netns.sh up needs root and ip(8)");
+        // SAFETY: geteuid has no preconditions.
+        let root_user = unsafe { libc::geteuid() } == 0;
+        assert!(
+            !root_user,
+            "launch/netns.sh up failed as root: ip(8) missing (Debian's iproute2) or network namespaces unavailable"
+        );
+        eprintln!("SKIPPED across_two_network_namespaces_the_run_is_one_hosts: launch/netns.sh up needs root and ip(8)");
         return;
     }
     let one = run_dir("hosts-netns-one");
