@@ -654,6 +654,7 @@ impl Waiter {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use std::time::{Duration, Instant};
 
     #[test]
     fn roles_name_their_nodes() {
@@ -859,5 +860,135 @@ mod tests {
             &announced,
         );
         assert_eq!(b, Blame::Gone(vec![(World, PeerState::Dead)]));
+    }
+
+    /// A waiter of `me` on a deployment of its own (a prefix of this test), announcing
+    /// in `dir`, with one in-process event service to wait on.
+    fn test_waiter(
+        prefix: &str,
+        dir: &std::path::Path,
+        me: Role,
+        peers: Vec<Role>,
+        silence: Duration,
+    ) -> Waiter {
+        use iceoryx2::prelude::ServiceName;
+        let iox = crate::services::iox_config(prefix).unwrap();
+        let node = crate::services::create_node(&iox, &me.node_name()).unwrap();
+        let listener = node
+            .service_builder(&ServiceName::new("test/wake").unwrap())
+            .event()
+            .open_or_create()
+            .unwrap()
+            .listener_builder()
+            .create()
+            .unwrap();
+        Waiter {
+            node,
+            listener,
+            peers,
+            liveness_poll: Duration::from_millis(50),
+            peer_silence: silence,
+            announce: None,
+        }
+        .announcing_in(dir, me)
+    }
+
+    /// Removes what iceoryx2 keeps of a test's prefix once its nodes are dropped.
+    fn remove_prefix_files(prefix: &str) {
+        for entry in std::fs::read_dir("/dev/shm")
+            .into_iter()
+            .flatten()
+            .flatten()
+        {
+            if entry.file_name().to_string_lossy().starts_with(prefix) {
+                let _ = std::fs::remove_file(entry.path());
+            }
+        }
+    }
+
+    fn test_dir(name: &str) -> std::path::PathBuf {
+        let dir = std::env::temp_dir().join(format!("pdc-peers-{name}-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        dir
+    }
+
+    /// A long wait is announced while it lasts and removed when it ends well.
+    #[test]
+    fn a_long_wait_is_announced_and_its_announcement_removed_on_a_good_end() {
+        let dir = test_dir("good-end");
+        let prefix = format!("pdcpeers{}a", std::process::id());
+        let w = test_waiter(&prefix, &dir, World, vec![], Duration::from_secs(30));
+        let start = Instant::now();
+        let seen: std::cell::RefCell<Option<Option<String>>> = std::cell::RefCell::new(None);
+        let ended = w.wait_until(
+            "world waiting for actions",
+            3,
+            || {
+                if start.elapsed() > Duration::from_millis(1300) && seen.borrow().is_none() {
+                    *seen.borrow_mut() = Some(std::fs::read_to_string(dir.join("world")).ok());
+                }
+                Ok(start.elapsed() > Duration::from_millis(1500))
+            },
+            || vec![Agent(1)],
+            false,
+        );
+        assert!(matches!(ended, Ok(true)), "{ended:?}");
+        let during = seen.take().flatten().expect("announced during the wait");
+        assert_eq!(
+            Announcement::parse(&during, &Role::all(3)),
+            Some(Announcement {
+                step: 3,
+                awaited: vec![Agent(1)],
+                verdict: None
+            })
+        );
+        assert!(!dir.join("world").exists(), "removed after a good end");
+        drop(w);
+        remove_prefix_files(&prefix);
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    /// A wait that ends in silence keeps its announcement, with the verdict, for whoever
+    /// finds this process gone.
+    #[test]
+    fn a_silent_end_keeps_the_announcement_with_its_verdict() {
+        let dir = test_dir("silent-end");
+        let prefix = format!("pdcpeers{}b", std::process::id());
+        let iox = crate::services::iox_config(&prefix).unwrap();
+        // agent-1 is alive (a node of its name) and never sends anything.
+        let _agent = crate::services::create_node(&iox, &Agent(1).node_name()).unwrap();
+        let w = test_waiter(
+            &prefix,
+            &dir,
+            World,
+            vec![Agent(1)],
+            Duration::from_millis(1500),
+        );
+        let ended = w.wait_until(
+            "world waiting for actions",
+            9,
+            || Ok(false),
+            || vec![Agent(1)],
+            false,
+        );
+        match ended {
+            Err(PeerError::Silent { peers, .. }) => assert_eq!(peers, vec![Agent(1)]),
+            other => panic!("expected silence, got {other:?}"),
+        }
+        let kept = std::fs::read_to_string(dir.join("world")).expect("kept after a failure");
+        assert_eq!(
+            Announcement::parse(&kept, &Role::all(3)),
+            Some(Announcement {
+                step: 9,
+                awaited: vec![Agent(1)],
+                verdict: Some(Verdict {
+                    roots: vec![Agent(1)],
+                    via: vec![]
+                })
+            })
+        );
+        drop((w, _agent));
+        remove_prefix_files(&prefix);
+        let _ = std::fs::remove_dir_all(&dir);
     }
 }
