@@ -58,6 +58,15 @@ fn log(out: &Path, name: &str) -> String {
     std::fs::read_to_string(out.join("logs").join(format!("{name}.log"))).unwrap_or_default()
 }
 
+/// The exit code a host's gateway ended with (its row of `processes.csv`).
+fn gateway_code(out: &Path) -> String {
+    let (_, rows) = read_csv(&out.join("processes.csv"));
+    rows.into_iter()
+        .find(|r| r[0] == "gateway")
+        .map(|r| r[2].clone())
+        .unwrap_or_else(|| panic!("{}: no gateway row", out.display()))
+}
+
 fn assert_nothing_left(out: &Path) {
     for (name, pid) in pids(out) {
         assert!(
@@ -217,6 +226,11 @@ fn the_remote_gateway_killed_stops_both_hosts() {
     // Host a's gateway names the host it lost; its processes the roles that ran there.
     let gateway = log(&a, "gateway");
     assert!(gateway.contains("host b's gateway is gone"), "{gateway}");
+    assert_eq!(
+        gateway_code(&a),
+        "3",
+        "host a's gateway: a host lost: {gateway}"
+    );
     assert!(log(&a, "world").contains("(died)"), "{}", log(&a, "world"));
     // Host b's agents lose the world and arbiter they reached through it.
     assert!(
@@ -310,6 +324,12 @@ fn hosts_are_started_by_name_from_one_config() {
     assert_eq!(ob.status.code(), Some(1));
     let gateways = log(&a, "gateway") + &log(&b, "gateway");
     assert!(gateways.contains("runs another config"), "{gateways}");
+    // The gateway that found the other config exits 2 (bad config), naming it.
+    for out in [&a, &b] {
+        if log(out, "gateway").contains("runs another config") {
+            assert_eq!(gateway_code(out), "2", "{}", log(out, "gateway"));
+        }
+    }
     assert_clean(&[&a, &b]);
 }
 
@@ -333,6 +353,11 @@ fn a_host_started_alone_stops_naming_the_host_that_never_came_up() {
     assert!(
         gateway.contains("while host(s) b had not come up"),
         "{gateway}"
+    );
+    assert_eq!(
+        gateway_code(&out),
+        "5",
+        "the gateway's own start-up code: {gateway}"
     );
     // The local processes' own startup wait ran out first (exit 5), naming host b's.
     // (world or arbiter, whichever's wait ends first; the other sees it gone).
