@@ -487,6 +487,14 @@ async fn supervise(request: RunRequest) -> Result<u8, Exit> {
         (Some(config), None, false) => default_out(config),
         _ => return Err(Exit(2, "--resume needs the run folder".into())),
     };
+    // Refused before the folder is read: whatever checkpoints it holds, a host cannot
+    // resume on its own.
+    if request.resume && request.host.is_some() {
+        return Err(Exit(
+            2,
+            "--resume with --host: a deployment across hosts cannot resume yet (every host would have to agree on one checkpoint step); start it again".into(),
+        ));
+    }
     if request.resume && !request.overrides.is_empty() {
         return Err(Exit(
             2,
@@ -538,12 +546,6 @@ async fn supervise(request: RunRequest) -> Result<u8, Exit> {
             )
         })?,
     };
-    if request.resume && request.host.is_some() {
-        return Err(Exit(
-            2,
-            "--resume with --host: a deployment across hosts cannot resume yet (every host would have to agree on one checkpoint step); start it again".into(),
-        ));
-    }
     let out = std::fs::canonicalize(&out).unwrap_or(out);
     let deployment = Deployment {
         bin: bin_dir(),

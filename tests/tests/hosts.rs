@@ -359,6 +359,28 @@ fn a_host_started_alone_stops_naming_the_host_that_never_came_up() {
         "5",
         "the gateway's own start-up code: {gateway}"
     );
+    // Across hosts neither a --resume nor supervised restarts are taken.
+    let resume = Command::new(root().join("launch/deploy.sh"))
+        .arg("--resume")
+        .arg(&out)
+        .args(["--host", "a"])
+        .env("PDC_BIN_DIR", bin_dir())
+        .output()
+        .unwrap();
+    let e = String::from_utf8_lossy(&resume.stderr);
+    assert_eq!(resume.status.code(), Some(2), "{e}");
+    assert!(e.contains("--resume with --host"), "{e}");
+    let restarts = deploy_command(
+        &two_hosts_config(),
+        &run_dir("hosts-restarts"),
+        &["supervise.restarts=1"],
+    )
+    .args(["--host", "a"])
+    .output()
+    .unwrap();
+    let e = String::from_utf8_lossy(&restarts.stderr);
+    assert_eq!(restarts.status.code(), Some(2), "{e}");
+    assert!(e.contains("supervise.restarts = 1 with [hosts]"), "{e}");
     // The local processes' own startup wait ran out first (exit 5), naming host b's.
     // (world or arbiter, whichever's wait ends first; the other sees it gone).
     let local = log(&out, "world") + &log(&out, "arbiter");
