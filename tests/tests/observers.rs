@@ -161,3 +161,75 @@ fn a_fifth_observer_is_refused_with_a_message_and_exit_6() {
     }
     stop_deployment(&mut child, &out);
 }
+
+/// A stopped observer (SIGSTOP) never stalls the run: the deployment ends with the
+/// outputs of an unobserved one while it is frozen; a second observer that kept
+/// running sees the end and exits 0 by itself, with no iceoryx2 complaint; once the
+/// frozen one is gone, `deployctl clean` leaves nothing.
+#[test]
+fn a_stopped_observer_never_stalls_the_run_and_a_live_one_sees_its_end() {
+    let _serial = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let reference = run_dir("observe-stopped-reference");
+    let o = deploy(&smoke_config(), &reference, SETS, Duration::from_secs(180));
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+
+    let out = run_dir("observe-stopped");
+    let mut child = deploy_command(&smoke_config(), &out, SETS)
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    wait_until_stepping(&mut child, &out, Duration::from_secs(30));
+    let observer = |name: &str| {
+        Command::new(python())
+            .arg(root().join("launch/observe.py"))
+            .arg(&out)
+            .args(["--every", "100", "--wait-s", "20", "--idle-s", "3"])
+            .stdout(std::fs::File::create(out.join(format!("{name}.out"))).unwrap())
+            .stderr(std::fs::File::create(out.join(format!("{name}.err"))).unwrap())
+            .spawn()
+            .expect("python with iceoryx2 (launch/setup.sh installs it)")
+    };
+    let (mut frozen, mut live) = (observer("frozen"), observer("live"));
+    let start = std::time::Instant::now();
+    while !["frozen", "live"].iter().all(|n| {
+        std::fs::read_to_string(out.join(format!("{n}.out")))
+            .is_ok_and(|t| t.contains("attached to"))
+    }) {
+        assert!(
+            start.elapsed() < Duration::from_secs(30),
+            "observers did not attach"
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    Command::new("kill")
+        .args(["-STOP", &frozen.id().to_string()])
+        .status()
+        .unwrap();
+    let o = wait_for_end(child, &out, Duration::from_secs(180));
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert_same_outputs(&reference, &out, 3);
+    // The live observer finds no sample for --idle-s and ends well.
+    let ended = std::time::Instant::now();
+    let status = loop {
+        if let Some(s) = live.try_wait().unwrap() {
+            break s;
+        }
+        assert!(
+            ended.elapsed() < Duration::from_secs(20),
+            "the live observer did not end"
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    };
+    let err = std::fs::read_to_string(out.join("live.err")).unwrap();
+    assert!(status.success(), "live observer: {err}");
+    assert!(!err.contains("static storage"), "live observer: {err}");
+    let _ = frozen.kill();
+    let _ = frozen.wait();
+    let _ = Command::new(bin_dir().join("deployctl"))
+        .args(["clean", "--run-dir"])
+        .arg(&out)
+        .arg("--force")
+        .status();
+    assert!(leftovers(&out).is_empty(), "{:?}", leftovers(&out));
+}
