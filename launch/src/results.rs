@@ -40,8 +40,11 @@ impl Quantity {
 /// One run's per-update values of one quantity: (env steps, value), NaNs dropped.
 pub type Series = Vec<(f64, f64)>;
 
-/// Reads agent 0's metrics of a run (final or `.partial`) into each quantity's series.
-pub fn read_run(dir: &Path) -> Result<BTreeMap<Quantity, Series>, String> {
+/// Agent 0's metrics of a run (final, or `.partial` while it runs): the file, a reader
+/// past the header, and the header.
+fn open_metrics(
+    dir: &Path,
+) -> Result<(PathBuf, csv::Reader<std::fs::File>, csv::StringRecord), String> {
     let file = dir.join("metrics-agent-0.csv");
     let file = if file.exists() {
         file
@@ -54,6 +57,12 @@ pub fn read_run(dir: &Path) -> Result<BTreeMap<Quantity, Series>, String> {
         .headers()
         .map_err(|e| format!("{}: {e}", file.display()))?
         .clone();
+    Ok((file, reader, headers))
+}
+
+/// Reads agent 0's metrics of a run (final or `.partial`) into each quantity's series.
+pub fn read_run(dir: &Path) -> Result<BTreeMap<Quantity, Series>, String> {
+    let (file, mut reader, headers) = open_metrics(dir)?;
     let col = |name: &str| {
         headers
             .iter()
@@ -416,18 +425,7 @@ pub fn run_finals(dir: &Path, fraction: f64) -> Result<RunFinals, String> {
         .to_string();
     let (setting, method, seed) =
         parse_run_name(&name).ok_or_else(|| format!("{}: not a run folder name", dir.display()))?;
-    let file = dir.join("metrics-agent-0.csv");
-    let file = if file.exists() {
-        file
-    } else {
-        dir.join("metrics-agent-0.csv.partial")
-    };
-    let mut reader =
-        csv::Reader::from_path(&file).map_err(|e| format!("{}: {e}", file.display()))?;
-    let headers = reader
-        .headers()
-        .map_err(|e| format!("{}: {e}", file.display()))?
-        .clone();
+    let (file, mut reader, headers) = open_metrics(dir)?;
     let mut rows: Vec<BTreeMap<String, f64>> = Vec::new();
     for record in reader.records() {
         let Ok(record) = record else { break };
