@@ -32,20 +32,31 @@ fn parse(line: &str) -> Option<(u64, Vec<u8>)> {
     Some((step.parse().ok()?, levels))
 }
 
-#[test]
-fn four_observers_print_the_wire_and_do_not_change_the_run() {
-    let _serial = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
-    let reference = run_dir("observe-reference");
+/// The smoke run of `SETS` without observers, to compare an observed one with.
+fn unobserved_run(name: &str) -> std::path::PathBuf {
+    let reference = run_dir(name);
     let o = deploy(&smoke_config(), &reference, SETS, Duration::from_secs(180));
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    reference
+}
 
-    let out = run_dir("observe-observed");
-    let mut child = deploy_command(&smoke_config(), &out, SETS)
+/// A smoke deployment into `run_dir(name)`, once it steps.
+fn stepping_run(name: &str, sets: &[&str]) -> (std::path::PathBuf, std::process::Child) {
+    let out = run_dir(name);
+    let mut child = deploy_command(&smoke_config(), &out, sets)
         .stdout(Stdio::null())
         .stderr(Stdio::piped())
         .spawn()
         .unwrap();
     wait_until_stepping(&mut child, &out, Duration::from_secs(30));
+    (out, child)
+}
+
+#[test]
+fn four_observers_print_the_wire_and_do_not_change_the_run() {
+    let _serial = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let reference = unobserved_run("observe-reference");
+    let (out, child) = stepping_run("observe-observed", SETS);
     let observers: Vec<_> = (0..OBSERVERS)
         .map(|_| {
             Command::new(python())
@@ -110,13 +121,7 @@ fn an_observer_of_a_folder_without_a_deployment_exits_2_naming_it() {
 #[test]
 fn a_fifth_observer_is_refused_with_a_message_and_exit_6() {
     let _serial = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
-    let out = run_dir("observe-fifth");
-    let mut child = deploy_command(&smoke_config(), &out, &["steps=100000000"])
-        .stdout(Stdio::null())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
-    wait_until_stepping(&mut child, &out, Duration::from_secs(30));
+    let (out, mut child) = stepping_run("observe-fifth", &["steps=100000000"]);
     let mut seated = Vec::new();
     for k in 0..OBSERVERS {
         let log = out.join(format!("observer-{k}.out"));
@@ -169,17 +174,8 @@ fn a_fifth_observer_is_refused_with_a_message_and_exit_6() {
 #[test]
 fn a_stopped_observer_never_stalls_the_run_and_a_live_one_sees_its_end() {
     let _serial = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
-    let reference = run_dir("observe-stopped-reference");
-    let o = deploy(&smoke_config(), &reference, SETS, Duration::from_secs(180));
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-
-    let out = run_dir("observe-stopped");
-    let mut child = deploy_command(&smoke_config(), &out, SETS)
-        .stdout(Stdio::null())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
-    wait_until_stepping(&mut child, &out, Duration::from_secs(30));
+    let reference = unobserved_run("observe-stopped-reference");
+    let (out, child) = stepping_run("observe-stopped", SETS);
     let observer = |name: &str| {
         Command::new(python())
             .arg(root().join("launch/observe.py"))
