@@ -47,41 +47,27 @@ impl Gru {
     /// `keep` is 0. The same arithmetic as [`Gru::cell`], in fewer calls: the input side
     /// of every step is one product, and a step without a reset multiplies by nothing
     /// (the update is bound by per-call overhead, and episode starts are rare).
-    ///
-    /// The parts are taken with `unbind` and `split`, never `get` or `narrow`: the
-    /// backward of a `narrow` writes its gradient into a zero tensor the size of the
-    /// whole, so with `get(t)` each step cost a fill and an add of all `L` steps' input
-    /// side (a quarter of the paper learner's update went there); `unbind` and `split`
-    /// gather their parts' gradients in one `stack` or `cat`. The values, and the
-    /// gradients, are the same to the bit (a sum with exact zeros changes nothing).
     fn sequences(&self, x: &Tensor, h0: &Tensor, keep: &Tensor) -> Vec<Tensor> {
         let (l, w) = (x.size()[0], self.w_hh.size()[1]);
-        let gates = [2 * w, w]; // reset and update gates together, then the candidate
-        let input_side = x.linear(&self.w_ih, Some(&self.b_ih)).unbind(0);
+        let input_side = x.linear(&self.w_ih, Some(&self.b_ih));
         let resets: Vec<f32> =
             Vec::try_from(keep.min_dim(1, false).0.to_device(Device::Cpu)).expect("f32 keep");
         let mut h = h0.shallow_clone();
         let mut states = Vec::with_capacity(l as usize);
-        for (t, input_t) in input_side.iter().enumerate() {
-            if t > 0 && resets[t] < 1.0 {
-                h = &h * keep.get(t as i64).unsqueeze(-1);
+        for t in 0..l {
+            if t > 0 && resets[t as usize] < 1.0 {
+                h = &h * keep.get(t).unsqueeze(-1);
             }
             let hidden_side = h.linear(&self.w_hh, Some(&self.b_hh));
-            let (i_rz, i_n) = pair(input_t.split_with_sizes(gates, -1));
-            let (h_rz, h_n) = pair(hidden_side.split_with_sizes(gates, -1));
-            let (r, z) = pair((i_rz + h_rz).sigmoid().split(w, -1));
-            let n = (i_n + r * h_n).tanh();
+            let input_t = input_side.get(t);
+            let rz = (input_t.narrow(-1, 0, 2 * w) + hidden_side.narrow(-1, 0, 2 * w)).sigmoid();
+            let (r, z) = (rz.narrow(-1, 0, w), rz.narrow(-1, w, w));
+            let n = (input_t.narrow(-1, 2 * w, w) + r * hidden_side.narrow(-1, 2 * w, w)).tanh();
             h = &n + z * (&h - &n);
             states.push(h.shallow_clone());
         }
         states
     }
-}
-
-/// The two parts of a split in two.
-fn pair(parts: Vec<Tensor>) -> (Tensor, Tensor) {
-    let [a, b]: [Tensor; 2] = parts.try_into().expect("a split in two");
-    (a, b)
 }
 
 /// One network's trunk: body, optional GRU (and the LayerNorm after it with
@@ -364,70 +350,5 @@ impl ActorCritic {
         self.value_out
             .forward(&self.critic.sequences(x, h0, keep))
             .squeeze_dim(-1)
-    }
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-    use tch::Kind;
-
-    /// The recurrence as first written, with `get` and `narrow`: the reference the
-    /// faster [`Gru::sequences`] must match to the bit.
-    fn sequences_by_narrow(gru: &Gru, x: &Tensor, h0: &Tensor, keep: &Tensor) -> Vec<Tensor> {
-        let (l, w) = (x.size()[0], gru.w_hh.size()[1]);
-        let input_side = x.linear(&gru.w_ih, Some(&gru.b_ih));
-        let mut h = h0.shallow_clone();
-        let mut states = Vec::new();
-        for t in 0..l {
-            if t > 0 && f64::try_from(keep.get(t).min()).unwrap() < 1.0 {
-                h = &h * keep.get(t).unsqueeze(-1);
-            }
-            let hidden_side = h.linear(&gru.w_hh, Some(&gru.b_hh));
-            let input_t = input_side.get(t);
-            let rz = (input_t.narrow(-1, 0, 2 * w) + hidden_side.narrow(-1, 0, 2 * w)).sigmoid();
-            let (r, z) = (rz.narrow(-1, 0, w), rz.narrow(-1, w, w));
-            let n = (input_t.narrow(-1, 2 * w, w) + r * hidden_side.narrow(-1, 2 * w, w)).tanh();
-            h = &n + z * (&h - &n);
-            states.push(h.shallow_clone());
-        }
-        states
-    }
-
-    #[test]
-    fn the_split_recurrence_matches_the_narrow_one_to_the_bit() {
-        tch::manual_seed(3);
-        let vs = nn::VarStore::new(Device::Cpu);
-        let (l, b, w) = (10, 37, 16);
-        let gru = Gru::new(&(vs.root() / "gru"), w as usize);
-        let x = Tensor::randn([l, b, w], (Kind::Float, Device::Cpu)).set_requires_grad(true);
-        let h0 = Tensor::randn([b, w], (Kind::Float, Device::Cpu)).set_requires_grad(true);
-        // Episode starts at a few steps of a few sequences, none at others.
-        let keep = Tensor::rand([l, b], (Kind::Float, Device::Cpu))
-            .gt(0.1)
-            .to_kind(Kind::Float);
-        let _ = keep.get(4).fill_(1.0);
-        let weights = Tensor::randn([l, b, w], (Kind::Float, Device::Cpu));
-        let run = |f: &dyn Fn() -> Vec<Tensor>| {
-            for p in [&gru.w_ih, &gru.w_hh, &gru.b_ih, &gru.b_hh, &x, &h0] {
-                let mut g = p.grad();
-                if g.defined() {
-                    let _ = g.zero_();
-                }
-            }
-            let states = Tensor::stack(&f(), 0);
-            (&states * &weights).sum(Kind::Float).backward();
-            let grads: Vec<Tensor> = [&gru.w_ih, &gru.w_hh, &gru.b_ih, &gru.b_hh, &x, &h0]
-                .iter()
-                .map(|p| p.grad().copy())
-                .collect();
-            (states.detach(), grads)
-        };
-        let (fast, fast_grads) = run(&|| gru.sequences(&x, &h0, &keep));
-        let (slow, slow_grads) = run(&|| sequences_by_narrow(&gru, &x, &h0, &keep));
-        assert!(fast.equal(&slow), "the states differ");
-        for (k, (f, s)) in fast_grads.iter().zip(&slow_grads).enumerate() {
-            assert!(f.equal(s), "gradient {k} differs: {}", (f - s).abs().max());
-        }
     }
 }
