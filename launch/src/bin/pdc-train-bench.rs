@@ -22,6 +22,10 @@ struct Args {
     /// Only the cases whose name contains this.
     #[arg(long)]
     only: Option<String>,
+    /// The binaries the deployments run (default: this checkout's `target/release`);
+    /// another build's folder times that build in the same sitting, for a ratio.
+    #[arg(long)]
+    bin_dir: Option<PathBuf>,
 }
 
 const DEFAULTS: &[&str] = &[];
@@ -33,6 +37,11 @@ fn main() {
         .parent()
         .unwrap()
         .to_path_buf();
+    let bin_dir = args
+        .bin_dir
+        .clone()
+        .unwrap_or_else(|| root.join("target/release"));
+    println!("binaries: {}", bin_dir.display());
     let gflops = matmul_gflops();
     println!("single-thread f32 matmul (5250x256 @ 256x256): {gflops:.1} GFLOP/s");
     let cases: [(&str, &str, &[&str], &[&str]); 9] = [
@@ -124,7 +133,7 @@ fn main() {
             cmd.arg("--set").arg(s);
         }
         let status = cmd
-            .env("PDC_BIN_DIR", root.join("target/release"))
+            .env("PDC_BIN_DIR", &bin_dir)
             .stderr(std::process::Stdio::null())
             .status()
             .unwrap();
@@ -172,7 +181,8 @@ fn mean_times(metrics: &Path) -> (f64, f64) {
 }
 
 /// Arithmetic of one agent's update: forward and backward (≈ 3 × forward) of actor and
-/// critic over every sample of every epoch; a forward costs 2 FLOP per weight and sample.
+/// critic over every sample of every epoch; a forward costs 2 FLOP per weight and sample
+/// (the GRU's two `3H × H` products included, and the linear log-std head's).
 fn update_flop(c: &Config) -> f64 {
     let (i, h, l) = (
         agent::policy::Layout::of(c).input_dim() as f64,
@@ -180,9 +190,14 @@ fn update_flop(c: &Config) -> f64 {
         c.learn.layers as f64,
     );
     let actions = (world::env::dims(c).control + 1) as f64;
-    let weights = |out: f64| i * h + (l - 1.0) * h * h + h * out;
+    let gru = if c.learn.recurrent { 6.0 * h * h } else { 0.0 };
+    let weights = |out: f64| i * h + (l - 1.0) * h * h + gru + h * out;
+    let actor_out = match c.learn.log_std_head {
+        protocol::config::LogStdHead::Linear => 2.0 * actions,
+        protocol::config::LogStdHead::Parameter => actions,
+    };
     let samples = (c.learn.rollout_steps * c.n_envs * c.learn.epochs) as f64;
-    6.0 * (weights(actions) + weights(1.0)) * samples
+    6.0 * (weights(actor_out) + weights(1.0)) * samples
 }
 
 /// Single-thread matmul rate on a batch shaped like a paper-sized minibatch.
