@@ -234,7 +234,11 @@ fn deployment_with_rogue(name: &str, fault: &str) -> Vec<(&'static str, Option<i
             .unwrap()
     };
     let rogue_is_world = fault == "dims";
-    let rogue_args = ["--id", "2", "--fault", fault, "--hold-s", "30"];
+    // The smoke config's dimensions (Coverage: 10-value observations, 2-value controls),
+    // for the rogue world's valid step 0.
+    let rogue_args = [
+        "--id", "2", "--fault", fault, "--hold-s", "30", "--dims", "10,2",
+    ];
     let mut rogue = spawn(
         "rogue",
         Path::new(env!("CARGO_BIN_EXE_pdc-rogue")),
@@ -297,10 +301,11 @@ fn exit_8_a_non_finite_control_is_named_by_world_and_arbiter() {
             "{name}: {log}"
         );
     }
-    // The agents see world and arbiter gone (3: whichever their survey finds first),
-    // or, when one was still starting up as they left, that they never all appeared (5).
+    // The rogue acts only once both agents have acted at step 0: they are past their
+    // start-up, so they see world and arbiter gone (3), naming whichever their survey
+    // finds first (both left, for the same reason).
     for (name, code, log) in &ended[2..] {
-        assert!(matches!(code, Some(3 | 5)), "{name}: {log}");
+        assert_eq!(*code, Some(3), "{name}: {log}");
         assert!(
             log.contains("world (exited or never started)")
                 || log.contains("arbiter (exited or never started)"),
@@ -327,23 +332,18 @@ fn exit_8_an_observation_of_other_dimensions_is_refused_by_every_agent() {
     // Coverage N = 3 (10-value observations, 2-value controls).
     let ended = deployment_with_rogue("exit-8-dims", "dims");
     let refusal = "observation sample of an environment with 0-value observations and 0-value controls; this agent was built for 10 and 2";
-    // An agent that read the observation exits 8 naming it; one still starting up when
-    // the others left sees them gone (3), or, still waiting for all to appear, that
-    // they never all did (5).
+    // The rogue world sends it at step 1, once every agent has acted at step 0: each
+    // agent is in its step loop with the sample already in its buffer, reads it before
+    // it looks at its peers, and exits 8 naming it.
     for (name, code, log) in &ended[1..] {
-        match code {
-            Some(8) => assert!(log.contains(refusal), "{name}: {log}"),
-            _ => assert!(matches!(code, Some(3 | 5)), "{name}: {log}"),
-        }
+        assert_eq!(*code, Some(8), "{name}: {log}");
+        assert!(log.contains(refusal), "{name}: {log}");
+        assert!(log.contains("at step 1"), "{name}: {log}");
     }
-    assert!(
-        ended[1..].iter().any(|(_, code, _)| *code == Some(8)),
-        "{ended:?}"
-    );
-    // The arbiter reads no dimensions: it sees the agents gone (3), or, when it was
-    // still starting up as they left, that they never all appeared (5).
+    // The arbiter reads no dimensions: it sees the agents gone (3), past start-up.
     let (name, code, log) = &ended[0];
-    assert!(matches!(code, Some(3 | 5)), "{name}: {log}");
+    assert_eq!(*code, Some(3), "{name}: {log}");
+    assert!(log.contains("peer(s) gone: agent-"), "{name}: {log}");
 }
 
 #[test]

@@ -2,10 +2,14 @@
 //! tests, a real process on the deployment's real services.
 //!
 //! - `nan`: joins as agent I with every port an agent has, waits for Obs(0) and
-//!   Delivery(0), and sends an Action(0) whose first control is NaN.
+//!   Delivery(0) and for every other agent's Action(0) (so that every process is past
+//!   its start-up and in the step loop: how each one ends is then determined), and
+//!   sends an Action(0) whose first control is NaN.
 //! - `step`: the same, but its Action(0) says step 5.
-//! - `dims`: joins as the world with the world's ports, and publishes an Obs(0) that
-//!   states 0-value observations and controls (the agents were built for others).
+//! - `dims`: joins as the world with the world's ports, plays step 0 as the world would
+//!   (an Obs(0) of `--dims OBS,CONTROL`, all zero, then every agent's Action(0)), and then
+//!   publishes an Obs(1) that states 0-value observations and controls (the agents were
+//!   built for others). Every agent is then past its start-up and reads it.
 //! - `service`: before anyone else, creates `pdc/obs` with another payload type and holds
 //!   it, so the world cannot open the service.
 //!
@@ -53,7 +57,10 @@ fn main() {
     }
     let services = Services::open(&node, &run.config).expect("services");
     if fault == "dims" {
-        world_of_other_dims(&run, &services, hold);
+        let dims = arg("--dims");
+        let (obs, control) = dims.split_once(',').expect("--dims OBS,CONTROL");
+        let dims = (obs.parse().expect("OBS"), control.parse().expect("CONTROL"));
+        world_of_other_dims(&run, &services, dims, hold);
         return;
     }
     let publisher = services
@@ -63,6 +70,9 @@ fn main() {
         .create()
         .expect("action publisher");
     let observations = services.obs.subscriber_builder().create().unwrap();
+    // An observer's subscriber (the services leave room for them): it sees the other
+    // agents' actions, which only an agent past its start-up sends.
+    let actions = services.actions.subscriber_builder().create().unwrap();
     let deliveries = services.delivery.subscriber_builder().create().unwrap();
     let _listener = services.wake_agents.listener_builder().create().unwrap();
     let wake_world = services.wake_world.notifier_builder().create().unwrap();
@@ -79,6 +89,20 @@ fn main() {
         assert!(Instant::now() < deadline, "no Obs(0) and Delivery(0)");
         have_obs |= observations.receive().unwrap().is_some();
         have_delivery |= deliveries.receive().unwrap().is_some();
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    let mut acted: Vec<u32> = Vec::new();
+    while acted.len() + 1 < run.config.n_agents {
+        assert!(
+            Instant::now() < deadline,
+            "not every other agent sent Action(0)"
+        );
+        while let Some(a) = actions.receive().unwrap() {
+            let agent = a.user_header().agent;
+            if agent != id as u32 && !acted.contains(&agent) {
+                acted.push(agent);
+            }
+        }
         std::thread::sleep(Duration::from_millis(5));
     }
     let mut sample = publisher.loan_slice(run.config.n_envs).unwrap();
@@ -101,8 +125,9 @@ fn main() {
     std::thread::sleep(hold);
 }
 
-/// The `dims` fault: the world's ports, and one Obs(0) stating 0-value observations.
-fn world_of_other_dims(run: &RunDir, services: &Services, hold: Duration) {
+/// The `dims` fault: the world's ports, a valid step 0, and an Obs(1) stating 0-value
+/// observations and controls.
+fn world_of_other_dims(run: &RunDir, services: &Services, dims: (u32, u32), hold: Duration) {
     let (e, n) = (run.config.n_envs, run.config.n_agents);
     let publisher = services
         .obs
@@ -110,7 +135,7 @@ fn world_of_other_dims(run: &RunDir, services: &Services, hold: Duration) {
         .initial_max_slice_len(e * n)
         .create()
         .expect("observation publisher");
-    let _actions = services.actions.subscriber_builder().create().unwrap();
+    let actions = services.actions.subscriber_builder().create().unwrap();
     let _listener = services.wake_world.listener_builder().create().unwrap();
     let wake_agents = services.wake_agents.notifier_builder().create().unwrap();
     let deadline = Instant::now() + Duration::from_secs(20);
@@ -118,21 +143,35 @@ fn world_of_other_dims(run: &RunDir, services: &Services, hold: Duration) {
         assert!(Instant::now() < deadline, "the deployment never formed");
         std::thread::sleep(Duration::from_millis(5));
     }
-    let mut sample = publisher.loan_slice(e * n).unwrap();
-    *sample.user_header_mut() = ObsHeader {
-        step: StepHeader {
-            step: 0,
-            n_envs: e as u32,
-            n_agents: n as u32,
-        },
-        obs_dim: 0,
-        control_dim: 0,
+    let send = |step: u64, (obs_dim, control_dim): (u32, u32)| {
+        let mut sample = publisher.loan_slice(e * n).unwrap();
+        *sample.user_header_mut() = ObsHeader {
+            step: StepHeader {
+                step,
+                n_envs: e as u32,
+                n_agents: n as u32,
+            },
+            obs_dim,
+            control_dim,
+        };
+        for r in sample.payload_mut() {
+            *r = ObsRecord::default();
+        }
+        sample.send().unwrap();
+        wake_agents.notify().unwrap();
     };
-    for r in sample.payload_mut() {
-        *r = ObsRecord::default();
+    send(0, dims);
+    let mut acted: Vec<u32> = Vec::new();
+    while acted.len() < n {
+        assert!(Instant::now() < deadline, "not every agent sent Action(0)");
+        while let Some(a) = actions.receive().unwrap() {
+            if !acted.contains(&a.user_header().agent) {
+                acted.push(a.user_header().agent);
+            }
+        }
+        std::thread::sleep(Duration::from_millis(5));
     }
-    sample.send().unwrap();
-    wake_agents.notify().unwrap();
-    eprintln!("rogue: sent an Obs(0) of 0-value observations");
+    send(1, (0, 0));
+    eprintln!("rogue: sent an Obs(1) of 0-value observations");
     std::thread::sleep(hold);
 }
