@@ -63,6 +63,7 @@ fn an_agent_killed_twice_is_restarted_from_checkpoints_and_the_run_ends_as_if_un
         .unwrap();
     let start = Instant::now();
     let mut after = 0; // each kill waits for a common checkpoint past the last restart
+    let mut seen = Vec::new(); // the newest common checkpoint at each kill
     for kill in 0..2 {
         loop {
             assert!(
@@ -87,6 +88,7 @@ fn an_agent_killed_twice_is_restarted_from_checkpoints_and_the_run_ends_as_if_un
             .unwrap()
             .success());
         after = common_checkpoint(&out).unwrap();
+        seen.push(after);
     }
     let o = wait_for_end(child, &out, Duration::from_secs(300));
     let stderr = String::from_utf8_lossy(&o.stderr);
@@ -100,11 +102,12 @@ fn an_agent_killed_twice_is_restarted_from_checkpoints_and_the_run_ends_as_if_un
         "{stderr}"
     );
 
-    // Each restart logged with its cause and the steps lost: at most two checkpoint
-    // intervals (2 updates of 50 steps) behind the failure.
+    // Each restart logged with its cause and the steps lost: it resumed from the newest
+    // common checkpoint there was at the kill (or one written in the moment after it),
+    // so less than one checkpoint interval (2 updates of 50 steps) is lost.
     let (header, rows) = read_csv(&out.join("restarts.csv"));
     assert_eq!(rows.len(), 2, "{rows:?}");
-    for r in &rows {
+    for (r, &seen) in rows.iter().zip(&seen) {
         assert_eq!(r[1], "agent-1 exit code 137", "{header:?} {r:?}");
         let (at, from, lost): (u64, u64, u64) = (
             r[2].parse().unwrap(),
@@ -112,7 +115,10 @@ fn an_agent_killed_twice_is_restarted_from_checkpoints_and_the_run_ends_as_if_un
             r[4].parse().unwrap(),
         );
         assert_eq!(at - from, lost, "{r:?}");
-        assert!(from > 0 && lost < 200, "{r:?}");
+        assert!(
+            from >= seen && lost < 100,
+            "{r:?}: the newest common checkpoint at the kill was {seen}"
+        );
     }
 
     assert_same_outputs(&whole, &out, 3);
