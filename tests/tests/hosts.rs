@@ -171,8 +171,13 @@ fn a_learning_run_across_two_hosts_gives_the_outputs_of_one_host() {
 /// Starts both hosts on the smoke config, long enough to be killed mid-run, and waits
 /// until they step.
 fn start_stepping(name: &str, sets: &[&str]) -> (Child, PathBuf, Child, PathBuf) {
+    start_stepping_on(free_port(), name, sets)
+}
+
+/// [`start_stepping`] with host a's gateway listening on `port`.
+fn start_stepping_on(port: u16, name: &str, sets: &[&str]) -> (Child, PathBuf, Child, PathBuf) {
     let (a, b) = (run_dir(&format!("{name}-a")), run_dir(&format!("{name}-b")));
-    let sets = with_port(free_port(), sets);
+    let sets = with_port(port, sets);
     let mut ha = start_host("a", &a, &sets);
     let hb = start_host("b", &b, &sets);
     wait_until_stepping(&mut ha, &a, Duration::from_secs(60));
@@ -238,6 +243,53 @@ fn the_remote_gateway_killed_stops_both_hosts() {
         "{}",
         log(&b, "agent-0")
     );
+}
+
+/// Both hosts stepping, then a rogue Zenoh peer on host a's link sending `frame` as
+/// host b's actions: host a's gateway must refuse it, exit `code`, and say why, and
+/// both hosts stop with nothing left.
+fn a_bad_frame_from_the_link(name: &str, frame: &str, code: &str, says: &str) {
+    let port = free_port();
+    let (ha, a, hb, b) = start_stepping_on(port, name, LONG);
+    let mut rogue = Command::new(env!("CARGO_BIN_EXE_pdc-rogue-host"))
+        .args(["--connect", &format!("tcp/127.0.0.1:{port}")])
+        .args(["--key", "pdc/pdc/data/b/actions", "--frame", frame])
+        .args(["--n-envs", "4"]) // two-hosts.toml's
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    let (oa, ob) = both_end((ha, &a), (hb, &b), Duration::from_secs(60));
+    let _ = rogue.kill();
+    let _ = rogue.wait();
+    let (ea, eb) = (
+        String::from_utf8_lossy(&oa.stderr),
+        String::from_utf8_lossy(&ob.stderr),
+    );
+    assert_eq!(oa.status.code(), Some(1), "{ea}");
+    assert_eq!(ob.status.code(), Some(1), "{eb}");
+    let gateway = log(&a, "gateway");
+    assert_eq!(gateway_code(&a), code, "host a's gateway: {gateway}");
+    assert!(
+        gateway.contains("a actions frame from another host") && gateway.contains(says),
+        "{gateway}"
+    );
+    assert_clean(&[&a, &b]);
+}
+
+#[test]
+fn a_frame_of_the_wrong_length_stops_the_gateway_with_exit_6() {
+    a_bad_frame_from_the_link(
+        "hosts-short-frame",
+        "short",
+        "6",
+        "the hosts run different builds or configs",
+    );
+}
+
+#[test]
+fn a_frame_that_breaks_the_protocol_stops_the_gateway_with_exit_8() {
+    a_bad_frame_from_the_link("hosts-priority-frame", "priority", "8", "priority 9");
 }
 
 #[test]
