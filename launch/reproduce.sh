@@ -7,6 +7,9 @@
 #   launch/reproduce.sh [--budget short|full] [--jobs J]
 #   launch/reproduce.sh --budget full --slurm     write Slurm scripts and submit.sh
 #   launch/reproduce.sh --budget full --report    evaluate and draw only (after Slurm)
+#   launch/reproduce.sh --experiment FILE         the same for another grid of yours
+#                                                 (its `name` names the folders)
+#   --episodes K: evaluation episodes per run (default 28)
 #
 # short: 1 M env steps per run (launch/experiments/figure4-short.toml), full: the
 # paper's 10 M (figure4.toml). Everything resumes: rerun the same command after any
@@ -15,28 +18,41 @@
 # 130 (interrupted).
 set -euo pipefail
 ROOT=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
-usage="usage: launch/reproduce.sh [--budget short|full] [--jobs J] [--slurm | --report]"
+usage="usage: launch/reproduce.sh [--budget short|full | --experiment FILE] [--jobs J] [--episodes K] [--slurm | --report]"
 BUDGET=short
+EXP=
+EPISODES=28
 MODE=local
 JOBS=()
 while [ $# -gt 0 ]; do
     case $1 in
         --budget) [ $# -ge 2 ] || { echo "$usage" >&2; exit 2; }; BUDGET=$2; shift 2 ;;
         --jobs) [ $# -ge 2 ] || { echo "$usage" >&2; exit 2; }; JOBS=(--jobs "$2"); shift 2 ;;
+        --experiment) [ $# -ge 2 ] || { echo "$usage" >&2; exit 2; }; EXP=$2; shift 2 ;;
+        --episodes) [ $# -ge 2 ] || { echo "$usage" >&2; exit 2; }; EPISODES=$2; shift 2 ;;
         --slurm) MODE=slurm; shift ;;
         --report) MODE=report; shift ;;
         -h|--help) echo "$usage"; exit 0 ;;
         *) echo "reproduce: unknown argument '$1'" >&2; echo "$usage" >&2; exit 2 ;;
     esac
 done
-case $BUDGET in
-    short) NAME=figure4-short ;;
-    full) NAME=figure4 ;;
-    *) echo "reproduce: --budget must be short or full, not '$BUDGET'" >&2; exit 2 ;;
-esac
-EXP=$ROOT/launch/experiments/$NAME.toml
+[[ $EPISODES =~ ^[1-9][0-9]*$ ]] || { echo "reproduce: --episodes must be a positive whole number, not '$EPISODES'" >&2; exit 2; }
+if [ -n "$EXP" ]; then
+    [ -f "$EXP" ] || { echo "reproduce: no experiment file $EXP" >&2; exit 2; }
+    EXP=$(cd "$(dirname "$EXP")" && pwd)/$(basename "$EXP")
+    NAME=$(sed -n 's/^name *= *"\([A-Za-z0-9._-]*\)".*/\1/p' "$EXP" | head -1)
+    [ -n "$NAME" ] || { echo "reproduce: $EXP has no name = \"...\" line" >&2; exit 2; }
+else
+    case $BUDGET in
+        short) NAME=figure4-short ;;
+        full) NAME=figure4 ;;
+        *) echo "reproduce: --budget must be short or full, not '$BUDGET'" >&2; exit 2 ;;
+    esac
+    EXP=$ROOT/launch/experiments/$NAME.toml
+fi
 RUNS=${PDC_RUNS_ROOT:-$ROOT/runs}/$NAME
 RESULTS=${PDC_RESULTS:-$ROOT/results}/$NAME
+echo "reproduce: $NAME: runs in $RUNS (PDC_RUNS_ROOT), results in $RESULTS (PDC_RESULTS)" >&2
 # shellcheck source=launch/bins.sh
 source "$ROOT/launch/bins.sh" reproduce
 export PDC_BIN_DIR
@@ -53,7 +69,7 @@ if [ "$MODE" = slurm ]; then
             echo "ids+=(\$(sbatch --parsable '$script'))"
         done
         echo "deps=\$(IFS=:; echo \"\${ids[*]}\")"
-        echo "sbatch --dependency=afterok:\$deps --job-name=pdc-$NAME-report --output='$RUNS/slurm-report-%j.out' --wrap \"cd '$ROOT' && PDC_RUNS_ROOT='${PDC_RUNS_ROOT:-$ROOT/runs}' PDC_RESULTS='${PDC_RESULTS:-$ROOT/results}' launch/reproduce.sh --budget $BUDGET --report\""
+        echo "sbatch --dependency=afterok:\$deps --job-name=pdc-$NAME-report --output='$RUNS/slurm-report-%j.out' --wrap \"cd '$ROOT' && PDC_RUNS_ROOT='${PDC_RUNS_ROOT:-$ROOT/runs}' PDC_RESULTS='${PDC_RESULTS:-$ROOT/results}' launch/reproduce.sh --experiment '$EXP' --episodes $EPISODES --report\""
     } >"$submit.tmp"
     chmod +x "$submit.tmp"
     mv "$submit.tmp" "$submit"
@@ -82,7 +98,7 @@ for run in "$RUNS"/*-s*/; do
         continue
     fi
     echo "reproduce: evaluating $run" >&2
-    "$ROOT/launch/evaluate.sh" "$run" --episodes 28 >>"$RUNS/evaluate.log" 2>&1 || {
+    "$ROOT/launch/evaluate.sh" "$run" --episodes "$EPISODES" >>"$RUNS/evaluate.log" 2>&1 || {
         echo "reproduce: evaluation of $run failed (log: $RUNS/evaluate.log)" >&2
         failed=1
     }

@@ -315,7 +315,8 @@ fn reproduce_for_slurm_submits_every_array_then_a_dependent_report() {
         "{report}"
     );
     assert!(
-        report.contains("launch/reproduce.sh --budget full --report"),
+        report.contains("launch/reproduce.sh --experiment '")
+            && report.contains("launch/experiments/figure4.toml' --episodes 28 --report"),
         "{report}"
     );
     assert!(report.contains(&format!("PDC_RUNS_ROOT='{}'", dir.join("runs").display())));
@@ -413,4 +414,156 @@ fn pdc_plots_reads_a_tiny_experiment_as_its_runs_wrote_it() {
     }
     let (_, paired) = read_csv(&out.join("paired.csv"));
     assert_eq!(paired.len(), 3, "two seeds and their mean: {paired:?}");
+}
+
+/// `launch/reproduce.sh --experiment` on a tiny real grid (two settings, both methods,
+/// two seeds): it trains every run, evaluates each, and writes Figure 4 (whose CSV is
+/// the runs' own metrics), Figure 5 and the animation of the Multiwalker run, the
+/// bandwidth table and the evaluations; `--report` then redraws from what is there
+/// without training or evaluating anything again.
+#[test]
+fn reproduce_trains_evaluates_and_draws_a_tiny_grid() {
+    let base = run_dir("reproduce-tiny");
+    std::fs::create_dir_all(&base).unwrap();
+    let settings = ["coverage-3", "multiwalker-3"];
+    let configs: Vec<String> = settings
+        .iter()
+        .flat_map(|s| ["priority", "roundrobin"].map(|m| format!("{s}-{m}.toml")))
+        .map(|f| root().join("launch/configs").join(f).display().to_string())
+        .collect();
+    let sets = [
+        "policy.kind=\"learned\"",
+        "n_envs=4",
+        "steps=200",
+        "learn.hidden=16",
+        "learn.rollout_steps=50",
+        "learn.epochs=2",
+        "learn.minibatches=2",
+    ];
+    let exp = base.join("tiny-grid.toml");
+    std::fs::write(
+        &exp,
+        format!("name = \"tiny-grid\"\nconfigs = {configs:?}\nseeds = [1, 2]\nset = {sets:?}\n"),
+    )
+    .unwrap();
+    let (runs_root, results_root) = (base.join("runs"), base.join("results"));
+    let reproduce = |args: &[&str]| {
+        let child = Command::new(root().join("launch/reproduce.sh"))
+            .args(["--experiment", exp.to_str().unwrap(), "--episodes", "2"])
+            .args(args)
+            .env("PDC_BIN_DIR", bin_dir())
+            .env("PDC_RUNS_ROOT", &runs_root)
+            .env("PDC_RESULTS", &results_root)
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .unwrap();
+        finish(child, Duration::from_secs(600))
+    };
+    let o = reproduce(&["--jobs", "2"]);
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    assert!(o.status.success(), "{stderr}");
+    let (runs, results) = (runs_root.join("tiny-grid"), results_root.join("tiny-grid"));
+    assert!(
+        stderr.contains(&format!("runs in {}", runs.display())),
+        "it says where the runs go: {stderr}"
+    );
+    let font = std::env::var("PDC_FONT")
+        .unwrap_or_else(|_| "/usr/share/fonts/truetype/dejavu/DejaVuSans.ttf".into());
+    assert!(
+        Path::new(&font).exists(),
+        "no font at {font}: launch/test.sh installs fonts-dejavu-core"
+    );
+    let mut files = vec![
+        "figure4.csv".to_string(),
+        "figure4.svg".into(),
+        "bandwidth.csv".into(),
+        "figure5-multiwalker-3.svg".into(),
+        "animation-multiwalker-3.gif".into(),
+    ];
+    for s in settings {
+        for m in ["priority", "roundrobin"] {
+            for seed in [1, 2] {
+                files.push(format!("eval-{s}-{m}-s{seed}.csv"));
+            }
+        }
+    }
+    let missing: Vec<&String> = files.iter().filter(|f| !results.join(f).exists()).collect();
+    let have: Vec<_> = std::fs::read_dir(&results)
+        .map(|d| d.flatten().map(|e| e.file_name()).collect())
+        .unwrap_or_default();
+    assert!(
+        missing.is_empty(),
+        "missing {missing:?}; there are {have:?}"
+    );
+    // Each evaluation has its two episodes.
+    let (_, eval) = read_csv(&results.join("eval-multiwalker-3-priority-s1.csv"));
+    assert_eq!(eval.len(), 2, "{eval:?}");
+
+    // Figure 4's CSV against the runs' metrics, by hand: at 1 bin a curve is the mean
+    // over seeds of each run's mean paper quantity (375 × step reward) over its updates.
+    let plots = Command::new(bin_dir().join("pdc-plots"))
+        .args([
+            "figure4",
+            runs.to_str().unwrap(),
+            "--bins",
+            "1",
+            "--name",
+            "one-bin",
+        ])
+        .arg("--out")
+        .arg(&base)
+        .output()
+        .unwrap();
+    assert!(
+        plots.status.success(),
+        "{}",
+        String::from_utf8_lossy(&plots.stderr)
+    );
+    let (header, rows) = read_csv(&base.join("one-bin.csv"));
+    let col = |name: &str| header.iter().position(|h| h == name).unwrap();
+    let mut checked = 0;
+    for row in rows.iter().filter(|r| r[col("quantity")] == "paper") {
+        let (setting, method) = (&row[col("setting")], &row[col("method")]);
+        let by_hand = [1, 2]
+            .iter()
+            .map(|seed| {
+                let run = runs.join(format!("{setting}-{method}-s{seed}"));
+                let run = if run.exists() {
+                    run
+                } else {
+                    runs.join(format!("{setting}-{}-s{seed}", method.replace('_', "")))
+                };
+                let (h, r) = read_csv(&run.join("metrics-agent-0.csv"));
+                let rewards = column(&h, &r, "step_reward");
+                375.0 * rewards.iter().sum::<f64>() / rewards.len() as f64
+            })
+            .sum::<f64>()
+            / 2.0;
+        let written: f64 = row[col("mean")].parse().unwrap();
+        assert!(
+            (written - by_hand).abs() < 1e-3,
+            "{setting} {method}: figure {written}, metrics {by_hand}"
+        );
+        assert_eq!(row[col("seeds")], "2");
+        checked += 1;
+    }
+    assert_eq!(checked, 4, "two settings × two methods: {rows:?}");
+
+    // --report: nothing trains or evaluates again; the figures are drawn anew.
+    let before = std::fs::metadata(runs.join("coverage-3-priority-s1/metrics-agent-0.csv"))
+        .unwrap()
+        .modified()
+        .unwrap();
+    std::fs::remove_file(results.join("figure4.csv")).unwrap();
+    let o = reproduce(&["--report"]);
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    assert!(o.status.success(), "{stderr}");
+    assert!(!stderr.contains("evaluating"), "{stderr}");
+    assert!(results.join("figure4.csv").exists());
+    let after = std::fs::metadata(runs.join("coverage-3-priority-s1/metrics-agent-0.csv"))
+        .unwrap()
+        .modified()
+        .unwrap();
+    assert_eq!(before, after, "--report trained nothing");
 }
