@@ -71,15 +71,20 @@ fn roles() -> [&'static str; 5] {
 
 /// Whether every process of the run in `dir` has a checkpoint at one common step.
 fn has_common_checkpoint(dir: &Path) -> bool {
-    let mut common: Option<Vec<u64>> = None;
-    for r in roles() {
-        let steps = protocol::runtime::checkpoint_steps(dir, r);
-        common = Some(match common {
-            None => steps,
-            Some(c) => c.into_iter().filter(|s| steps.contains(s)).collect(),
-        });
-    }
-    common.is_some_and(|c| !c.is_empty())
+    newest_common_checkpoint(dir).is_some()
+}
+
+/// The newest step every role has a checkpoint of.
+fn newest_common_checkpoint(dir: &Path) -> Option<u64> {
+    let steps: Vec<Vec<u64>> = roles()
+        .iter()
+        .map(|r| protocol::runtime::checkpoint_steps(dir, r))
+        .collect();
+    steps[0]
+        .iter()
+        .copied()
+        .filter(|s| steps.iter().all(|v| v.contains(s)))
+        .max()
 }
 
 #[test]
@@ -566,4 +571,101 @@ fn reproduce_trains_evaluates_and_draws_a_tiny_grid() {
         .modified()
         .unwrap();
     assert_eq!(before, after, "--report trained nothing");
+}
+
+/// A Slurm task preempted while its run is under way: Slurm sends the batch script
+/// SIGTERM (`--signal=B:TERM`, and on preemption) and, with `--requeue`, runs the same
+/// script again. Done here as Slurm does it, to the task script `--slurm` wrote: the
+/// requeued task resumes from the newest common checkpoint there was at the SIGTERM,
+/// losing at most one checkpoint interval (2 updates of 50 steps), and ends with the
+/// files of a task that was never interrupted.
+#[test]
+fn a_slurm_task_preempted_mid_run_resumes_losing_at_most_one_checkpoint_interval() {
+    let base = run_dir("experiment-preempt");
+    let exp = experiment_file(&base);
+    let task = |root: &Path| {
+        let o = runner(&exp, root, &["--slurm"]).output().unwrap();
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        let mut cmd = Command::new("bash");
+        cmd.arg(root.join("tiny/slurm-5cpu.sh"))
+            .env("SLURM_ARRAY_TASK_ID", "0")
+            .env("PDC_BIN_DIR", bin_dir())
+            .stdout(Stdio::null())
+            .stderr(Stdio::piped());
+        cmd
+    };
+    let whole = base.join("whole");
+    let o = finish(task(&whole).spawn().unwrap(), Duration::from_secs(300));
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+
+    let cut = base.join("cut");
+    let run = cut.join("tiny/smoke-s3");
+    let mut child = task(&cut).spawn().unwrap();
+    let start = Instant::now();
+    // Past its second common checkpoint, so that a checkpoint, not the start, is resumed.
+    while newest_common_checkpoint(&run).is_none_or(|s| s < 200) {
+        assert!(start.elapsed() < Duration::from_secs(200), "no checkpoints");
+        assert!(
+            child.try_wait().unwrap().is_none(),
+            "ended before the SIGTERM"
+        );
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    let seen = newest_common_checkpoint(&run).unwrap();
+    assert!(Command::new("kill")
+        .args(["-TERM", &child.id().to_string()])
+        .status()
+        .unwrap()
+        .success());
+    let o = finish(child, Duration::from_secs(60));
+    assert_eq!(
+        o.status.code(),
+        Some(130),
+        "{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    assert!(
+        !run.join("world_summary.toml").exists(),
+        "stopped before the end"
+    );
+    // Where the world was when it was told to stop.
+    let world = std::fs::read_to_string(run.join("logs/world.log")).unwrap();
+    let reached: u64 = world
+        .split("termination requested (SIGINT/SIGTERM) while ")
+        .nth(1)
+        .and_then(|rest| rest.split(" at step ").nth(1))
+        .and_then(|rest| rest.split_whitespace().next())
+        .and_then(|n| n.parse().ok())
+        .unwrap_or_else(|| panic!("the world's log names no step: {world}"));
+
+    let o = finish(task(&cut).spawn().unwrap(), Duration::from_secs(300));
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    assert!(o.status.success(), "{stderr}");
+    let from: u64 = stderr
+        .split("resumed from step ")
+        .nth(1)
+        .and_then(|rest| rest.split(|c: char| !c.is_ascii_digit()).next())
+        .and_then(|n| n.parse().ok())
+        .unwrap_or_else(|| panic!("the requeued task did not resume: {stderr}"));
+    assert!(
+        from >= seen,
+        "resumed from {from}, the newest checkpoint at the SIGTERM was {seen}"
+    );
+    assert!(
+        reached >= from && reached - from <= 100,
+        "reached step {reached}, resumed from {from}: more than one interval lost"
+    );
+    let a = whole.join("tiny/smoke-s3");
+    for file in ["episodes.csv", "arbiter.csv"] {
+        assert_eq!(read_csv(&a.join(file)), read_csv(&run.join(file)), "{file}");
+    }
+    for agent in 0..3 {
+        let file = format!("metrics-agent-{agent}.csv");
+        assert_eq!(
+            without_timing(read_csv(&a.join(&file)).1),
+            without_timing(read_csv(&run.join(&file)).1),
+            "agent {agent}"
+        );
+    }
+    assert!(leftovers(&run).is_empty(), "{:?}", leftovers(&run));
 }
