@@ -217,3 +217,64 @@ pub fn without_timing(rows: Vec<Vec<String>>) -> Vec<Vec<String>> {
         .map(|r| r[..r.len() - 2].to_vec())
         .collect()
 }
+
+/// How long any one command of a test may take before it is killed and the test fails
+/// naming it (the slowest, a tiny experiment with its evaluations, takes about 30 s).
+pub const COMMAND_LIMIT: Duration = Duration::from_secs(300);
+
+/// `Command::output` with a bound: the tests never wait on a command without one.
+pub trait OutputWithin {
+    /// Runs the command to its end, its stdout and stderr captured (drained as they
+    /// come, so a chatty command cannot block on a full pipe). Past `timeout` it is
+    /// killed and the test fails naming the command.
+    fn output_within(&mut self, timeout: Duration) -> Output;
+}
+
+impl OutputWithin for Command {
+    fn output_within(&mut self, timeout: Duration) -> Output {
+        use std::io::Read;
+        let what = format!("{self:?}");
+        // As `output` does: no stdin.
+        let mut child = self
+            .stdin(std::process::Stdio::null())
+            .stdout(std::process::Stdio::piped())
+            .stderr(std::process::Stdio::piped())
+            .spawn()
+            .unwrap_or_else(|e| panic!("cannot start {what}: {e}"));
+        let drain = |mut pipe: Box<dyn Read + Send>| {
+            let (tx, rx) = std::sync::mpsc::channel();
+            std::thread::spawn(move || {
+                let mut bytes = Vec::new();
+                let _ = pipe.read_to_end(&mut bytes);
+                let _ = tx.send(bytes);
+            });
+            rx
+        };
+        let stdout = drain(Box::new(child.stdout.take().expect("piped stdout")));
+        let stderr = drain(Box::new(child.stderr.take().expect("piped stderr")));
+        let start = Instant::now();
+        let status = loop {
+            if let Some(status) = child.try_wait().expect("wait on a command") {
+                break status;
+            }
+            if start.elapsed() > timeout {
+                let _ = child.kill();
+                let _ = child.wait();
+                panic!("{what} did not end within {timeout:?}");
+            }
+            std::thread::sleep(Duration::from_millis(10));
+        };
+        // A process it left behind may still hold the pipes: bounded too.
+        let left = timeout.saturating_sub(start.elapsed()) + Duration::from_secs(5);
+        let collect = |rx: std::sync::mpsc::Receiver<Vec<u8>>, name: &str| {
+            rx.recv_timeout(left).unwrap_or_else(|_| {
+                panic!("{what} ended, but something it started still holds its {name}")
+            })
+        };
+        Output {
+            status,
+            stdout: collect(stdout, "stdout"),
+            stderr: collect(stderr, "stderr"),
+        }
+    }
+}

@@ -188,8 +188,7 @@ fn a_second_deployment_into_a_running_folder_is_refused() {
     }
     let config_before = std::fs::read_to_string(out.join("config.toml")).unwrap();
     let second = deploy_command(&smoke_config(), &out, &["steps=10", "seed=99"])
-        .output()
-        .unwrap();
+        .output_within(COMMAND_LIMIT);
     let stderr = String::from_utf8_lossy(&second.stderr);
     assert_eq!(second.status.code(), Some(2), "{stderr}");
     assert!(
@@ -206,8 +205,7 @@ fn a_second_deployment_into_a_running_folder_is_refused() {
         .arg("--resume")
         .arg(&out)
         .env("PDC_BIN_DIR", bin_dir())
-        .output()
-        .unwrap();
+        .output_within(COMMAND_LIMIT);
     let stderr = String::from_utf8_lossy(&resume.stderr);
     assert_eq!(resume.status.code(), Some(2), "--resume: {stderr}");
     assert!(

@@ -24,8 +24,7 @@ fn evaluate(run: &Path, args: &[&str]) -> Output {
         .arg(run)
         .args(args)
         .env("PDC_BIN_DIR", bin_dir())
-        .output()
-        .unwrap()
+        .output_within(COMMAND_LIMIT)
 }
 
 /// A tiny Multiwalker learning run, trained to its end in the test folder `name`.
@@ -148,8 +147,7 @@ fn evaluation_is_deterministic_and_reports_episodes_and_a_trace() {
         .args(["animation", a.to_str().unwrap(), "--out"])
         .arg(&a)
         .args(["--name", "episode", "--every", "1"])
-        .output()
-        .unwrap();
+        .output_within(COMMAND_LIMIT);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let gif = std::fs::read(a.join("episode.gif")).unwrap();
     assert_eq!(&gif[..6], b"GIF89a");
@@ -235,8 +233,7 @@ fn the_launchers_run_on_without_a_box2d_venv_and_find_one_that_exists() {
             .current_dir(dir)
             .env("PDC_BIN_DIR", bin_dir())
             .env_remove("PDC_BOX2D_PYTHON")
-            .output()
-            .unwrap()
+            .output_within(COMMAND_LIMIT)
     };
     let o = source(&checkout);
     assert_eq!(

@@ -8,7 +8,7 @@ use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Output, Stdio};
 use std::time::{Duration, Instant};
 
-use tests::{bin_dir, deploy, leftovers, run_dir, smoke_config};
+use tests::{bin_dir, deploy, leftovers, run_dir, smoke_config, OutputWithin, COMMAND_LIMIT};
 
 /// A prepared run folder of the smoke config (N = 3) with `sets`.
 fn prepared(name: &str, sets: &[&str]) -> PathBuf {
@@ -21,7 +21,7 @@ fn prepared(name: &str, sets: &[&str]) -> PathBuf {
     for s in sets {
         cmd.arg("--set").arg(s);
     }
-    let o = cmd.output().unwrap();
+    let o = cmd.output_within(COMMAND_LIMIT);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     out
 }
@@ -157,8 +157,7 @@ fn exit_7_a_box2d_server_that_dies_mid_run_is_named_by_the_world() {
         .1;
     let servers = Command::new("pgrep")
         .args(["-P", &world.to_string()])
-        .output()
-        .unwrap();
+        .output_within(COMMAND_LIMIT);
     let server = String::from_utf8_lossy(&servers.stdout)
         .lines()
         .next()

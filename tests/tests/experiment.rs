@@ -103,7 +103,7 @@ fn a_killed_experiment_resumes_to_the_uninterrupted_files() {
     );
 
     // Again: nothing to do.
-    let again = runner(&exp, &whole_root, &[]).output().unwrap();
+    let again = runner(&exp, &whole_root, &[]).output_within(COMMAND_LIMIT);
     let stderr = String::from_utf8_lossy(&again.stderr);
     assert!(again.status.success(), "{stderr}");
     assert!(
@@ -199,7 +199,7 @@ fn a_second_runner_of_the_same_experiment_is_refused() {
         assert!(start.elapsed() < Duration::from_secs(30));
         std::thread::sleep(Duration::from_millis(20));
     }
-    let second = runner(&exp, &root, &[]).output().unwrap();
+    let second = runner(&exp, &root, &[]).output_within(COMMAND_LIMIT);
     let stderr = String::from_utf8_lossy(&second.stderr);
     assert_eq!(second.status.code(), Some(2), "{stderr}");
     assert!(
@@ -228,14 +228,14 @@ fn list_shows_each_runs_state_and_slurm_writes_one_task_per_run() {
     let base = run_dir("experiment-list");
     let exp = experiment_file(&base);
     let root = base.join("runs");
-    let o = runner(&exp, &root, &["--list"]).output().unwrap();
+    let o = runner(&exp, &root, &["--list"]).output_within(COMMAND_LIMIT);
     let stdout = String::from_utf8_lossy(&o.stdout);
     assert!(o.status.success());
     assert!(
         stdout.contains("smoke-s3: Fresh, 0/4000 env steps"),
         "{stdout}"
     );
-    let o = runner(&exp, &root, &["--slurm"]).output().unwrap();
+    let o = runner(&exp, &root, &["--slurm"]).output_within(COMMAND_LIMIT);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let script_path = root.join("tiny/slurm-5cpu.sh");
     let script = std::fs::read_to_string(&script_path).unwrap();
@@ -247,8 +247,7 @@ fn list_shows_each_runs_state_and_slurm_writes_one_task_per_run() {
             .arg(&script_path)
             .env("SLURM_ARRAY_TASK_ID", task)
             .env("PDC_BIN_DIR", bin_dir())
-            .output()
-            .unwrap();
+            .output_within(COMMAND_LIMIT);
         assert!(
             o.status.success(),
             "task {task}: {}",
@@ -264,7 +263,7 @@ fn list_shows_each_runs_state_and_slurm_writes_one_task_per_run() {
             "{run}"
         );
     }
-    let o = runner(&exp, &root, &["--list"]).output().unwrap();
+    let o = runner(&exp, &root, &["--list"]).output_within(COMMAND_LIMIT);
     let stdout = String::from_utf8_lossy(&o.stdout);
     assert!(stdout.contains("smoke-s3: Finished, 4000/4000"), "{stdout}");
 }
@@ -294,8 +293,7 @@ fn reproduce_for_slurm_submits_every_array_then_a_dependent_report() {
             .env("PDC_BIN_DIR", bin_dir())
             .env("PDC_RUNS_ROOT", dir.join("runs"))
             .env("PDC_RESULTS", dir.join("results"))
-            .output()
-            .unwrap()
+            .output_within(COMMAND_LIMIT)
     };
     let o = reproduce(&["--budget", "full", "--slurm"]);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
@@ -307,8 +305,7 @@ fn reproduce_for_slurm_submits_every_array_then_a_dependent_report() {
     let path = std::env::var("PATH").unwrap();
     let o = Command::new(runs.join("submit.sh"))
         .env("PATH", format!("{}:{path}", dir.join("bin").display()))
-        .output()
-        .unwrap();
+        .output_within(COMMAND_LIMIT);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let calls = std::fs::read_to_string(&log).unwrap();
     let calls: Vec<&str> = calls.lines().collect();
@@ -385,8 +382,7 @@ fn pdc_plots_reads_a_tiny_experiment_as_its_runs_wrote_it() {
             .arg(&exp_dir)
             .arg("--out")
             .arg(&out)
-            .output()
-            .unwrap();
+            .output_within(COMMAND_LIMIT);
         let stderr = String::from_utf8_lossy(&o.stderr);
         if args[0] == "figure4" && !has_font {
             eprintln!("no font at {font}: figure4 checked for its message only");
@@ -518,8 +514,7 @@ fn reproduce_trains_evaluates_and_draws_a_tiny_grid() {
         ])
         .arg("--out")
         .arg(&base)
-        .output()
-        .unwrap();
+        .output_within(COMMAND_LIMIT);
     assert!(
         plots.status.success(),
         "{}",
@@ -584,7 +579,7 @@ fn a_slurm_task_preempted_mid_run_resumes_losing_at_most_one_checkpoint_interval
     let base = run_dir("experiment-preempt");
     let exp = experiment_file(&base);
     let task = |root: &Path| {
-        let o = runner(&exp, root, &["--slurm"]).output().unwrap();
+        let o = runner(&exp, root, &["--slurm"]).output_within(COMMAND_LIMIT);
         assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
         let mut cmd = Command::new("bash");
         cmd.arg(root.join("tiny/slurm-5cpu.sh"))

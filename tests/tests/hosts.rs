@@ -357,8 +357,7 @@ fn hosts_are_started_by_name_from_one_config() {
     let o = deploy_command(&two_hosts_config(), &out, &[])
         .arg("--host")
         .arg("c")
-        .output()
-        .unwrap();
+        .output_within(COMMAND_LIMIT);
     assert_eq!(o.status.code(), Some(2));
     let e = String::from_utf8_lossy(&o.stderr);
     assert!(
@@ -417,8 +416,7 @@ fn a_host_started_alone_stops_naming_the_host_that_never_came_up() {
         .arg(&out)
         .args(["--host", "a"])
         .env("PDC_BIN_DIR", bin_dir())
-        .output()
-        .unwrap();
+        .output_within(COMMAND_LIMIT);
     let e = String::from_utf8_lossy(&resume.stderr);
     assert_eq!(resume.status.code(), Some(2), "{e}");
     assert!(e.contains("--resume with --host"), "{e}");
@@ -428,8 +426,7 @@ fn a_host_started_alone_stops_naming_the_host_that_never_came_up() {
         &["supervise.restarts=1"],
     )
     .args(["--host", "a"])
-    .output()
-    .unwrap();
+    .output_within(COMMAND_LIMIT);
     let e = String::from_utf8_lossy(&restarts.stderr);
     assert_eq!(restarts.status.code(), Some(2), "{e}");
     assert!(e.contains("supervise.restarts = 1 with [hosts]"), "{e}");
@@ -502,8 +499,7 @@ fn across_two_network_namespaces_the_run_is_one_hosts() {
     let (oa, ob) = both_end((ha, &a), (hb, &b), Duration::from_secs(120));
     let wire = Command::new(root().join("launch/netns.sh"))
         .args(["bytes", &tag])
-        .output()
-        .unwrap();
+        .output_within(COMMAND_LIMIT);
     netns(&["down", &tag]);
     let (ea, eb) = (
         String::from_utf8_lossy(&oa.stderr),

@@ -203,8 +203,7 @@ fn resumed_equals_whole(name: &str, sets: &[&str]) {
         .arg("--resume")
         .arg(&cut)
         .env("PDC_BIN_DIR", bin_dir())
-        .output()
-        .unwrap();
+        .output_within(COMMAND_LIMIT);
     let stderr = String::from_utf8_lossy(&resumed.stderr);
     assert!(resumed.status.success(), "{stderr}");
     assert!(stderr.contains("resuming"), "{stderr}");
@@ -237,8 +236,7 @@ fn resume_without_checkpoints_is_a_clear_error() {
         .arg("--resume")
         .arg(&out)
         .env("PDC_BIN_DIR", bin_dir())
-        .output()
-        .unwrap();
+        .output_within(COMMAND_LIMIT);
     assert_eq!(resumed.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&resumed.stderr)
         .contains("no step at which all 5 processes have a checkpoint"));

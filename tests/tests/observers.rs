@@ -108,8 +108,7 @@ fn an_observer_of_a_folder_without_a_deployment_exits_2_naming_it() {
         .arg(root().join("launch/observe.py"))
         .arg(&out)
         .args(["--wait-s", "0.5"])
-        .output()
-        .unwrap();
+        .output_within(COMMAND_LIMIT);
     let stderr = String::from_utf8_lossy(&o.stderr);
     assert_eq!(o.status.code(), Some(2), "{stderr}");
     assert!(stderr.contains("iceoryx2.toml: not found"), "{stderr}");
@@ -151,8 +150,7 @@ fn a_fifth_observer_is_refused_with_a_message_and_exit_6() {
         .arg(root().join("launch/observe.py"))
         .arg(&out)
         .args(["--wait-s", "20"])
-        .output()
-        .unwrap();
+        .output_within(COMMAND_LIMIT);
     let stderr = String::from_utf8_lossy(&fifth.stderr);
     assert_eq!(fifth.status.code(), Some(6), "{stderr}");
     assert!(

@@ -154,14 +154,12 @@ fn a_peer_that_never_starts_is_named_at_startup() {
         .arg("--out")
         .arg(&out)
         .args(["--set", "timeouts.startup_s=1"])
-        .output()
-        .unwrap();
+        .output_within(COMMAND_LIMIT);
     assert!(prep.status.success());
     let world = std::process::Command::new(bin.join("world"))
         .arg("--run-dir")
         .arg(&out)
-        .output()
-        .unwrap();
+        .output_within(COMMAND_LIMIT);
     assert_eq!(world.status.code(), Some(5));
     let log = String::from_utf8_lossy(&world.stderr);
     assert!(
