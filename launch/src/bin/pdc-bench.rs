@@ -43,6 +43,15 @@ struct Args {
     /// One-way link delays of the two-host case, in milliseconds (0: direct).
     #[arg(long, value_delimiter = ',', default_value = "0,1,10")]
     link_delay_ms: Vec<f64>,
+    /// Agent counts of the one-host Coverage cases.
+    #[arg(long, value_delimiter = ',', default_value = "3,8,16")]
+    agents: Vec<usize>,
+    /// Instance counts (E) of the one-host Coverage cases.
+    #[arg(long, value_delimiter = ',', default_value = "1,14")]
+    envs: Vec<usize>,
+    /// Only the one-host cases whose name contains this (e.g. "N=3 E=1").
+    #[arg(long)]
+    only: Option<String>,
     /// Only the two-host case (with --two-hosts).
     #[arg(long)]
     only_two_hosts: bool,
@@ -53,8 +62,9 @@ struct Args {
 }
 
 struct Case {
-    name: &'static str,
+    name: String,
     config: &'static str,
+    n_agents: usize,
     n_envs: usize,
 }
 
@@ -64,23 +74,28 @@ fn main() {
         .parent()
         .unwrap()
         .to_path_buf();
-    let cases = [
-        Case {
-            name: "coverage N=3 E=1",
-            config: "coverage-3-priority.toml",
-            n_envs: 1,
-        },
-        Case {
-            name: "coverage N=3 E=14",
-            config: "coverage-3-priority.toml",
-            n_envs: 14,
-        },
-        Case {
-            name: "formation N=8 E=14",
-            config: "formation-8-priority.toml",
-            n_envs: 14,
-        },
-    ];
+    // The IPC round as N and E grow (Coverage: its physics costs least, so the
+    // deployment's time is mostly the round), then the heavier Formation N = 8.
+    let mut cases: Vec<Case> = Vec::new();
+    for &n in &args.agents {
+        for &e in &args.envs {
+            cases.push(Case {
+                name: format!("coverage N={n} E={e}"),
+                config: "coverage-3-priority.toml",
+                n_agents: n,
+                n_envs: e,
+            });
+        }
+    }
+    cases.push(Case {
+        name: "formation N=8 E=14".into(),
+        config: "formation-8-priority.toml",
+        n_agents: 8,
+        n_envs: 14,
+    });
+    if let Some(only) = &args.only {
+        cases.retain(|c| c.name.contains(only.as_str()));
+    }
     println!(
         "pdc-bench: random policy, priority method, {} steps per measurement",
         args.steps
@@ -97,6 +112,7 @@ fn main() {
     for case in cases {
         let path = root.join("launch/configs").join(case.config);
         let sets = [
+            format!("n_agents={}", case.n_agents),
             format!("n_envs={}", case.n_envs),
             format!("steps={}", args.steps),
             "policy.kind=\"random\"".to_string(),
