@@ -20,6 +20,7 @@ use protocol::runtime::{
     checkpoint_path, prune_checkpoints, resume_checkpoint, write_toml, ProcessError, RunDir,
 };
 use protocol::tables::CsvWriter;
+use protocol::PAPER_EPISODE_LENGTH;
 use protocol::{Config, ConfigError};
 use tracing::info;
 
@@ -408,12 +409,12 @@ fn report_progress(
     let rate = (t - first_step) as f64 / elapsed.max(1e-9);
     let left = (steps - t) as f64 / rate.max(1e-9);
     info!(
-        "progress: step {t}/{steps} ({:.1} %), {rate:.0} steps/s, update {}, mean return {:.3} (control {:.3}), 375 x step reward {:.1}, KL {:.4}, clip {:.2}, about {:.0} s left",
+        "progress: step {t}/{steps} ({:.1} %), {rate:.0} steps/s, update {}, mean return {:.3} (control {:.3}), {PAPER_EPISODE_LENGTH} x step reward {:.1}, KL {:.4}, clip {:.2}, about {:.0} s left",
         100.0 * t as f64 / steps as f64,
         stats.update,
         stats.mean_return,
         stats.mean_return_control,
-        375.0 * stats.step_reward,
+        PAPER_EPISODE_LENGTH * stats.step_reward,
         stats.approx_kl,
         stats.clip_frac,
         left

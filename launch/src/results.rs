@@ -10,8 +10,7 @@
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
-/// The paper's rollout length: its plotted value is this × the mean reward per step.
-pub const PAPER_EPISODE_LENGTH: f64 = 375.0;
+pub use protocol::PAPER_EPISODE_LENGTH;
 
 /// Which curve.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord)]

@@ -124,7 +124,7 @@ pub const METRICS_HEADER: [&str; 34] = [
 
 impl UpdateStats {
     /// Why this update looks unhealthy, if it does: an approximate KL or clip fraction
-    /// outside the range of a small PPO step, or a log-std pinned at its bound.
+    /// outside the range of a small PPO step, or a critic worse than a constant.
     pub fn health_warning(&self, cfg: &LearnConfig) -> Option<String> {
         let kl_limit = if cfg.target_kl > 0.0 {
             1.5 * cfg.target_kl

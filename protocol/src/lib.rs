@@ -26,4 +26,8 @@ pub mod services;
 pub mod tables;
 
 pub use config::{Config, ConfigError, EnvKind, Method, PolicyKind};
+
+/// The paper's plotted quantity is this × the mean reward per step (its code's rollout
+/// of 25 steps × 15 trajectories), the shared reward with the priority penalty.
+pub const PAPER_EPISODE_LENGTH: f64 = 375.0;
 pub use peers::{PeerError, Role};
