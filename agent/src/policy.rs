@@ -150,9 +150,10 @@ impl Policy for Training {
     }
 
     fn save(&self, path: &Path, extra: &[u8]) -> Result<(), ProcessError> {
-        self.0
-            .save(path, extra)
-            .map_err(|err| ProcessError::write(path, std::io::Error::other(err.to_string())))
+        self.0.save(path, extra).map_err(|err| match err {
+            learner::LearnError::Write(e) => e,
+            err => ProcessError::write(path, std::io::Error::other(err.to_string())),
+        })
     }
 
     fn load(&mut self, path: &Path) -> Result<Vec<u8>, ProcessError> {

@@ -80,7 +80,8 @@ impl Learner {
             .map_err(|e| err(path, e))?;
         bytes.extend_from_slice(&meta);
         bytes.extend_from_slice(&tensors);
-        write_atomically(path, &bytes).map_err(|e| err(path, e))
+        // Under its final name a checkpoint is complete.
+        Ok(protocol::runtime::atomic_write(path, &bytes)?)
     }
 
     /// Restores a checkpoint written by [`Learner::save`] into this learner (built with
@@ -226,15 +227,4 @@ impl Learner {
         self.rollout = rollout;
         Ok(meta.extra)
     }
-}
-
-/// Writes `bytes` to `path` atomically: a temporary file in the same folder (`tempfile`),
-/// synced, then renamed over the target. A checkpoint under its final name is complete.
-fn write_atomically(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
-    let dir = path.parent().unwrap_or(Path::new("."));
-    let mut file = tempfile::NamedTempFile::new_in(dir)?;
-    file.write_all(bytes)?;
-    file.as_file().sync_all()?;
-    file.persist(path).map_err(|e| e.error)?;
-    Ok(())
 }

@@ -30,6 +30,9 @@ use crate::normalize::{RewardScaler, RunningMeanStd, ValueNorm};
 pub enum LearnError {
     #[error("checkpoint {path}: {message}")]
     Checkpoint { path: String, message: String },
+    /// Writing a checkpoint failed (the file, and whether it was the write or the rename).
+    #[error(transparent)]
+    Write(#[from] protocol::runtime::ProcessError),
 }
 
 /// What one update did: one row of an agent's metrics CSV.

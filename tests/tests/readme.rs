@@ -1,4 +1,5 @@
-//! The README states the encoded sizes of the radio frames: they must be the real ones.
+//! What the README and the `docs/` pages state must be so: the encoded sizes of the radio
+//! frames, the tests the fault table names, the repository paths they point to.
 
 use protocol::radio::{encode, ObservationFrame};
 use tests::root;
@@ -79,4 +80,56 @@ fn every_test_the_fault_table_names_exists() {
         }
     }
     assert!(checked > 20, "{checked} tests named");
+}
+
+/// Every file or folder of the repository that the README or a `docs/` page names in
+/// backticks exists (a path into a top-level folder of the repository; placeholders such
+/// as `DIR/…` or `runs/NAME` name no repository path and are not checked), so that a
+/// moved or renamed file breaks this test and not a reader's search.
+#[test]
+fn every_repository_path_the_guides_name_exists() {
+    let top: Vec<String> = std::fs::read_dir(root())
+        .unwrap()
+        .filter_map(|e| e.ok())
+        .filter(|e| e.path().is_dir())
+        .map(|e| e.file_name().to_string_lossy().into_owned())
+        .filter(|name| !name.starts_with('.') && name != "target" && name != "runs")
+        .collect();
+    let mut guides = vec![root().join("README.md")];
+    for entry in std::fs::read_dir(root().join("docs")).unwrap() {
+        guides.push(entry.unwrap().path());
+    }
+    let mut checked = 0;
+    for guide in &guides {
+        let text = std::fs::read_to_string(guide).unwrap();
+        for tick in text.split('`').skip(1).step_by(2) {
+            let path = tick.trim_end_matches('/');
+            let plain = path
+                .chars()
+                .all(|c| c.is_ascii_alphanumeric() || "_-./".contains(c));
+            let first = path.split('/').next().unwrap_or_default();
+            // A folder under results/ is where a script writes (results/figure4/ once the
+            // full budget ran), not a promise that it exists.
+            let output_folder = first == "results" && tick.ends_with('/');
+            // An upper-case part without an extension is a placeholder (`results/NAME`).
+            let placeholder = path.split('/').any(|part| {
+                !part.contains('.') && part.chars().all(|c| c.is_ascii_uppercase() || c == '_')
+            });
+            if !plain
+                || !path.contains('/')
+                || !top.iter().any(|t| t == first)
+                || output_folder
+                || placeholder
+            {
+                continue;
+            }
+            assert!(
+                root().join(path).exists(),
+                "{} names `{tick}`, which is not in the repository",
+                guide.display()
+            );
+            checked += 1;
+        }
+    }
+    assert!(checked > 30, "{checked} paths checked");
 }
