@@ -13,7 +13,8 @@ use std::path::Path;
 use tch::Tensor;
 
 use crate::buffer::Rollout;
-use crate::ppo::{LearnError, Learner, Progress};
+use crate::carried::Progress;
+use crate::ppo::{LearnError, Learner};
 
 const MAGIC: &[u8; 8] = b"PDCKPT01";
 

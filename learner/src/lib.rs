@@ -9,22 +9,37 @@
 //! - [`buffer`]: the E × T rollout buffer and GAE(γ, λ).
 //! - [`alloc`]: keeps libtorch's freed blocks in the heap (no page faults per update).
 //! - [`adam`]: Adam on plain tensors (its state is checkpointed).
-//! - [`ppo`]: the [`Learner`]: acting, rollouts, the clipped PPO update (on single steps,
-//!   or on sequences for a recurrent learner), metrics.
+//! - [`ppo`]: the [`Learner`]: acting, rollouts, rewards and episode ends.
+//! - [`update`]: the clipped PPO update of a full rollout, minibatch by minibatch.
+//! - [`carried`]: what a learner carries between steps besides its networks (progress
+//!   counters, normalisers, random stream, GRU states).
+//! - [`batches`]: the rollout laid out for minibatches (steps, or replayed sequences).
+//! - [`losses`]: the clipped surrogate, the value loss, advantage normalisation, the
+//!   gradient-norm clip, as functions of tensors.
+//! - [`metrics`]: an update's row of the metrics CSV, a minibatch's diagnostics, the
+//!   health check.
+//! - [`eval`]: acting with the mean action (evaluation), replayed ratios.
 //! - [`checkpoint`]: atomic save and exact restore of a learner.
 
 pub mod adam;
 pub mod alloc;
+mod batches;
 pub mod buffer;
+mod carried;
 pub mod checkpoint;
 pub mod device;
 pub mod distribution;
+mod eval;
+pub mod losses;
+pub mod metrics;
 pub mod nets;
 pub mod normalize;
 pub mod ppo;
+mod update;
 
 /// `learning = "paper"` checked against the paper's own code (a fixture of its numbers).
 #[cfg(test)]
 mod paper_check;
 
-pub use ppo::{LearnError, Learner, Shape, UpdateStats, METRICS_HEADER};
+pub use metrics::{UpdateStats, METRICS_HEADER};
+pub use ppo::{LearnError, Learner, Shape};

@@ -1,7 +1,8 @@
 //! Learning health over long runs: the KL limit, the log-std bounds and the metrics that
 //! show both (issue: learning that stays healthy for 10 M steps).
 
-use learner::ppo::{explained_variance, normalize_advantages, surrogate, Diagnostics, OldLogProbs};
+use learner::losses::{explained_variance, normalize_advantages, surrogate, OldLogProbs};
+use learner::metrics::Diagnostics;
 use learner::{Learner, Shape, UpdateStats, METRICS_HEADER};
 use protocol::config::{LearnConfig, PriorityRatio, PrioritySquash};
 use rand::{Rng, SeedableRng};

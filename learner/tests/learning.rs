@@ -1,7 +1,7 @@
 //! The learner on its own: PPO's invariants, a small task it must solve, and exact
 //! checkpoint round trips.
 
-use learner::ppo::{policy_loss, value_loss};
+use learner::losses::{policy_loss, value_loss};
 use learner::{Learner, Shape};
 use protocol::config::LearnConfig;
 use rand::{Rng, SeedableRng};
