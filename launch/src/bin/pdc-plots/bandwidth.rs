@@ -1,0 +1,120 @@
+//! `pdc-plots bandwidth`: bits on air per round and the saving against full
+//! communication, per setting and method, as CSV and Markdown.
+
+use std::fmt::Write as _;
+use std::path::Path;
+
+use launch::results::{self, Quantity};
+
+use crate::figure4::{load_curves, setting_order};
+use crate::{write_atomic, write_csv};
+
+pub(crate) fn bandwidth(exp_dir: &Path, out: &Path) -> Result<(), String> {
+    let curves = load_curves(exp_dir, 1)?;
+    let groups = results::group_runs(exp_dir)?;
+    std::fs::create_dir_all(out).map_err(|e| format!("{}: {e}", out.display()))?;
+    let mut rows = Vec::new();
+    let mut md = String::from(
+        "| setting | method | seeds | bits on air per round | full communication | saving | final, paper's quantity | final mean episode return | evaluation return | package displacement |\n|---|---|---|---|---|---|---|---|---|---|\n",
+    );
+    let mut keys: Vec<&(String, String)> = groups.keys().collect();
+    keys.sort_by_key(|(s, m)| (setting_order(s), m.clone()));
+    for key in keys {
+        let dirs = &groups[key];
+        let radio: Vec<results::Bandwidth> = dirs
+            .iter()
+            .filter_map(|d| results::read_bandwidth(d).ok())
+            .collect();
+        if radio.is_empty() {
+            eprintln!(
+                "pdc-plots: {} {}: no finished run (no arbiter summary)",
+                key.0, key.1
+            );
+            continue;
+        }
+        let mean = |f: fn(&results::Bandwidth) -> f64| {
+            radio.iter().map(f).sum::<f64>() / radio.len() as f64
+        };
+        let (bits, full, saving) = (
+            8.0 * mean(|b| b.bytes_per_round),
+            8.0 * mean(|b| b.full_bytes_per_round),
+            mean(|b| b.saving),
+        );
+        let last = |q: Quantity| {
+            curves
+                .get(key)
+                .and_then(|c| c.get(&q))
+                .map(|(s, _)| results::final_value(s, 0.1))
+                .unwrap_or((f64::NAN, f64::NAN, 0))
+        };
+        let evals: Vec<(f64, f64)> = dirs
+            .iter()
+            .filter_map(|d| results::read_evaluation(d))
+            .collect();
+        let (er, ed) = if evals.is_empty() {
+            (f64::NAN, f64::NAN)
+        } else {
+            let k = evals.len() as f64;
+            (
+                evals.iter().map(|e| e.0).sum::<f64>() / k,
+                evals.iter().map(|e| e.1).sum::<f64>() / k,
+            )
+        };
+        let shown = |v: f64, unit: &str| {
+            if v.is_finite() {
+                format!("{v:.1}{unit}")
+            } else {
+                "—".to_string()
+            }
+        };
+        let (p, ps, _) = last(Quantity::Paper);
+        let (r, rs, _) = last(Quantity::EpisodeReturn);
+        rows.push((
+            key.0.clone(),
+            key.1.clone(),
+            radio.len(),
+            [
+                format!("{bits:.1}"),
+                format!("{full:.1}"),
+                format!("{saving:.4}"),
+                format!("{p:.2}"),
+                format!("{ps:.2}"),
+                format!("{r:.2}"),
+                format!("{rs:.2}"),
+                format!("{er:.2}"),
+                format!("{ed:.3}"),
+            ],
+        ));
+        let _ = writeln!(
+            md,
+            "| {} | {} | {} | {bits:.1} | {full:.1} | {:.1} % | {p:.1} ± {ps:.1} | {r:.1} ± {rs:.1} | {} | {} |",
+            key.0,
+            key.1,
+            radio.len(),
+            100.0 * saving,
+            shown(er, ""),
+            shown(ed, " m")
+        );
+    }
+    md.push_str(
+        "\nBits on air per round: the 3N-bit priority aggregate (priority method) plus 136 bits per observation frame sent (postcard: sender id + 4 × f32). Final values: the mean over each run's last tenth of updates, then mean ± std over seeds. Evaluation: each run's latest `eval-STEP/eval.csv` (launch/evaluate.sh), mean over episodes, then over seeds.\n",
+    );
+    let header = [
+        "setting",
+        "method",
+        "seeds",
+        "bits_per_round",
+        "full_bits_per_round",
+        "saving",
+        "final_paper",
+        "final_paper_std",
+        "final_return",
+        "final_return_std",
+        "eval_return",
+        "eval_displacement",
+    ];
+    write_csv(&out.join("bandwidth.csv"), &header, rows)?;
+    write_atomic(&out.join("bandwidth.md"), md.as_bytes())?;
+    println!("{}", out.join("bandwidth.md").display());
+    Ok(())
+}
