@@ -62,6 +62,25 @@ struct Publishers {
     actions: BTreeMap<u32, (ActionPublisher, Notifier<Ipc>, Notifier<Ipc>)>,
 }
 
+/// What the inbound thread knows of the link while it runs.
+#[derive(Default)]
+struct Link {
+    /// The other hosts whose gateway announced itself.
+    ready: BTreeSet<String>,
+    /// The stand-ins' publishers, once every host is ready.
+    publishers: Option<Publishers>,
+    stand_ins: BTreeMap<Role, StandIn>,
+    /// Remote roles whose end was announced, and whether they died.
+    ended: BTreeMap<Role, bool>,
+    /// Hosts whose token, or one of whose roles' tokens, went: decided at the deadline
+    /// (an end announced meanwhile is honoured; a role without one is lost).
+    suspect: BTreeMap<String, Instant>,
+    /// Remote roles whose tokens went, in that order, not yet settled.
+    gone: VecDeque<Role>,
+    /// Samples that arrived before every host was ready.
+    pending: VecDeque<(Kind, Vec<u8>)>,
+}
+
 pub struct InboundThread {
     pub run_dir: PathBuf,
     pub config: Config,
@@ -89,56 +108,22 @@ impl InboundThread {
         let services = Services::open(&node, &self.config).map_err(Failure::iox)?;
         let expect = Expect::of(&self.config);
         let poll = Duration::from_millis(self.config.timeouts.liveness_poll_ms.min(50));
-        let mut ready: BTreeSet<String> = BTreeSet::new();
-        let mut publishers: Option<Publishers> = None;
-        let mut stand_ins: BTreeMap<Role, StandIn> = BTreeMap::new();
-        let mut ended: BTreeMap<Role, bool> = BTreeMap::new();
-        // Hosts whose token, or one of whose roles' tokens, went: decided at the deadline
-        // (an end announced meanwhile is honoured; a role without one is lost).
-        let mut suspect: BTreeMap<String, Instant> = BTreeMap::new();
-        // Remote roles whose tokens went, in that order, not yet settled.
-        let mut gone: VecDeque<Role> = VecDeque::new();
-        let mut pending: VecDeque<(Kind, Vec<u8>)> = VecDeque::new();
+        let mut link = Link::default();
         let started = Instant::now();
         let startup = Duration::from_secs_f64(self.config.timeouts.startup_s);
         let result = loop {
             if self.shared.stopping() {
                 break Ok(());
             }
-            if publishers.is_none() && started.elapsed() > startup * 2 {
-                let missing: Vec<&String> = self
-                    .plan
-                    .others
-                    .iter()
-                    .filter(|h| !ready.contains(*h))
-                    .collect();
-                break Err(Failure::new(5, format!(
-                    "no gateway of host(s) {} appeared within {:.1} s (is it started, with the same config, and can it reach this host?)",
-                    missing.iter().map(|s| s.as_str()).collect::<Vec<_>>().join(", "),
-                    (startup * 2).as_secs_f64()
-                )));
+            if link.publishers.is_none() && started.elapsed() > startup * 2 {
+                break Err(self.no_gateway_appeared(&link, startup * 2));
             }
-            let now = Instant::now();
-            let due: Vec<String> = suspect
-                .iter()
-                .filter(|(_, &t)| t <= now)
-                .map(|(h, _)| h.clone())
-                .collect();
-            for host in due {
-                suspect.remove(&host);
-                self.settle_host(&host, &ended, &mut stand_ins);
-            }
-            while let Some(&role) = gone.front() {
-                if stand_ins.contains_key(&role) && !ended.contains_key(&role) {
-                    break;
-                }
-                gone.pop_front();
-                self.settle(role, &ended, &mut stand_ins);
-            }
+            self.settle_due(&mut link);
             let message = match self.rx.recv_timeout(poll) {
                 Ok(m) => m,
                 Err(RecvTimeoutError::Timeout) => {
-                    if let Some(role) = stand_ins
+                    if let Some(role) = link
+                        .stand_ins
                         .iter_mut()
                         .find_map(|(r, s)| s.ended().then_some(*r))
                     {
@@ -151,88 +136,14 @@ impl InboundThread {
                 }
                 Err(RecvTimeoutError::Disconnected) => break Ok(()),
             };
-            match message {
-                Inbound::Host {
-                    host,
-                    hash,
-                    alive: true,
-                } => {
-                    if hash != self.hash {
-                        break Err(Failure::new(2, format!(
-                            "host {host} runs another config (hash {hash}, here {}): start every host from the same config and --set overrides",
-                            self.hash
-                        )));
-                    }
-                    if !self.plan.others.contains(&host) {
-                        continue;
-                    }
-                    tracing::info!("host {host}'s gateway is ready");
-                    self.shared.host_ready(&host);
-                    ready.insert(host);
-                    if publishers.is_none() && self.plan.others.iter().all(|h| ready.contains(h)) {
-                        publishers = Some(self.open_publishers(&services)?);
-                        for role in self.plan.remote_roles() {
-                            let s = StandIn::spawn(&self.run_dir, role).map_err(|e| {
-                                Failure::new(1, format!("cannot start the stand-in of {role}: {e}"))
-                            })?;
-                            stand_ins.insert(role, s);
-                        }
-                        self.shared.set_remote_ready();
-                        tracing::info!(
-                            "every host is ready: stand-ins of {} running",
-                            self.plan
-                                .remote_roles()
-                                .iter()
-                                .map(|r| r.to_string())
-                                .collect::<Vec<_>>()
-                                .join(", ")
-                        );
-                        while let Some((kind, bytes)) = pending.pop_front() {
-                            self.deliver(
-                                kind,
-                                &bytes,
-                                &expect,
-                                publishers.as_ref().unwrap(),
-                                stats,
-                            )?;
-                        }
-                    }
-                }
-                Inbound::Host {
-                    host, alive: false, ..
-                } => {
-                    suspect
-                        .entry(host)
-                        .or_insert_with(|| Instant::now() + END_GRACE);
-                }
-                Inbound::Ended { role, died } => {
-                    ended.insert(role, died);
-                }
-                Inbound::Role { role, alive } => {
-                    if alive || !stand_ins.contains_key(&role) {
-                        continue;
-                    }
-                    // Settled in the order the tokens went (a host announces a death
-                    // before the exits it caused), each once its end is known.
-                    gone.push_back(role);
-                    if !ended.contains_key(&role) {
-                        // Its end may still be on the way; if not, it went with its host.
-                        let host = self.plan.host_of(role).unwrap_or("?").to_string();
-                        suspect
-                            .entry(host)
-                            .or_insert_with(|| Instant::now() + END_GRACE);
-                    }
-                }
-                Inbound::Data(kind, bytes) => match &publishers {
-                    Some(p) => self.deliver(kind, &bytes, &expect, p, stats)?,
-                    None => pending.push_back((kind, bytes)),
-                },
+            if let Err(f) = self.handle(message, &mut link, &services, &expect, stats) {
+                break Err(f);
             }
         };
         // Whatever is still standing in for a remote role leaves with the gateway: a
         // clean stop removes the nodes (a failure above kills them instead).
         let failed = result.is_err() || self.shared.failed();
-        for (_, s) in stand_ins {
+        for (_, s) in link.stand_ins {
             if failed {
                 s.die();
             } else {
@@ -240,6 +151,144 @@ impl InboundThread {
             }
         }
         result
+    }
+
+    /// Exit 5: the other hosts' gateways that never announced themselves.
+    fn no_gateway_appeared(&self, link: &Link, waited: Duration) -> Failure {
+        let missing: Vec<&str> = self
+            .plan
+            .others
+            .iter()
+            .filter(|h| !link.ready.contains(*h))
+            .map(|h| h.as_str())
+            .collect();
+        Failure::new(5, format!(
+            "no gateway of host(s) {} appeared within {:.1} s (is it started, with the same config, and can it reach this host?)",
+            missing.join(", "),
+            waited.as_secs_f64()
+        ))
+    }
+
+    /// Settles the hosts whose grace ran out, then the gone roles whose end is known,
+    /// in the order their tokens went.
+    fn settle_due(&self, link: &mut Link) {
+        let now = Instant::now();
+        let due: Vec<String> = link
+            .suspect
+            .iter()
+            .filter(|(_, &t)| t <= now)
+            .map(|(h, _)| h.clone())
+            .collect();
+        for host in due {
+            link.suspect.remove(&host);
+            self.settle_host(&host, &link.ended, &mut link.stand_ins);
+        }
+        while let Some(&role) = link.gone.front() {
+            if link.stand_ins.contains_key(&role) && !link.ended.contains_key(&role) {
+                break;
+            }
+            link.gone.pop_front();
+            self.settle(role, &link.ended, &mut link.stand_ins);
+        }
+    }
+
+    /// One message of the Zenoh callbacks: a host or role token that came or went, an
+    /// announced end, or a sample to publish here.
+    fn handle(
+        &self,
+        message: Inbound,
+        link: &mut Link,
+        services: &Services,
+        expect: &Expect,
+        stats: &mut LinkStats,
+    ) -> Result<(), Failure> {
+        match message {
+            Inbound::Host {
+                host,
+                hash,
+                alive: true,
+            } => self.host_ready(host, hash, link, services, expect, stats)?,
+            Inbound::Host {
+                host, alive: false, ..
+            } => {
+                link.suspect
+                    .entry(host)
+                    .or_insert_with(|| Instant::now() + END_GRACE);
+            }
+            Inbound::Ended { role, died } => {
+                link.ended.insert(role, died);
+            }
+            Inbound::Role { role, alive } => {
+                if alive || !link.stand_ins.contains_key(&role) {
+                    return Ok(());
+                }
+                // Settled in the order the tokens went (a host announces a death
+                // before the exits it caused), each once its end is known.
+                link.gone.push_back(role);
+                if !link.ended.contains_key(&role) {
+                    // Its end may still be on the way; if not, it went with its host.
+                    let host = self.plan.host_of(role).unwrap_or("?").to_string();
+                    link.suspect
+                        .entry(host)
+                        .or_insert_with(|| Instant::now() + END_GRACE);
+                }
+            }
+            Inbound::Data(kind, bytes) => match &link.publishers {
+                Some(p) => self.deliver(kind, &bytes, expect, p, stats)?,
+                None => link.pending.push_back((kind, bytes)),
+            },
+        }
+        Ok(())
+    }
+
+    /// Another host's gateway is ready (exit 2 if it runs another config). Once every
+    /// host is, the stand-ins start and the samples that came early are published.
+    fn host_ready(
+        &self,
+        host: String,
+        hash: String,
+        link: &mut Link,
+        services: &Services,
+        expect: &Expect,
+        stats: &mut LinkStats,
+    ) -> Result<(), Failure> {
+        if hash != self.hash {
+            return Err(Failure::new(2, format!(
+                "host {host} runs another config (hash {hash}, here {}): start every host from the same config and --set overrides",
+                self.hash
+            )));
+        }
+        if !self.plan.others.contains(&host) {
+            return Ok(());
+        }
+        tracing::info!("host {host}'s gateway is ready");
+        self.shared.host_ready(&host);
+        link.ready.insert(host);
+        if link.publishers.is_some() || !self.plan.others.iter().all(|h| link.ready.contains(h)) {
+            return Ok(());
+        }
+        let publishers = self.open_publishers(services)?;
+        for role in self.plan.remote_roles() {
+            let s = StandIn::spawn(&self.run_dir, role).map_err(|e| {
+                Failure::new(1, format!("cannot start the stand-in of {role}: {e}"))
+            })?;
+            link.stand_ins.insert(role, s);
+        }
+        self.shared.set_remote_ready();
+        tracing::info!(
+            "every host is ready: stand-ins of {} running",
+            self.plan
+                .remote_roles()
+                .iter()
+                .map(|r| r.to_string())
+                .collect::<Vec<_>>()
+                .join(", ")
+        );
+        while let Some((kind, bytes)) = link.pending.pop_front() {
+            self.deliver(kind, &bytes, expect, &publishers, stats)?;
+        }
+        link.publishers = Some(publishers);
+        Ok(())
     }
 
     /// A remote role whose end was announced: its stand-in leaves, or dies.

@@ -70,6 +70,14 @@ struct Readers {
     delivery: Vec<Subscriber<Ipc, [DeliveryRecord], StepHeader>>,
 }
 
+/// The Zenoh publishers of the samples this host sends, one per kind (none for a kind
+/// no remote process reads).
+struct Publishers {
+    obs: Option<zenoh::pubsub::Publisher<'static>>,
+    actions: Option<zenoh::pubsub::Publisher<'static>>,
+    delivery: Option<zenoh::pubsub::Publisher<'static>>,
+}
+
 /// Runs the gateway of host `host` for the deployment in `run_dir`.
 pub fn run(run_dir: &Path, host: &str) -> Result<(), Failure> {
     let run = RunDir::open(run_dir).map_err(|e| Failure::new(e.exit_code(), e.to_string()))?;
@@ -85,58 +93,7 @@ pub fn run(run_dir: &Path, host: &str) -> Result<(), Failure> {
         .map_err(|e| Failure::zenoh("open", e))?;
     let (tx, rx) = mpsc::channel::<Inbound>();
     // Subscribers first, tokens later: a host that sees this one's token can send.
-    let _data = {
-        let (tx, keys, me) = (tx.clone(), keys.clone(), plan.host.clone());
-        session
-            .declare_subscriber(keys.all_data())
-            .callback(move |sample| {
-                if let Some(Key::Data(from, kind)) = keys.parse(sample.key_expr().as_str()) {
-                    if from != me {
-                        let _ = tx.send(Inbound::Data(
-                            kind,
-                            sample.payload().to_bytes().into_owned(),
-                        ));
-                    }
-                }
-            })
-            .wait()
-            .map_err(|e| Failure::zenoh("subscribe", e))?
-    };
-    let _ended = {
-        let (tx, keys, me) = (tx.clone(), keys.clone(), plan.host.clone());
-        session
-            .declare_subscriber(keys.all_ended())
-            .callback(move |sample| {
-                if let Some(Key::Ended(from, role, died)) = keys.parse(sample.key_expr().as_str()) {
-                    if from != me {
-                        let _ = tx.send(Inbound::Ended { role, died });
-                    }
-                }
-            })
-            .wait()
-            .map_err(|e| Failure::zenoh("subscribe", e))?
-    };
-    let _tokens = {
-        let (tx, keys, me) = (tx.clone(), keys.clone(), plan.host.clone());
-        session
-            .liveliness()
-            .declare_subscriber(keys.all_tokens())
-            .history(true)
-            .callback(move |sample| {
-                let alive = sample.kind() == zenoh::sample::SampleKind::Put;
-                match keys.parse(sample.key_expr().as_str()) {
-                    Some(Key::Host(host, hash)) if host != me => {
-                        let _ = tx.send(Inbound::Host { host, hash, alive });
-                    }
-                    Some(Key::Role(host, role)) if host != me => {
-                        let _ = tx.send(Inbound::Role { role, alive });
-                    }
-                    _ => {}
-                }
-            })
-            .wait()
-            .map_err(|e| Failure::zenoh("liveliness subscribe", e))?
-    };
+    let _subscriptions = subscribe(&session, &keys, &plan.host, &tx)?;
     drop(tx);
     let inbound = {
         let thread = InboundThread {
@@ -183,6 +140,70 @@ pub fn run(run_dir: &Path, host: &str) -> Result<(), Failure> {
         Some(f) => Err(f),
         None => Ok(()),
     }
+}
+
+/// The Zenoh subscriptions whose callbacks feed the inbound thread (`tx`): the other
+/// hosts' samples, their processes' announced ends, and every host's and role's
+/// liveliness token (with history: tokens declared before this host came).
+fn subscribe(
+    session: &zenoh::Session,
+    keys: &Keys,
+    me: &str,
+    tx: &mpsc::Sender<Inbound>,
+) -> Result<[zenoh::pubsub::Subscriber<()>; 3], Failure> {
+    let data = {
+        let (tx, keys, me) = (tx.clone(), keys.clone(), me.to_string());
+        session
+            .declare_subscriber(keys.all_data())
+            .callback(move |sample| {
+                if let Some(Key::Data(from, kind)) = keys.parse(sample.key_expr().as_str()) {
+                    if from != me {
+                        let _ = tx.send(Inbound::Data(
+                            kind,
+                            sample.payload().to_bytes().into_owned(),
+                        ));
+                    }
+                }
+            })
+            .wait()
+            .map_err(|e| Failure::zenoh("subscribe", e))?
+    };
+    let ended = {
+        let (tx, keys, me) = (tx.clone(), keys.clone(), me.to_string());
+        session
+            .declare_subscriber(keys.all_ended())
+            .callback(move |sample| {
+                if let Some(Key::Ended(from, role, died)) = keys.parse(sample.key_expr().as_str()) {
+                    if from != me {
+                        let _ = tx.send(Inbound::Ended { role, died });
+                    }
+                }
+            })
+            .wait()
+            .map_err(|e| Failure::zenoh("subscribe", e))?
+    };
+    let tokens = {
+        let (tx, keys, me) = (tx.clone(), keys.clone(), me.to_string());
+        session
+            .liveliness()
+            .declare_subscriber(keys.all_tokens())
+            .history(true)
+            .callback(move |sample| {
+                let alive = sample.kind() == zenoh::sample::SampleKind::Put;
+                match keys.parse(sample.key_expr().as_str()) {
+                    Some(Key::Host(host, hash)) if host != me => {
+                        let _ = tx.send(Inbound::Host { host, hash, alive });
+                    }
+                    Some(Key::Role(host, role)) if host != me => {
+                        let _ = tx.send(Inbound::Role { role, alive });
+                    }
+                    _ => {}
+                }
+            })
+            .wait()
+            .map_err(|e| Failure::zenoh("liveliness subscribe", e))?
+    };
+    Ok([data, ended, tokens])
 }
 
 /// `gateway.csv` in the run folder: messages and payload bytes per service and
@@ -234,26 +255,40 @@ impl Outbound<'_> {
             .map_err(|e| Failure::new(6, e.to_string()))?;
         let node = create_node(&iox, "gateway-out").map_err(Failure::iox)?;
         let services = Services::open(&node, self.config).map_err(Failure::iox)?;
-        let t = &self.config.timeouts;
-        let (poll, startup) = (
-            Duration::from_millis(t.liveness_poll_ms),
-            Duration::from_secs_f64(t.startup_s),
-        );
+        self.await_local_processes(&iox, &node, &services)?;
+        let _host = self.announce(hash)?;
+        self.await_other_hosts(&iox, &node)?;
+        let (readers, listeners) = self.stand_in_readers(&services)?;
+        let publishers = Publishers {
+            obs: self.publisher(Kind::Obs)?,
+            actions: self.publisher(Kind::Actions)?,
+            delivery: self.publisher(Kind::Delivery)?,
+        };
+        self.forward_until_done(&iox, &readers, &listeners, &publishers)
+    }
 
-        // 1. This host's processes, with all their ports.
+    /// 1. Waits until this host's processes are alive with all their ports (exit 5
+    /// after `timeouts.startup_s`, naming the missing ones).
+    fn await_local_processes(
+        &self,
+        iox: &iceoryx2::config::Config,
+        node: &Node<Ipc>,
+        services: &Services,
+    ) -> Result<(), Failure> {
+        let startup = Duration::from_secs_f64(self.config.timeouts.startup_s);
         let need = PortCounts::of(&self.plan.local);
         let started = Instant::now();
         loop {
-            let states = survey(&iox, &self.plan.local).map_err(|m| Failure::new(6, m))?;
+            let states = survey(iox, &self.plan.local).map_err(|m| Failure::new(6, m))?;
             let missing: Vec<String> = states
                 .iter()
                 .filter(|(_, s)| *s != PeerState::Alive)
                 .map(|(r, _)| r.to_string())
                 .collect();
             if missing.is_empty() && services.port_counts().covers(&need) {
-                break;
+                return Ok(());
             }
-            if Self::terminated(&node) {
+            if Self::terminated(node) {
                 return Err(Failure::new(
                     130,
                     "terminated while waiting for this host's processes",
@@ -278,11 +313,15 @@ impl Outbound<'_> {
             }
             std::thread::sleep(Duration::from_millis(10));
         }
-        // 2. Announce them, then this host: the others start their stand-ins.
+    }
+
+    /// 2. Announces this host's processes, then the host itself (the token returned):
+    /// the other hosts then start their stand-ins.
+    fn announce(&mut self, hash: &str) -> Result<zenoh::liveliness::LivelinessToken, Failure> {
         for &role in &self.plan.local {
             self.declare(role)?;
         }
-        let _host = self
+        let host = self
             .session
             .liveliness()
             .declare_token(self.keys.host_token(&self.plan.host, hash))
@@ -298,22 +337,28 @@ impl Outbound<'_> {
                 .collect::<Vec<_>>()
                 .join(", ")
         );
+        Ok(host)
+    }
 
-        // 3. Every other host ready: the stand-in readers and listeners.
+    /// 3. Waits until every other host is ready. A local process that ends meanwhile
+    /// is most likely its own start-up wait running out because a host never came up
+    /// (exit 5, naming the host), not a peer lost (exit 3).
+    fn await_other_hosts(
+        &self,
+        iox: &iceoryx2::config::Config,
+        node: &Node<Ipc>,
+    ) -> Result<(), Failure> {
         while !self.shared.remote_ready() {
             if let Some(f) = self.shared.failure() {
                 return Err(f);
             }
-            if Self::terminated(&node) {
+            if Self::terminated(node) {
                 return Err(Failure::new(
                     130,
                     "terminated while waiting for the other hosts",
                 ));
             }
-            if let Some(gone) = self.local_gone(&iox)? {
-                // A local process waits timeouts.startup_s for its peers, the remote
-                // ones among them: it ending now is most likely that wait running out
-                // because a host never came up (exit 5, naming it), not a peer lost.
+            if let Some(gone) = self.local_gone(iox)? {
                 let missing = self.shared.not_ready(&self.plan.others);
                 if missing.is_empty() {
                     return Err(Failure::new(
@@ -331,12 +376,17 @@ impl Outbound<'_> {
             }
             std::thread::sleep(Duration::from_millis(10));
         }
-        let remote = self.plan.remote_roles();
+        Ok(())
+    }
+
+    /// The remote roles' stand-in subscribers (what they read here) and the listeners
+    /// of the wake-ups addressed to them.
+    fn stand_in_readers(&self, s: &Services) -> Result<(Readers, Vec<Listener<Ipc>>), Failure> {
         let mut readers = Readers::default();
         let mut listeners: Vec<Listener<Ipc>> = Vec::new();
-        for &role in &remote {
-            let s = &services;
-            let iox_err = Failure::iox;
+        let iox_err = Failure::iox;
+        let listener_err = |e| Failure::new(6, format!("stand-in listener: {e:?}"));
+        for role in self.plan.remote_roles() {
             match role {
                 Role::World => {
                     readers
@@ -346,7 +396,7 @@ impl Outbound<'_> {
                         s.wake_world
                             .listener_builder()
                             .create()
-                            .map_err(|e| Failure::new(6, format!("stand-in listener: {e:?}")))?,
+                            .map_err(listener_err)?,
                     );
                 }
                 Role::Arbiter => {
@@ -360,7 +410,7 @@ impl Outbound<'_> {
                         s.wake_arbiter
                             .listener_builder()
                             .create()
-                            .map_err(|e| Failure::new(6, format!("stand-in listener: {e:?}")))?,
+                            .map_err(listener_err)?,
                     );
                 }
                 Role::Agent(_) => {
@@ -374,30 +424,38 @@ impl Outbound<'_> {
                         s.wake_agents
                             .listener_builder()
                             .create()
-                            .map_err(|e| Failure::new(6, format!("stand-in listener: {e:?}")))?,
+                            .map_err(listener_err)?,
                     );
                 }
             }
         }
-        let publisher = |kind: Kind| -> Result<Option<zenoh::pubsub::Publisher<'static>>, Failure> {
-            if !self.plan.sends(kind) {
-                return Ok(None);
-            }
-            self.session
-                .declare_publisher(self.keys.data(&self.plan.host, kind))
-                .congestion_control(zenoh::qos::CongestionControl::Block)
-                .express(true)
-                .wait()
-                .map(Some)
-                .map_err(|e| Failure::zenoh("publisher", e))
-        };
-        let (obs_out, actions_out, delivery_out) = (
-            publisher(Kind::Obs)?,
-            publisher(Kind::Actions)?,
-            publisher(Kind::Delivery)?,
-        );
+        Ok((readers, listeners))
+    }
 
-        // 4. Forward until every local process has ended.
+    /// The Zenoh publisher of one kind of sample, where this host sends it.
+    fn publisher(&self, kind: Kind) -> Result<Option<zenoh::pubsub::Publisher<'static>>, Failure> {
+        if !self.plan.sends(kind) {
+            return Ok(None);
+        }
+        self.session
+            .declare_publisher(self.keys.data(&self.plan.host, kind))
+            .congestion_control(zenoh::qos::CongestionControl::Block)
+            .express(true)
+            .wait()
+            .map(Some)
+            .map_err(|e| Failure::zenoh("publisher", e))
+    }
+
+    /// 4. Forwards what the local processes publish, woken by the stand-in listeners,
+    /// until every local process has ended (or the run stops).
+    fn forward_until_done(
+        &mut self,
+        iox: &iceoryx2::config::Config,
+        readers: &Readers,
+        listeners: &[Listener<Ipc>],
+        out: &Publishers,
+    ) -> Result<(), Failure> {
+        let poll = Duration::from_millis(self.config.timeouts.liveness_poll_ms);
         let waitset = WaitSetBuilder::new()
             .create::<Ipc>()
             .map_err(|e| Failure::new(6, format!("waitset: {e:?}")))?;
@@ -411,7 +469,7 @@ impl Outbound<'_> {
         loop {
             let woke = waitset.wait_and_process_once_with_timeout(
                 |_| {
-                    for l in &listeners {
+                    for l in listeners {
                         let _ = l.try_wait(|_| {});
                     }
                     CallbackProgression::Continue
@@ -426,14 +484,14 @@ impl Outbound<'_> {
                 Err(e) => return Err(Failure::new(6, format!("waitset: {e:?}"))),
             }
             if last_survey.elapsed() < poll {
-                self.forward(&readers, &obs_out, &actions_out, &delivery_out, &mut buffer)?;
+                self.forward(readers, out, &mut buffer)?;
                 continue;
             }
             last_survey = Instant::now();
             // Survey first, forward next, retire last: whatever a process that has
             // ended published has left before its token goes.
-            let states = survey(&iox, &self.plan.local).map_err(|m| Failure::new(6, m))?;
-            self.forward(&readers, &obs_out, &actions_out, &delivery_out, &mut buffer)?;
+            let states = survey(iox, &self.plan.local).map_err(|m| Failure::new(6, m))?;
+            self.forward(readers, out, &mut buffer)?;
             if self.retire(&states)? || self.shared.stopping() {
                 return Ok(());
             }
@@ -490,9 +548,7 @@ impl Outbound<'_> {
     fn forward(
         &mut self,
         r: &Readers,
-        obs_out: &Option<zenoh::pubsub::Publisher<'static>>,
-        actions_out: &Option<zenoh::pubsub::Publisher<'static>>,
-        delivery_out: &Option<zenoh::pubsub::Publisher<'static>>,
+        out: &Publishers,
         buffer: &mut Vec<u8>,
     ) -> Result<(), Failure> {
         let recv = |e| Failure::new(6, format!("receive: {e:?}"));
@@ -503,7 +559,7 @@ impl Outbound<'_> {
         };
         for (i, s) in r.obs.iter().enumerate() {
             while let Some(sample) = s.receive().map_err(recv)? {
-                if let (0, Some(p)) = (i, obs_out) {
+                if let (0, Some(p)) = (i, &out.obs) {
                     encode(sample.user_header(), sample.payload(), buffer);
                     put(p, buffer)?;
                     self.sent.count(Kind::Obs, buffer.len());
@@ -512,7 +568,7 @@ impl Outbound<'_> {
         }
         for (i, s) in r.delivery.iter().enumerate() {
             while let Some(sample) = s.receive().map_err(recv)? {
-                if let (0, Some(p)) = (i, delivery_out) {
+                if let (0, Some(p)) = (i, &out.delivery) {
                     encode(sample.user_header(), sample.payload(), buffer);
                     put(p, buffer)?;
                     self.sent.count(Kind::Delivery, buffer.len());
@@ -525,7 +581,7 @@ impl Outbound<'_> {
                     .plan
                     .local
                     .contains(&Role::Agent(sample.user_header().agent as usize));
-                if let (0, Some(p), true) = (i, actions_out, local) {
+                if let (0, Some(p), true) = (i, &out.actions, local) {
                     encode(sample.user_header(), sample.payload(), buffer);
                     put(p, buffer)?;
                     self.sent.count(Kind::Actions, buffer.len());

@@ -130,11 +130,22 @@ pub fn report(dir: &Path) -> Result<(usize, f64), ProcessError> {
             ConfigError::Invalid(format!("{}: not an evaluation folder", dir.display())).into(),
         );
     };
-    let n = cfg.n_agents;
-    let per_instance = ev.episodes.div_ceil(cfg.n_envs as u64);
+    let reported = write_episodes(dir, cfg.n_agents, cfg.n_envs, ev.episodes)?;
+    write_trace(dir, cfg.n_agents)?;
+    Ok(reported)
+}
 
-    // Episodes: the world's (control return, length, how it ended, displacement,
-    // fallen) with the agents' penalty-included returns, averaged over agents.
+/// `eval.csv`: the world's episodes (control return, length, how it ended,
+/// displacement, fallen) with the agents' penalty-included returns, averaged over the
+/// `n` agents; the first `episodes` in the order the instances finished them. Returns
+/// their number and mean return.
+fn write_episodes(
+    dir: &Path,
+    n: usize,
+    n_envs: usize,
+    episodes: u64,
+) -> Result<(usize, f64), ProcessError> {
+    let per_instance = episodes.div_ceil(n_envs as u64);
     let world = Table::read(dir.join("episodes.csv"))?;
     let [w_env, w_ep, w_len, w_ret, w_term, w_disp, w_fallen] = world.cols([
         "env",
@@ -171,7 +182,7 @@ pub fn report(dir: &Path) -> Result<(usize, f64), ProcessError> {
         .filter(|(ep, _, _)| *ep < per_instance)
         .collect();
     rows.sort_by_key(|(ep, env, _)| (*ep, *env));
-    rows.truncate(ev.episodes as usize);
+    rows.truncate(episodes as usize);
     let mut sum = 0.0;
     let mut eval = Vec::with_capacity(rows.len());
     for (i, (ep, env, r)) in rows.iter().enumerate() {
@@ -214,7 +225,17 @@ pub fn report(dir: &Path) -> Result<(usize, f64), ProcessError> {
         eval,
     )?;
 
-    // Trace: one row per step and agent, joined on the step (and agent).
+    let mean = if rows.is_empty() {
+        f64::NAN
+    } else {
+        sum / rows.len() as f64
+    };
+    Ok((rows.len(), mean))
+}
+
+/// `trace.csv`: instance 0's traced episode, one row per step and agent, joined on the
+/// step (and agent) from the world's, the arbiter's and each agent's trace.
+fn write_trace(dir: &Path, n: usize) -> Result<(), ProcessError> {
     let world_trace = Table::read(dir.join("trace-world.csv"))?;
     let w_step = world_trace.col("step")?;
     let by_step: BTreeMap<&str, &CsvRecord> = world_trace
@@ -285,10 +306,5 @@ pub fn report(dir: &Path) -> Result<(usize, f64), ProcessError> {
         ],
         trace,
     )?;
-    let mean = if rows.is_empty() {
-        f64::NAN
-    } else {
-        sum / rows.len() as f64
-    };
-    Ok((rows.len(), mean))
+    Ok(())
 }

@@ -482,6 +482,68 @@ async fn supervise(request: RunRequest) -> Result<u8, Exit> {
     let mut sigterm = signal(SignalKind::terminate())
         .map_err(|e| Exit(1, format!("cannot handle SIGTERM: {e}")))?;
 
+    let out = run_folder(&request)?;
+    let lock = lock_folder(&out)?;
+    let mut resume = None;
+    let config = if request.resume {
+        let step = crate::prepare::resume_step(&out)?;
+        say(format!("resuming {} from step {step}", out.display()));
+        resume = Some(step);
+        RunDir::open(&out)?.config
+    } else {
+        crate::prepare::prepare(request.config.as_ref().unwrap(), &out, &request.overrides)?
+    };
+    let roles = roles_here(&config, request.host.as_deref())?;
+    let out = std::fs::canonicalize(&out).unwrap_or(out);
+    let deployment = Deployment {
+        bin: bin_dir(),
+        roles,
+        host: request.host.clone(),
+        grace: Duration::from_secs_f64(
+            std::env::var("PDC_GRACE_S")
+                .ok()
+                .and_then(|s| s.parse().ok())
+                .unwrap_or(3.0),
+        ),
+        lock_fd: lock.as_raw_fd(),
+        out,
+    };
+    let out = &deployment.out;
+    let iox_config = lay_out_folder(out)?;
+
+    let restarts = config.supervise.restarts;
+    let mut reaped = JoinSet::new();
+    let mut attempt = 1;
+    let mut children = deployment.start(attempt, resume, &mut reaped)?;
+    say(format!(
+        "observers attach with the iceoryx2 config {} (launch/observe.py {})",
+        iox_config.display(),
+        out.display()
+    ));
+    let outcome = loop {
+        let outcome = deployment
+            .watch(children, &mut reaped, &mut sigint, &mut sigterm)
+            .await?;
+        let Outcome::Failed(failed) = &outcome else {
+            break outcome;
+        };
+        if attempt > restarts {
+            break outcome;
+        }
+        // Supervised restart: everything has stopped; clean and start again from the
+        // last common checkpoint (a resume is bit-identical to an uninterrupted run).
+        deployment.clean();
+        let step = deployment.record_restart(attempt, restarts, failed)?;
+        attempt += 1;
+        children = deployment.start(attempt, step, &mut reaped)?;
+    };
+    deployment.clean();
+    drop(lock);
+    Ok(deployment.report(&outcome))
+}
+
+/// The run folder a request names, after the refusals that need no folder (exit 2).
+fn run_folder(request: &RunRequest) -> Result<PathBuf, Exit> {
     let out = match (&request.config, &request.out, request.resume) {
         (_, Some(out), _) => out.clone(),
         (Some(config), None, false) => default_out(config),
@@ -509,59 +571,39 @@ async fn supervise(request: RunRequest) -> Result<u8, Exit> {
             ));
         }
     }
-    let lock = lock_folder(&out)?;
-    let mut resume = None;
-    let config = if request.resume {
-        let step = crate::prepare::resume_step(&out)?;
-        say(format!("resuming {} from step {step}", out.display()));
-        resume = Some(step);
-        RunDir::open(&out)?.config
-    } else {
-        crate::prepare::prepare(request.config.as_ref().unwrap(), &out, &request.overrides)?
-    };
-    let roles = match (&request.host, config.hosts.is_empty()) {
-        (None, true) => Role::all(config.n_agents),
-        (None, false) => {
-            return Err(Exit(
-                2,
-                format!(
-                    "the config places its processes on hosts {}: start each host's share with --host NAME",
-                    config.hosts.keys().cloned().collect::<Vec<_>>().join(", ")
-                ),
-            ))
-        }
-        (Some(host), true) => {
-            return Err(Exit(
-                2,
-                format!("--host {host}: the config has no [hosts] section (a deployment on one machine needs no --host)"),
-            ))
-        }
+    Ok(out)
+}
+
+/// The roles this supervisor starts: every role on one machine, or host `host`'s share
+/// of a config with `[hosts]` (exit 2 where config and `--host` disagree).
+fn roles_here(config: &protocol::Config, host: Option<&str>) -> Result<Vec<Role>, Exit> {
+    let hosts = || config.hosts.keys().cloned().collect::<Vec<_>>().join(", ");
+    match (host, config.hosts.is_empty()) {
+        (None, true) => Ok(Role::all(config.n_agents)),
+        (None, false) => Err(Exit(
+            2,
+            format!(
+                "the config places its processes on hosts {}: start each host's share with --host NAME",
+                hosts()
+            ),
+        )),
+        (Some(host), true) => Err(Exit(
+            2,
+            format!("--host {host}: the config has no [hosts] section (a deployment on one machine needs no --host)"),
+        )),
         (Some(host), false) => config.roles_on(host).ok_or_else(|| {
             Exit(
                 2,
-                format!(
-                    "--host {host}: no such host in [hosts] (hosts: {})",
-                    config.hosts.keys().cloned().collect::<Vec<_>>().join(", ")
-                ),
+                format!("--host {host}: no such host in [hosts] (hosts: {})", hosts()),
             )
-        })?,
-    };
-    let out = std::fs::canonicalize(&out).unwrap_or(out);
-    let deployment = Deployment {
-        bin: bin_dir(),
-        roles,
-        host: request.host.clone(),
-        grace: Duration::from_secs_f64(
-            std::env::var("PDC_GRACE_S")
-                .ok()
-                .and_then(|s| s.parse().ok())
-                .unwrap_or(3.0),
-        ),
-        lock_fd: lock.as_raw_fd(),
-        out,
-    };
-    let out = &deployment.out;
-    // What a crashed earlier run in this folder left behind.
+        }),
+    }
+}
+
+/// Cleans what a crashed earlier run in folder `out` left behind and lays out what
+/// this one writes first: the iceoryx2 config for observers (its path returned), the
+/// pid list, `processes.csv`'s header, `logs/`.
+fn lay_out_folder(out: &Path) -> Result<PathBuf, Exit> {
     crate::clean::clean(out, false).map_err(|e| Exit(1, e.to_string()))?;
     let iox_config = protocol::services::write_iox_config_file(out)?;
     std::fs::write(out.join("pids"), "").map_err(|e| Exit(7, format!("pids: {e}")))?;
@@ -570,30 +612,21 @@ async fn supervise(request: RunRequest) -> Result<u8, Exit> {
         .map_err(|e| Exit(7, format!("processes.csv: {e}")))?;
     std::fs::write(&processes, header).map_err(|e| Exit(7, format!("processes.csv: {e}")))?;
     std::fs::create_dir_all(out.join("logs")).map_err(|e| Exit(7, format!("logs: {e}")))?;
+    Ok(iox_config)
+}
 
-    let restarts = config.supervise.restarts;
-    let mut reaped = JoinSet::new();
-    let mut attempt = 1;
-    let mut children = deployment.start(attempt, resume, &mut reaped)?;
-    say(format!(
-        "observers attach with the iceoryx2 config {} (launch/observe.py {})",
-        iox_config.display(),
-        out.display()
-    ));
-    let outcome = loop {
-        let outcome = deployment
-            .watch(children, &mut reaped, &mut sigint, &mut sigterm)
-            .await?;
-        let Outcome::Failed(failed) = &outcome else {
-            break outcome;
-        };
-        if attempt > restarts {
-            break outcome;
-        }
-        // Supervised restart: everything has stopped; clean and start again from the
-        // last common checkpoint (a resume is bit-identical to an uninterrupted run).
-        deployment.clean();
-        let failed_at = deployment.failed_at();
+impl Deployment {
+    /// Records supervised restart `attempt` of `restarts` after the roles `failed`
+    /// (the first is the cause) in `restarts.csv` and says so; returns the step it
+    /// resumes from (the last common checkpoint; none: from the start).
+    fn record_restart(
+        &self,
+        attempt: u32,
+        restarts: u32,
+        failed: &[String],
+    ) -> Result<Option<u64>, Exit> {
+        let out = &self.out;
+        let failed_at = self.failed_at();
         let step = crate::prepare::resume_step(out).ok();
         let from = step.unwrap_or(0);
         let lost = failed_at.map_or("?".to_string(), |at| at.saturating_sub(from).to_string());
@@ -609,7 +642,7 @@ async fn supervise(request: RunRequest) -> Result<u8, Exit> {
             })
             .unwrap_or_else(|| "?".into());
         let cause = format!("{} exit code {code}", failed[0]);
-        deployment.append_row(
+        self.append_row(
             "restarts.csv",
             &[
                 "restart",
@@ -625,34 +658,36 @@ async fn supervise(request: RunRequest) -> Result<u8, Exit> {
             "restart {attempt}/{restarts} after {cause} (failed: {}): resuming from step {from}, {lost} step(s) lost",
             failed.join(" ")
         ));
-        attempt += 1;
-        children = deployment.start(attempt, step, &mut reaped)?;
-    };
-    deployment.clean();
-    drop(lock);
-    Ok(match outcome {
-        Outcome::Interrupted => {
-            say(format!("interrupted; outputs so far in {}", out.display()));
-            130
+        Ok(step)
+    }
+
+    /// Says how the deployment ended; its exit code (130, 1 or 0).
+    fn report(&self, outcome: &Outcome) -> u8 {
+        let out = &self.out;
+        match outcome {
+            Outcome::Interrupted => {
+                say(format!("interrupted; outputs so far in {}", out.display()));
+                130
+            }
+            Outcome::Failed(failed) => {
+                say(format!(
+                    "FAILED: {} (first: {}); logs in {}/logs",
+                    failed.join(" "),
+                    failed[0],
+                    out.display()
+                ));
+                1
+            }
+            Outcome::Finished => {
+                say(format!(
+                    "all {} processes finished; outputs in {}",
+                    self.roles.len() + self.host.is_some() as usize,
+                    out.display()
+                ));
+                0
+            }
         }
-        Outcome::Failed(failed) => {
-            say(format!(
-                "FAILED: {} (first: {}); logs in {}/logs",
-                failed.join(" "),
-                failed[0],
-                out.display()
-            ));
-            1
-        }
-        Outcome::Finished => {
-            say(format!(
-                "all {} processes finished; outputs in {}",
-                deployment.roles.len() + deployment.host.is_some() as usize,
-                out.display()
-            ));
-            0
-        }
-    })
+    }
 }
 
 #[cfg(test)]

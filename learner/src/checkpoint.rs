@@ -88,6 +88,47 @@ impl Learner {
     /// Restores a checkpoint written by [`Learner::save`] into this learner (built with
     /// the same config and shape). Returns the caller's extra bytes.
     pub fn load(&mut self, path: &Path) -> Result<Vec<u8>, LearnError> {
+        let (meta, tensors) = self.read_checkpoint(path)?;
+        self.load_networks(path, &tensors)?;
+        self.adam_actor
+            .load_state("adam_actor", &tensors)
+            .map_err(|m| err(path, m))?;
+        self.adam_critic
+            .load_state("adam_critic", &tensors)
+            .map_err(|m| err(path, m))?;
+        if let Some(vn) = &mut self.value_norm {
+            let saved = tensors.get("value_norm/stats").ok_or_else(|| {
+                err(
+                    path,
+                    "lacks value_norm/stats (made without learn.value_norm?)",
+                )
+            })?;
+            tch::no_grad(|| vn.stats.copy_(saved));
+        }
+        self.adam_actor.step = meta.progress.adam_steps.0;
+        self.adam_critic.step = meta.progress.adam_steps.1;
+        if self.net.recurrent() {
+            self.load_memory(path, &tensors)?;
+        }
+        let mut rollout = meta.rollout;
+        if !self.rollout.log_probs_dims.is_empty() {
+            let saved = tensors.get("rollout/log_probs_dims").ok_or_else(|| {
+                err(
+                    path,
+                    "lacks rollout/log_probs_dims (made with another learn.priority_ratio?)",
+                )
+            })?;
+            rollout.log_probs_dims = Vec::try_from(saved.to_device(tch::Device::Cpu))
+                .map_err(|e| err(path, format!("rollout/log_probs_dims: {e}")))?;
+        }
+        self.progress = meta.progress;
+        self.rollout = rollout;
+        Ok(meta.extra)
+    }
+
+    /// A checkpoint's metadata and tensors, after the checks that it is one of this
+    /// project's, whole, and made for this learner's shape.
+    fn read_checkpoint(&self, path: &Path) -> Result<(Meta, HashMap<String, Tensor>), LearnError> {
         let bytes = std::fs::read(path).map_err(|e| err(path, e))?;
         if bytes.len() < 16 || &bytes[..8] != MAGIC {
             return Err(err(path, "not a checkpoint of this project (bad magic)"));
@@ -125,6 +166,16 @@ impl Learner {
         .map_err(|e| err(path, e))?
         .into_iter()
         .collect();
+        Ok((meta, tensors))
+    }
+
+    /// Copies the saved actor and critic into this learner's, refusing another
+    /// architecture (a variable either side lacks, or of another shape).
+    fn load_networks(
+        &mut self,
+        path: &Path,
+        tensors: &HashMap<String, Tensor>,
+    ) -> Result<(), LearnError> {
         // A saved network variable this learner lacks means another architecture (the
         // loop below catches the opposite).
         let mine: Vec<String> = [
@@ -172,60 +223,36 @@ impl Learner {
                 }
             }
             Ok(())
-        })?;
-        self.adam_actor
-            .load_state("adam_actor", &tensors)
-            .map_err(|m| err(path, m))?;
-        self.adam_critic
-            .load_state("adam_critic", &tensors)
-            .map_err(|m| err(path, m))?;
-        if let Some(vn) = &mut self.value_norm {
-            let saved = tensors.get("value_norm/stats").ok_or_else(|| {
-                err(
+        })
+    }
+
+    /// Restores a recurrent learner's GRU states (current and rollout).
+    fn load_memory(
+        &mut self,
+        path: &Path,
+        tensors: &HashMap<String, Tensor>,
+    ) -> Result<(), LearnError> {
+        let mut memory = self.memory.clone();
+        for (name, v) in memory.parts_mut() {
+            let key = format!("memory/{name}");
+            let saved = tensors
+                .get(&key)
+                .ok_or_else(|| err(path, format!("lacks {key}")))?;
+            let saved: Vec<f32> = Vec::try_from(saved.to_device(tch::Device::Cpu))
+                .map_err(|e| err(path, format!("{key}: {e}")))?;
+            if saved.len() != v.len() {
+                return Err(err(
                     path,
-                    "lacks value_norm/stats (made without learn.value_norm?)",
-                )
-            })?;
-            tch::no_grad(|| vn.stats.copy_(saved));
-        }
-        self.adam_actor.step = meta.progress.adam_steps.0;
-        self.adam_critic.step = meta.progress.adam_steps.1;
-        if self.net.recurrent() {
-            let mut memory = self.memory.clone();
-            for (name, v) in memory.parts_mut() {
-                let key = format!("memory/{name}");
-                let saved = tensors
-                    .get(&key)
-                    .ok_or_else(|| err(path, format!("lacks {key}")))?;
-                let saved: Vec<f32> = Vec::try_from(saved.to_device(tch::Device::Cpu))
-                    .map_err(|e| err(path, format!("{key}: {e}")))?;
-                if saved.len() != v.len() {
-                    return Err(err(
-                        path,
-                        format!(
-                            "{key} holds {} values, this learner {}",
-                            saved.len(),
-                            v.len()
-                        ),
-                    ));
-                }
-                *v = saved;
+                    format!(
+                        "{key} holds {} values, this learner {}",
+                        saved.len(),
+                        v.len()
+                    ),
+                ));
             }
-            self.memory = memory;
+            *v = saved;
         }
-        let mut rollout = meta.rollout;
-        if !self.rollout.log_probs_dims.is_empty() {
-            let saved = tensors.get("rollout/log_probs_dims").ok_or_else(|| {
-                err(
-                    path,
-                    "lacks rollout/log_probs_dims (made with another learn.priority_ratio?)",
-                )
-            })?;
-            rollout.log_probs_dims = Vec::try_from(saved.to_device(tch::Device::Cpu))
-                .map_err(|e| err(path, format!("rollout/log_probs_dims: {e}")))?;
-        }
-        self.progress = meta.progress;
-        self.rollout = rollout;
-        Ok(meta.extra)
+        self.memory = memory;
+        Ok(())
     }
 }

@@ -525,42 +525,10 @@ impl Waiter {
             }
             if last_survey.elapsed() >= self.liveness_poll {
                 last_survey = Instant::now();
-                let awaited = silent();
-                let surveyed = match survey(self.node.config(), &self.peers) {
-                    Ok(s) => s,
-                    Err(m) => break Err(ipc(m)),
-                };
-                let alive = |r: Role| surveyed.contains(&(r, PeerState::Alive));
-                let gone: Vec<(Role, PeerState)> = surveyed
-                    .iter()
-                    .copied()
-                    .filter(|&(r, s)| match s {
-                        PeerState::Alive => false,
-                        PeerState::Dead => true,
-                        // A peer that left cleanly matters only if we still wait for it.
-                        PeerState::Absent => !allow_exited || awaited.contains(&r),
-                    })
-                    .collect();
-                if !gone.is_empty() {
-                    if allow_exited && gone.iter().all(|&(_, s)| s == PeerState::Absent) {
-                        break Ok(false);
-                    }
-                    break Err(
-                        match blame(&gone, self.me(), &alive, &|r| self.announced(r)) {
-                            Blame::Silent { roots, via } => PeerError::Silent {
-                                waiting: waiting.to_string(),
-                                step,
-                                silence_s: start.elapsed().as_secs_f64(),
-                                peers: roots,
-                                via,
-                            },
-                            Blame::Gone(peers) => PeerError::Gone {
-                                waiting: waiting.to_string(),
-                                step,
-                                peers,
-                            },
-                        },
-                    );
+                if let Some(end) =
+                    self.survey_ends_wait(waiting, step, start, &silent(), allow_exited)
+                {
+                    break end;
                 }
             }
         };
@@ -579,6 +547,62 @@ impl Waiter {
             self.end_announcement();
         }
         result
+    }
+
+    /// One survey of the peers during a wait: how the wait ends, if a peer is gone — a
+    /// clean exit while `allow_exited` and nobody awaited has left (`Ok(false)`), the
+    /// root of a silence a gone peer's verdict names, or the gone peers themselves —
+    /// and `None` while every peer is alive.
+    fn survey_ends_wait(
+        &self,
+        waiting: &str,
+        step: u64,
+        start: Instant,
+        awaited: &[Role],
+        allow_exited: bool,
+    ) -> Option<Result<bool, PeerError>> {
+        let surveyed = match survey(self.node.config(), &self.peers) {
+            Ok(s) => s,
+            Err(message) => {
+                return Some(Err(PeerError::Ipc {
+                    waiting: waiting.to_string(),
+                    message,
+                }))
+            }
+        };
+        let alive = |r: Role| surveyed.contains(&(r, PeerState::Alive));
+        let gone: Vec<(Role, PeerState)> = surveyed
+            .iter()
+            .copied()
+            .filter(|&(r, s)| match s {
+                PeerState::Alive => false,
+                PeerState::Dead => true,
+                // A peer that left cleanly matters only if we still wait for it.
+                PeerState::Absent => !allow_exited || awaited.contains(&r),
+            })
+            .collect();
+        if gone.is_empty() {
+            return None;
+        }
+        if allow_exited && gone.iter().all(|&(_, s)| s == PeerState::Absent) {
+            return Some(Ok(false));
+        }
+        Some(Err(
+            match blame(&gone, self.me(), &alive, &|r| self.announced(r)) {
+                Blame::Silent { roots, via } => PeerError::Silent {
+                    waiting: waiting.to_string(),
+                    step,
+                    silence_s: start.elapsed().as_secs_f64(),
+                    peers: roots,
+                    via,
+                },
+                Blame::Gone(peers) => PeerError::Gone {
+                    waiting: waiting.to_string(),
+                    step,
+                    peers,
+                },
+            },
+        ))
     }
 
     /// Sleeps up to `sleep` on the node; true if SIGINT or SIGTERM asked this process to
