@@ -265,17 +265,29 @@ impl Arbiter {
                 Ok(())
             })?;
             if (t + 1) % stats_every == 0 || t + 1 == steps {
-                self.csv.write(&self.window.csv_row(
-                    self.window_start,
-                    t + 1,
-                    self.run.config.n_envs,
-                    full_bits,
-                ))?;
-                self.total.merge(&self.window);
-                self.window = RadioStats::default();
-                self.window_start = t + 1;
+                self.close_window(t + 1, full_bits)?;
             }
         }
+        self.finish(steps, full_bits)
+    }
+
+    /// Writes the `arbiter.csv` row of the rounds since the last one, up to step `end`,
+    /// and starts the next window.
+    fn close_window(&mut self, end: u64, full_bits: u64) -> Result<(), ProcessError> {
+        self.csv.write(&self.window.csv_row(
+            self.window_start,
+            end,
+            self.run.config.n_envs,
+            full_bits,
+        ))?;
+        self.total.merge(&self.window);
+        self.window = RadioStats::default();
+        self.window_start = end;
+        Ok(())
+    }
+
+    /// Closes the CSV files and writes the run's summary.
+    fn finish(self, steps: u64, full_bits: u64) -> Result<Summary, ProcessError> {
         self.csv.finish()?;
         if let Some(w) = self.trace {
             w.finish()?;
