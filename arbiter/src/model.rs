@@ -76,6 +76,12 @@ impl Instance {
     }
 }
 
+/// A checkpoint's bytes that are not a network state of this configuration (what is
+/// wrong with them).
+#[derive(Debug, thiserror::Error)]
+#[error("{0}")]
+pub struct UndecodableState(pub String);
+
 /// The network of all E instances of a deployment.
 #[derive(Debug, Clone)]
 pub struct NetworkModel {
@@ -138,15 +144,15 @@ impl NetworkModel {
     }
 
     /// Restores a state taken by [`NetworkModel::snapshot`] of the same configuration.
-    pub fn restore(&mut self, bytes: &[u8]) -> Result<(), String> {
-        let (rng, instances): (ChaCha8Rng, Vec<Instance>) =
-            postcard::from_bytes(bytes).map_err(|e| format!("network state: {e}"))?;
+    pub fn restore(&mut self, bytes: &[u8]) -> Result<(), UndecodableState> {
+        let (rng, instances): (ChaCha8Rng, Vec<Instance>) = postcard::from_bytes(bytes)
+            .map_err(|e| UndecodableState(format!("network state: {e}")))?;
         if instances.len() != self.instances.len() {
-            return Err(format!(
+            return Err(UndecodableState(format!(
                 "network state has {} instances, this run {}",
                 instances.len(),
                 self.instances.len()
-            ));
+            )));
         }
         self.rng = rng;
         self.instances = instances;

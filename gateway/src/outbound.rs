@@ -83,7 +83,7 @@ pub fn run(run_dir: &Path, host: &str) -> Result<(), Failure> {
     let run = RunDir::open(run_dir).map_err(|e| Failure::new(e.exit_code(), e.to_string()))?;
     let run_dir: PathBuf = std::fs::canonicalize(run_dir).unwrap_or_else(|_| run_dir.to_path_buf());
     let config = run.config.clone();
-    let plan = Plan::new(&config, host).map_err(|m| Failure::new(2, m))?;
+    let plan = Plan::new(&config, host).map_err(|e| Failure::new(2, e.to_string()))?;
     let keys = Keys::new(&config.gateway.name);
     let hash = config_hash(&config);
     let shared = Arc::new(Shared::default());

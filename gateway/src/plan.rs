@@ -6,6 +6,7 @@
 //! a node of its name (a `gateway stand-in` child process), so that their liveness
 //! surveys find it, dead when it died.
 
+use protocol::config::ConfigError;
 use protocol::peers::Role;
 use protocol::Config;
 
@@ -66,15 +67,15 @@ pub struct Plan {
 
 impl Plan {
     /// The plan of host `host` (an error names the hosts there are).
-    pub fn new(config: &Config, host: &str) -> Result<Self, String> {
+    pub fn new(config: &Config, host: &str) -> Result<Self, ConfigError> {
         if config.hosts.is_empty() {
-            return Err("the config has no [hosts] section: a gateway links the hosts of a deployment across machines".into());
+            return Err(ConfigError::Invalid("the config has no [hosts] section: a gateway links the hosts of a deployment across machines".into()));
         }
         let local = config.roles_on(host).ok_or_else(|| {
-            format!(
+            ConfigError::Invalid(format!(
                 "no host {host:?} in [hosts] (hosts: {})",
                 config.hosts.keys().cloned().collect::<Vec<_>>().join(", ")
-            )
+            ))
         })?;
         let others: Vec<String> = config
             .hosts
@@ -258,12 +259,12 @@ mod tests {
         assert!(b.sends(Kind::Actions) && !b.sends(Kind::Obs));
         assert!(b.receives(Kind::Obs) && b.receives(Kind::Delivery));
         assert_eq!(b.host_of(Role::World), Some("a"));
-        let err = Plan::new(&c, "c").unwrap_err();
+        let err = Plan::new(&c, "c").unwrap_err().to_string();
         assert!(
             err.contains("no host \"c\" in [hosts] (hosts: a, b)"),
             "{err}"
         );
-        let err = Plan::new(&config(""), "a").unwrap_err();
+        let err = Plan::new(&config(""), "a").unwrap_err().to_string();
         assert!(err.contains("no [hosts] section"), "{err}");
     }
 

@@ -27,7 +27,7 @@ pub trait Environment: Send {
     /// The instance's whole state, for checkpoints.
     fn snapshot(&self) -> Vec<u8>;
     /// Restores a state taken by [`Environment::snapshot`].
-    fn restore(&mut self, bytes: &[u8]) -> Result<(), String>;
+    fn restore(&mut self, bytes: &[u8]) -> Result<(), EnvError>;
     /// Facts of the episode that just ended, read before its reset (none by default).
     fn episode_facts(&self) -> EpisodeFacts {
         EpisodeFacts::default()
@@ -73,8 +73,10 @@ macro_rules! postcard_state {
         fn snapshot(&self) -> Vec<u8> {
             postcard::to_allocvec(self).expect("environment state serialises")
         }
-        fn restore(&mut self, bytes: &[u8]) -> Result<(), String> {
-            *self = postcard::from_bytes(bytes).map_err(|e| format!("environment state: {e}"))?;
+        fn restore(&mut self, bytes: &[u8]) -> Result<(), $crate::env::EnvError> {
+            *self = postcard::from_bytes(bytes).map_err(|e| {
+                $crate::env::EnvError::Undecodable(format!("environment state: {e}"))
+            })?;
             Ok(())
         }
     };
@@ -92,9 +94,24 @@ pub fn dims(config: &Config) -> Dims {
     }
 }
 
+/// Why an environment could not be made or restored.
+#[derive(Debug, thiserror::Error)]
+pub enum EnvError {
+    /// The configured environment cannot run here (a Box2D interpreter that does not
+    /// start or lacks PettingZoo): a configuration problem, exit 2.
+    #[error("{0}")]
+    Unavailable(String),
+    /// A checkpoint's bytes are not a state of this environment and configuration.
+    #[error("{0}")]
+    Undecodable(String),
+    /// The environment's server (Box2D's Python process) failed; the message says how.
+    #[error("{0}")]
+    Server(String),
+}
+
 /// Builds one instance of the configured environment. Only `physics = "box2d"` can
 /// fail (its Python server may not start); the message says why.
-pub fn make_env(config: &Config) -> Result<Box<dyn Environment>, String> {
+pub fn make_env(config: &Config) -> Result<Box<dyn Environment>, EnvError> {
     Ok(match (config.env, config.physics) {
         (EnvKind::Coverage, _) => Box::new(Coverage::new(config.n_agents, config.n_landmarks())),
         (EnvKind::Formation, _) => Box::new(Formation::new(config.n_agents)),
@@ -109,7 +126,7 @@ pub fn make_env(config: &Config) -> Result<Box<dyn Environment>, String> {
                 config.n_agents,
                 config.forward_reward as f32,
             )
-            .map_err(|e| format!("physics = \"box2d\": {e}"))?,
+            .map_err(|e| EnvError::Unavailable(format!("physics = \"box2d\": {e}")))?,
         ),
     })
 }

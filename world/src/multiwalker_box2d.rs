@@ -22,7 +22,7 @@ use std::process::{Child, ChildStdin, ChildStdout, Command, Stdio};
 use rand::RngCore;
 use rand_chacha::ChaCha8Rng;
 
-use crate::env::{Dims, Environment, EpisodeFacts};
+use crate::env::{Dims, EnvError, Environment, EpisodeFacts};
 use crate::multiwalker::Multiwalker;
 
 /// The server's source, run with `python -c`.
@@ -195,7 +195,7 @@ pub struct Box2dMultiwalker {
 impl Box2dMultiwalker {
     /// Starts the instance's server on [`python`] and waits until it is ready (its
     /// first episode is drawn by the first [`Environment::reset`]).
-    pub fn new(n_walkers: usize, forward_reward: f32) -> Result<Self, String> {
+    pub fn new(n_walkers: usize, forward_reward: f32) -> Result<Self, EnvError> {
         Self::with_python(&python(), n_walkers, forward_reward)
     }
 
@@ -204,10 +204,11 @@ impl Box2dMultiwalker {
         python: &str,
         n_walkers: usize,
         forward_reward: f32,
-    ) -> Result<Self, String> {
+    ) -> Result<Self, EnvError> {
         Ok(Self {
             n: n_walkers,
-            server: Server::start(python, n_walkers, forward_reward)?,
+            server: Server::start(python, n_walkers, forward_reward)
+                .map_err(EnvError::Unavailable)?,
             episode: Episode::default(),
             last: Reply {
                 obs: vec![0.0; n_walkers * OBS],
@@ -276,10 +277,10 @@ impl Environment for Box2dMultiwalker {
     fn snapshot(&self) -> Vec<u8> {
         postcard::to_allocvec(&self.episode).expect("an episode serialises")
     }
-    fn restore(&mut self, bytes: &[u8]) -> Result<(), String> {
-        self.episode =
-            postcard::from_bytes(bytes).map_err(|e| format!("Box2D episode state: {e}"))?;
-        self.last = self.replay()?;
+    fn restore(&mut self, bytes: &[u8]) -> Result<(), EnvError> {
+        self.episode = postcard::from_bytes(bytes)
+            .map_err(|e| EnvError::Undecodable(format!("Box2D episode state: {e}")))?;
+        self.last = self.replay().map_err(EnvError::Server)?;
         Ok(())
     }
     fn episode_facts(&self) -> EpisodeFacts {
@@ -435,6 +436,7 @@ for a in [{actions}]:
         assert!(b
             .restore(b"\xff\xff\xff")
             .unwrap_err()
+            .to_string()
             .contains("Box2D episode state"));
     }
 
@@ -462,7 +464,8 @@ for a in [{actions}]:
     fn an_interpreter_that_cannot_start_or_lacks_pettingzoo_is_named() {
         let e = Box2dMultiwalker::with_python("/nonexistent/python", 3, 5.0)
             .err()
-            .unwrap();
+            .unwrap()
+            .to_string();
         assert!(e.contains("cannot start /nonexistent/python"), "{e}");
         assert!(e.contains("launch/setup-box2d.sh"), "{e}");
         // The venv's own interpreter without its site-packages (-S): no PettingZoo.
@@ -478,7 +481,8 @@ for a in [{actions}]:
         std::fs::set_permissions(&bare, std::fs::Permissions::from_mode(0o755)).unwrap();
         let e = Box2dMultiwalker::with_python(bare.to_str().unwrap(), 3, 5.0)
             .err()
-            .unwrap();
+            .unwrap()
+            .to_string();
         std::fs::remove_dir_all(&dir).unwrap();
         assert!(e.contains("cannot import PettingZoo's multiwalker"), "{e}");
         assert!(e.contains("launch/setup-box2d.sh"), "{e}");

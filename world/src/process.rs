@@ -19,7 +19,7 @@ use protocol::tables::CsvWriter;
 use serde::Serialize;
 use tracing::info;
 
-use crate::env::Dims;
+use crate::env::{Dims, EnvError};
 use crate::{EpisodeRecord, VecEnv};
 
 /// Evaluation: instance 0's traced episode is drawn every this many steps
@@ -49,7 +49,7 @@ pub struct WorldStep {
 
 impl WorldStep {
     /// Fails only where an instance cannot be built (a Box2D server that does not start).
-    pub fn new(config: &protocol::Config) -> Result<Self, String> {
+    pub fn new(config: &protocol::Config) -> Result<Self, EnvError> {
         let dims = crate::env::dims(config);
         let (n, e, c) = (config.n_agents, config.n_envs, dims.control);
         Ok(Self {
@@ -142,8 +142,9 @@ impl World {
     /// Joins the deployment of `run` (from its checkpoint at `resume_step`, if given).
     pub fn open(run: RunDir, resume_step: Option<u64>) -> Result<Self, ProcessError> {
         let cfg = &run.config;
-        let mut work = WorldStep::new(cfg)
-            .map_err(|e| ProcessError::Config(protocol::config::ConfigError::Invalid(e)))?;
+        let mut work = WorldStep::new(cfg).map_err(|e| {
+            ProcessError::Config(protocol::config::ConfigError::Invalid(e.to_string()))
+        })?;
         let (mut n_episodes, mut return_sum) = (0, 0.0);
         let first_step = resume_step.unwrap_or(0);
         if let Some(step) = resume_step {

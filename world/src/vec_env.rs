@@ -11,7 +11,7 @@ use protocol::seeds::{derive, Stream};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
-use crate::env::{make_env, Environment, EpisodeFacts};
+use crate::env::{make_env, EnvError, Environment, EpisodeFacts};
 
 /// One finished episode of one instance.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -67,7 +67,7 @@ pub struct VecEnv {
 
 impl VecEnv {
     /// E instances of the configured environment, each reset to its first episode.
-    pub fn new(config: &Config) -> Result<Self, String> {
+    pub fn new(config: &Config) -> Result<Self, EnvError> {
         let e = config.n_envs;
         let threads = config.world_threads().min(e);
         let pool = (threads > 1).then(|| {
@@ -127,15 +127,15 @@ impl VecEnv {
     }
 
     /// Restores a state taken by [`VecEnv::snapshot`] of the same configuration.
-    pub fn restore(&mut self, bytes: &[u8]) -> Result<(), String> {
-        let state: VecEnvState =
-            postcard::from_bytes(bytes).map_err(|e| format!("world state: {e}"))?;
+    pub fn restore(&mut self, bytes: &[u8]) -> Result<(), EnvError> {
+        let state: VecEnvState = postcard::from_bytes(bytes)
+            .map_err(|e| EnvError::Undecodable(format!("world state: {e}")))?;
         if state.envs.len() != self.envs.len() {
-            return Err(format!(
+            return Err(EnvError::Undecodable(format!(
                 "world state has {} instances, this run {}",
                 state.envs.len(),
                 self.envs.len()
-            ));
+            )));
         }
         for (env, bytes) in self.envs.iter_mut().zip(&state.envs) {
             env.restore(bytes)?;
