@@ -279,7 +279,7 @@ impl Outbound<'_> {
         let need = PortCounts::of(&self.plan.local);
         let started = Instant::now();
         loop {
-            let states = survey(iox, &self.plan.local).map_err(|m| Failure::new(6, m))?;
+            let states = survey(iox, &self.plan.local).map_err(Failure::iox)?;
             let missing: Vec<String> = states
                 .iter()
                 .filter(|(_, s)| *s != PeerState::Alive)
@@ -490,7 +490,7 @@ impl Outbound<'_> {
             last_survey = Instant::now();
             // Survey first, forward next, retire last: whatever a process that has
             // ended published has left before its token goes.
-            let states = survey(iox, &self.plan.local).map_err(|m| Failure::new(6, m))?;
+            let states = survey(iox, &self.plan.local).map_err(Failure::iox)?;
             self.forward(readers, out, &mut buffer)?;
             if self.retire(&states)? || self.shared.stopping() {
                 return Ok(());
@@ -511,7 +511,7 @@ impl Outbound<'_> {
 
     /// A local role that is no longer alive, if any.
     fn local_gone(&self, iox: &iceoryx2::config::Config) -> Result<Option<Role>, Failure> {
-        let states = survey(iox, &self.plan.local).map_err(|m| Failure::new(6, m))?;
+        let states = survey(iox, &self.plan.local).map_err(Failure::iox)?;
         Ok(states
             .iter()
             .find(|(_, s)| *s != PeerState::Alive)

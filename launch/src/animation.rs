@@ -6,6 +6,24 @@ use std::path::{Path, PathBuf};
 
 use resvg::{tiny_skia, usvg};
 
+/// Why an animation could not be made (the frames, the font or the encoding; the
+/// message says which and why).
+#[derive(Debug, thiserror::Error)]
+#[error("animation: {0}")]
+pub struct AnimationError(String);
+
+impl From<String> for AnimationError {
+    fn from(message: String) -> Self {
+        Self(message)
+    }
+}
+
+impl From<&str> for AnimationError {
+    fn from(message: &str) -> Self {
+        Self(message.to_string())
+    }
+}
+
 /// How the animation is drawn.
 #[derive(Debug, Clone)]
 pub struct AnimationOptions {
@@ -18,7 +36,7 @@ pub struct AnimationOptions {
 }
 
 /// The frames of an evaluation folder in step order: `(step, path)`.
-pub fn frames(eval_dir: &Path) -> Result<Vec<(u64, PathBuf)>, String> {
+pub fn frames(eval_dir: &Path) -> Result<Vec<(u64, PathBuf)>, AnimationError> {
     let dir = eval_dir.join("frames");
     let entries = std::fs::read_dir(&dir).map_err(|e| {
         format!(
@@ -40,14 +58,14 @@ pub fn frames(eval_dir: &Path) -> Result<Vec<(u64, PathBuf)>, String> {
         }
     }
     if frames.is_empty() {
-        return Err(format!("{}: no frame-STEP.svg files", dir.display()));
+        return Err(format!("{}: no frame-STEP.svg files", dir.display()).into());
     }
     frames.sort();
     Ok(frames)
 }
 
 /// Adds one line of text at the bottom of an SVG document.
-pub fn with_caption(svg: &str, caption: &str) -> Result<String, String> {
+pub fn with_caption(svg: &str, caption: &str) -> Result<String, AnimationError> {
     let end = svg
         .rfind("</svg>")
         .ok_or("a frame is not an SVG document")?;
@@ -64,7 +82,7 @@ pub fn with_caption(svg: &str, caption: &str) -> Result<String, String> {
 }
 
 /// Rasterises `frames` (SVG documents, each with its caption) into one looping GIF.
-pub fn gif(frames: &[String], options: &AnimationOptions) -> Result<Vec<u8>, String> {
+pub fn gif(frames: &[String], options: &AnimationOptions) -> Result<Vec<u8>, AnimationError> {
     let mut usvg_options = usvg::Options::default();
     let db = usvg_options.fontdb_mut();
     let font = std::fs::read(&options.font)
@@ -163,7 +181,9 @@ mod tests {
 
     #[test]
     fn a_missing_frames_folder_is_named() {
-        let e = frames(Path::new("/nonexistent/eval-1")).unwrap_err();
+        let e = frames(Path::new("/nonexistent/eval-1"))
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("/nonexistent/eval-1/frames"), "{e}");
     }
 }

@@ -20,7 +20,7 @@ pub struct CleanReport {
 pub fn clean(run_dir: &Path, force: bool) -> Result<CleanReport, ProcessError> {
     let prefix = deployment_prefix(run_dir);
     let config = iox_config(&prefix)?;
-    let dead_nodes_cleaned = clean_dead_nodes(&config).map_err(ProcessError::Protocol)?;
+    let dead_nodes_cleaned = clean_dead_nodes(&config)?;
     let mut report = CleanReport {
         dead_nodes_cleaned,
         ..Default::default()

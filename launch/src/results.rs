@@ -10,6 +10,9 @@
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
+use protocol::config::ConfigError;
+use protocol::runtime::ProcessError;
+
 pub use protocol::PAPER_EPISODE_LENGTH;
 
 /// Which curve.
@@ -43,7 +46,7 @@ pub type Series = Vec<(f64, f64)>;
 /// past the header, and the header.
 fn open_metrics(
     dir: &Path,
-) -> Result<(PathBuf, csv::Reader<std::fs::File>, csv::StringRecord), String> {
+) -> Result<(PathBuf, csv::Reader<std::fs::File>, csv::StringRecord), ProcessError> {
     let file = dir.join("metrics-agent-0.csv");
     let file = if file.exists() {
         file
@@ -51,22 +54,22 @@ fn open_metrics(
         dir.join("metrics-agent-0.csv.partial")
     };
     let mut reader =
-        csv::Reader::from_path(&file).map_err(|e| format!("{}: {e}", file.display()))?;
+        csv::Reader::from_path(&file).map_err(|e| ProcessError::undecodable(&file, e))?;
     let headers = reader
         .headers()
-        .map_err(|e| format!("{}: {e}", file.display()))?
+        .map_err(|e| ProcessError::undecodable(&file, e))?
         .clone();
     Ok((file, reader, headers))
 }
 
 /// Reads agent 0's metrics of a run (final or `.partial`) into each quantity's series.
-pub fn read_run(dir: &Path) -> Result<BTreeMap<Quantity, Series>, String> {
+pub fn read_run(dir: &Path) -> Result<BTreeMap<Quantity, Series>, ProcessError> {
     let (file, mut reader, headers) = open_metrics(dir)?;
     let col = |name: &str| {
         headers
             .iter()
             .position(|h| h == name)
-            .ok_or_else(|| format!("{}: no column {name}", file.display()))
+            .ok_or_else(|| ProcessError::undecodable(&file, format!("no column {name}")))
     };
     let steps = col("env_steps")?;
     let columns = [
@@ -195,9 +198,11 @@ pub fn parse_run_name(name: &str) -> Option<(String, String, u64)> {
 }
 
 /// The runs of an experiment folder, grouped by (setting, method): their folders.
-pub fn group_runs(exp_dir: &Path) -> Result<BTreeMap<(String, String), Vec<PathBuf>>, String> {
+pub fn group_runs(
+    exp_dir: &Path,
+) -> Result<BTreeMap<(String, String), Vec<PathBuf>>, ProcessError> {
     let mut groups: BTreeMap<(String, String), Vec<PathBuf>> = BTreeMap::new();
-    let entries = std::fs::read_dir(exp_dir).map_err(|e| format!("{}: {e}", exp_dir.display()))?;
+    let entries = std::fs::read_dir(exp_dir).map_err(|e| ProcessError::read(exp_dir, e))?;
     let mut dirs: Vec<PathBuf> = entries
         .filter_map(|e| e.ok())
         .map(|e| e.path())
@@ -226,17 +231,17 @@ pub struct Bandwidth {
 }
 
 /// Reads `arbiter_summary.toml` of a finished run.
-pub fn read_bandwidth(dir: &Path) -> Result<Bandwidth, String> {
+pub fn read_bandwidth(dir: &Path) -> Result<Bandwidth, ProcessError> {
     let path = dir.join("arbiter_summary.toml");
-    let text = std::fs::read_to_string(&path).map_err(|e| format!("{}: {e}", path.display()))?;
+    let text = std::fs::read_to_string(&path).map_err(|e| ProcessError::read(&path, e))?;
     let table: toml::Table = text
         .parse()
-        .map_err(|e| format!("{}: {e}", path.display()))?;
+        .map_err(|e| ProcessError::undecodable(&path, e))?;
     let get = |k: &str| {
         table
             .get(k)
             .and_then(|v| v.as_float().or_else(|| v.as_integer().map(|i| i as f64)))
-            .ok_or_else(|| format!("{}: no {k}", path.display()))
+            .ok_or_else(|| ProcessError::undecodable(&path, format!("no {k}")))
     };
     Ok(Bandwidth {
         bytes_per_round: get("bytes_per_round")?,
@@ -326,14 +331,14 @@ pub const FINALS_HEADER: [&str; 20] = [
 ];
 
 /// Reads a run folder's finals (its metrics, final or `.partial`).
-pub fn run_finals(dir: &Path, fraction: f64) -> Result<RunFinals, String> {
+pub fn run_finals(dir: &Path, fraction: f64) -> Result<RunFinals, ProcessError> {
     let name = dir
         .file_name()
         .unwrap_or_default()
         .to_string_lossy()
         .to_string();
-    let (setting, method, seed) =
-        parse_run_name(&name).ok_or_else(|| format!("{}: not a run folder name", dir.display()))?;
+    let (setting, method, seed) = parse_run_name(&name)
+        .ok_or_else(|| ConfigError::Invalid(format!("{}: not a run folder name", dir.display())))?;
     let (file, mut reader, headers) = open_metrics(dir)?;
     let mut rows: Vec<BTreeMap<String, f64>> = Vec::new();
     for record in reader.records() {
@@ -349,7 +354,7 @@ pub fn run_finals(dir: &Path, fraction: f64) -> Result<RunFinals, String> {
         rows.push(row);
     }
     if rows.is_empty() {
-        return Err(format!("{}: no updates yet", file.display()));
+        return Err(ProcessError::undecodable(&file, "no updates yet"));
     }
     let k = ((rows.len() as f64 * fraction).ceil() as usize).clamp(1, rows.len());
     let last = &rows[rows.len() - k..];

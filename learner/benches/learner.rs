@@ -62,7 +62,7 @@ fn main() {
             cfg.learn = Default::default();
             let mut cfg =
                 Config::from_toml(&cfg.to_toml(), file, &sets_owned(sets)).expect("overrides");
-            cfg.learn.device = "cpu".into();
+            cfg.learn.device = protocol::config::ComputeDevice::Cpu;
             bench_case(&name, &cfg, updates);
         }
     }

@@ -171,7 +171,7 @@ impl Adam {
     }
 
     /// Restores moments saved by [`Adam::state`]; fails naming a missing tensor.
-    pub fn load_state(
+    pub(crate) fn load_state(
         &mut self,
         prefix: &str,
         tensors: &std::collections::HashMap<String, Tensor>,

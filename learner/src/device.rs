@@ -9,6 +9,7 @@
 
 use std::ffi::CString;
 
+use protocol::config::ComputeDevice;
 use tch::Device;
 
 /// libtorch's lib folder at build time (torch-sys's `DEP_TCH_LIBTORCH_LIB`), if known.
@@ -17,12 +18,12 @@ const LIBTORCH_LIB: Option<&str> = option_env!("PDC_LIBTORCH_LIB");
 /// The device for `learn.device`: `cpu`, or `cuda`, which is GPU 0 where libtorch sees a
 /// CUDA device and the CPU otherwise. The second value says why a `cuda` request runs
 /// on the CPU (for the caller's log).
-pub fn select(requested: &str) -> (Device, Option<String>) {
-    if requested != "cuda" {
+pub fn select(requested: ComputeDevice) -> (Device, Option<String>) {
+    if requested != ComputeDevice::Cuda {
         return (Device::Cpu, None);
     }
     if let Err(why) = load_cuda_backend() {
-        return (Device::Cpu, Some(why));
+        return (Device::Cpu, Some(why.to_string()));
     }
     if tch::Cuda::is_available() {
         (Device::Cuda(0), None)
@@ -36,7 +37,7 @@ pub fn select(requested: &str) -> (Device, Option<String>) {
 /// folder first, then the loader's search path (our binaries' RUNPATH). It must come
 /// before anything asks libtorch about CUDA: libtorch looks its CUDA hooks up once and
 /// keeps the answer.
-pub fn load_cuda_backend() -> Result<(), String> {
+pub fn load_cuda_backend() -> Result<(), CudaBackendMissing> {
     let mut tried = Vec::new();
     let candidates = LIBTORCH_LIB
         .map(|dir| format!("{dir}/libtorch_cuda.so"))
@@ -61,11 +62,13 @@ pub fn load_cuda_backend() -> Result<(), String> {
         };
         tried.push(format!("{candidate}: {err}"));
     }
-    Err(format!(
-        "libtorch's CUDA backend could not be loaded ({})",
-        tried.join("; ")
-    ))
+    Err(CudaBackendMissing(tried.join("; ")))
 }
+
+/// `libtorch_cuda.so` could not be loaded: each place tried, with the loader's reason.
+#[derive(Debug, thiserror::Error)]
+#[error("libtorch's CUDA backend could not be loaded ({0})")]
+pub struct CudaBackendMissing(String);
 
 #[cfg(test)]
 mod tests {
@@ -73,6 +76,6 @@ mod tests {
 
     #[test]
     fn cpu_is_cpu() {
-        assert_eq!(select("cpu"), (Device::Cpu, None));
+        assert_eq!(select(ComputeDevice::Cpu), (Device::Cpu, None));
     }
 }

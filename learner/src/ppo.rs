@@ -89,7 +89,7 @@ impl Learner {
         seed: u64,
         agent: usize,
     ) -> Result<Self, LearnError> {
-        let (device, cpu_fallback) = crate::device::select(&cfg.device);
+        let (device, cpu_fallback) = crate::device::select(cfg.device);
         let a = shape.action_dim();
         let init_seed = seeds::derive(seed, Stream::LearnerInit, agent as u64);
         let net = ActorCritic::new(

@@ -11,7 +11,7 @@ use tch::{Device, Kind, Tensor};
 #[test]
 fn cuda_request_loads_the_backend_and_falls_back_to_cpu_without_a_gpu() {
     learner::device::load_cuda_backend().expect("libtorch_cuda.so loads");
-    let (device, why) = learner::device::select("cuda");
+    let (device, why) = learner::device::select(protocol::config::ComputeDevice::Cuda);
     match Tensor::f_zeros([2], (Kind::Float, Device::Cuda(0))) {
         Ok(t) => {
             assert_eq!(t.device(), Device::Cuda(0));

@@ -14,7 +14,7 @@ use iceoryx2::port::listener::{Listener, ListenerWaitError};
 use iceoryx2::prelude::CallbackProgression;
 
 use crate::ports::WireError;
-use crate::services::Ipc;
+use crate::services::{Ipc, ServiceError};
 
 /// A process of a deployment, named as its iceoryx2 node is.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash)]
@@ -142,7 +142,7 @@ fn names(peers: &[Role]) -> String {
 pub fn survey(
     config: &iceoryx2::config::Config,
     peers: &[Role],
-) -> Result<Vec<(Role, PeerState)>, String> {
+) -> Result<Vec<(Role, PeerState)>, ServiceError> {
     let mut states: Vec<(Role, PeerState)> =
         peers.iter().map(|&r| (r, PeerState::Absent)).collect();
     let names: Vec<String> = peers.iter().map(|r| r.node_name()).collect();
@@ -162,14 +162,14 @@ pub fn survey(
         }
         CallbackProgression::Continue
     })
-    .map_err(|e| format!("Node::list: {e:?}"))?;
+    .map_err(|e| ServiceError::iox("Node::list", e))?;
     states.sort_by_key(|&(r, s)| (s != PeerState::Dead, r));
     Ok(states)
 }
 
 /// Removes the resources of dead nodes under this deployment's prefix. Returns how many
 /// dead nodes were cleaned.
-pub fn clean_dead_nodes(config: &iceoryx2::config::Config) -> Result<u64, String> {
+pub fn clean_dead_nodes(config: &iceoryx2::config::Config) -> Result<u64, ServiceError> {
     let mut cleaned = 0;
     let mut dead = Vec::new();
     Node::<Ipc>::list(config, |node| {
@@ -178,7 +178,7 @@ pub fn clean_dead_nodes(config: &iceoryx2::config::Config) -> Result<u64, String
         }
         CallbackProgression::Continue
     })
-    .map_err(|e| format!("Node::list: {e:?}"))?;
+    .map_err(|e| ServiceError::iox("Node::list", e))?;
     for view in dead {
         if view.try_remove_stale_resources().is_ok() {
             cleaned += 1;
@@ -563,10 +563,10 @@ impl Waiter {
     ) -> Option<Result<bool, PeerError>> {
         let surveyed = match survey(self.node.config(), &self.peers) {
             Ok(s) => s,
-            Err(message) => {
+            Err(e) => {
                 return Some(Err(PeerError::Ipc {
                     waiting: waiting.to_string(),
-                    message,
+                    message: e.to_string(),
                 }))
             }
         };
@@ -638,11 +638,10 @@ impl Waiter {
                     step: 0,
                 });
             }
-            let states =
-                survey(self.node.config(), &self.peers).map_err(|message| PeerError::Ipc {
-                    waiting: waiting.to_string(),
-                    message,
-                })?;
+            let states = survey(self.node.config(), &self.peers).map_err(|e| PeerError::Ipc {
+                waiting: waiting.to_string(),
+                message: e.to_string(),
+            })?;
             let gone: Vec<_> = states
                 .iter()
                 .filter(|(r, s)| *s != PeerState::Alive && seen_alive.contains(r))

@@ -73,7 +73,7 @@ fn one_or_many<'de, D: Deserializer<'de>>(d: D) -> Result<Vec<String>, D::Error>
 }
 
 /// The roles one entry of `roles` names, in a deployment of `n` agents.
-pub fn parse_roles(spec: &str, n: usize) -> Result<Vec<Role>, String> {
+pub(crate) fn parse_roles(spec: &str, n: usize) -> Result<Vec<Role>, String> {
     let agent = |text: &str| -> Result<usize, String> {
         let i: usize = text
             .trim()

@@ -259,8 +259,18 @@ pub struct LearnConfig {
     pub scale_rewards: bool,
     /// Checkpoint every this many updates (and at the end). Default 10.
     pub checkpoint_every: usize,
-    /// `cpu`, or `cuda`: GPU 0 where libtorch sees one, the CPU otherwise. Default cpu.
-    pub device: String,
+    /// Where the networks run. Default cpu.
+    pub device: ComputeDevice,
+}
+
+/// `learn.device`: where an agent's networks run.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ComputeDevice {
+    #[default]
+    Cpu,
+    /// GPU 0 where libtorch sees one, the CPU otherwise (the agent logs why).
+    Cuda,
 }
 
 /// The paper code's learner (GitHub GQYXYH/etc_ippop, its defaults in
@@ -398,7 +408,7 @@ impl Default for LearnConfig {
             normalize_obs: true,
             scale_rewards: true,
             checkpoint_every: 10,
-            device: "cpu".to_string(),
+            device: ComputeDevice::Cpu,
         }
     }
 }
@@ -518,12 +528,6 @@ impl Config {
                     "learn.{init_name} = {init}: outside learn.{name}log_std_min..max = [{lo}, {hi}]"
                 ));
             }
-        }
-        if l.device != "cpu" && l.device != "cuda" {
-            return bad(format!(
-                "learn.device = {:?}: must be \"cpu\" or \"cuda\"",
-                l.device
-            ));
         }
         Ok(())
     }

@@ -26,8 +26,8 @@ mod validate;
 
 pub use hosts::{GatewayConfig, HostConfig};
 pub use learn::{
-    Activation, AdvantageNorm, GradClip, LearnConfig, LogStdHead, PriorityRatio, PrioritySquash,
-    SequenceLayout, PAPER_256_LEARN_OVERRIDES, PAPER_LEARN_OVERRIDES,
+    Activation, AdvantageNorm, ComputeDevice, GradClip, LearnConfig, LogStdHead, PriorityRatio,
+    PrioritySquash, SequenceLayout, PAPER_256_LEARN_OVERRIDES, PAPER_LEARN_OVERRIDES,
 };
 pub use network::{BurstConfig, FaultWindow, NetworkConfig, NetworkSettings};
 use overrides::{apply_override, offending_line};

@@ -164,7 +164,7 @@ fn every_documented_key_refuses_a_bad_value_naming_it() {
         (&["learn.normalize_obs=\"no\""], "normalize_obs"),
         (&["learn.scale_rewards=0"], "scale_rewards"),
         (&["learn.checkpoint_every=0"], "learn.checkpoint_every = 0"),
-        (&["learn.device=\"tpu\""], "learn.device = \"tpu\""),
+        (&["learn.device=\"tpu\""], "unknown variant `tpu`"),
         (&["learn.nonsense=1"], "unknown field `nonsense`"),
         (&["network.p_loss=-0.1"], "network.p_loss = -0.1"),
         (

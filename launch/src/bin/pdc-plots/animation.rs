@@ -14,7 +14,7 @@ pub(crate) fn animation(
     every: usize,
 ) -> Result<(), String> {
     use launch::animation::{self, AnimationOptions};
-    let frames = animation::frames(eval_dir)?;
+    let frames = animation::frames(eval_dir).map_err(|e| e.to_string())?;
     let rows = read_trace(&eval_dir.join("trace.csv"))?;
     let mut captions: BTreeMap<u64, (Vec<String>, Vec<usize>)> = BTreeMap::new();
     for r in &rows {
@@ -47,7 +47,7 @@ pub(crate) fn animation(
             ),
             None => String::new(),
         };
-        svgs.push(animation::with_caption(&svg, &caption)?);
+        svgs.push(animation::with_caption(&svg, &caption).map_err(|e| e.to_string())?);
     }
     let options = AnimationOptions {
         width,
@@ -56,7 +56,7 @@ pub(crate) fn animation(
             .unwrap_or_else(|_| "/usr/share/fonts/truetype/dejavu/DejaVuSans.ttf".into())
             .into(),
     };
-    let bytes = animation::gif(&svgs, &options)?;
+    let bytes = animation::gif(&svgs, &options).map_err(|e| e.to_string())?;
     std::fs::create_dir_all(out).map_err(|e| format!("{}: {e}", out.display()))?;
     let path = out.join(format!("{name}.gif"));
     write_atomic(&path, &bytes)?;

@@ -11,7 +11,7 @@ use crate::{write_atomic, write_csv};
 
 pub(crate) fn bandwidth(exp_dir: &Path, out: &Path) -> Result<(), String> {
     let curves = load_curves(exp_dir, 1)?;
-    let groups = results::group_runs(exp_dir)?;
+    let groups = results::group_runs(exp_dir).map_err(|e| e.to_string())?;
     std::fs::create_dir_all(out).map_err(|e| format!("{}: {e}", out.display()))?;
     let mut rows = Vec::new();
     let mut md = String::from(

@@ -33,7 +33,7 @@ type Curves = BTreeMap<(String, String), MethodCurves>;
 
 pub(crate) fn load_curves(exp_dir: &Path, bins: usize) -> Result<Curves, String> {
     let mut curves = Curves::new();
-    for (key, dirs) in results::group_runs(exp_dir)? {
+    for (key, dirs) in results::group_runs(exp_dir).map_err(|e| e.to_string())? {
         let mut per_q: BTreeMap<Quantity, Vec<Series>> = BTreeMap::new();
         for dir in &dirs {
             match results::read_run(dir) {

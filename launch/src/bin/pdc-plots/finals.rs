@@ -10,7 +10,10 @@ use crate::write_csv;
 pub(crate) fn finals(exp_dir: &Path, out: &Path) -> Result<(), String> {
     std::fs::create_dir_all(out).map_err(|e| format!("{}: {e}", out.display()))?;
     let mut rows = Vec::new();
-    for dirs in results::group_runs(exp_dir)?.values() {
+    for dirs in results::group_runs(exp_dir)
+        .map_err(|e| e.to_string())?
+        .values()
+    {
         for dir in dirs {
             match results::run_finals(dir, 0.1) {
                 Ok(f) => rows.push(f),
