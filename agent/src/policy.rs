@@ -62,7 +62,7 @@ pub struct Layout {
 
 impl Layout {
     pub fn of(config: &Config) -> Self {
-        let dims = world::env::dims(config);
+        let dims = config.dims();
         Self {
             env: config.env,
             n_agents: config.n_agents,

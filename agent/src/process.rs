@@ -71,7 +71,7 @@ impl AgentStep {
         let Dims {
             obs: obs_dim,
             control: control_dim,
-        } = world::env::dims(config);
+        } = config.dims();
         let input_dim = crate::input::input_dim(obs_dim, n);
         Self {
             me,

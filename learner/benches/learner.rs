@@ -76,8 +76,8 @@ fn bench_case(name: &str, cfg: &Config, updates: usize) {
     let shape = Shape {
         n_envs: cfg.n_envs,
         // The agent's input: local observation, 4 relative values and a mask bit per agent.
-        input_dim: world::env::dims(cfg).obs + 5 * cfg.n_agents,
-        control_dim: world::env::dims(cfg).control,
+        input_dim: cfg.dims().obs + 5 * cfg.n_agents,
+        control_dim: cfg.dims().control,
         with_priority: true,
     };
     let t = cfg.learn.rollout_steps;

@@ -66,13 +66,35 @@ pub struct StepHeader {
 }
 
 /// An environment's dimensions: the length of one agent's observation and of its
-/// control action. The world's environments state them (`world::env::dims`); every
-/// observation sample carries them, and an agent checks them against the ones it was
-/// built for.
+/// control action. Stated once, here, for every process ([`crate::Config::dims`]): the
+/// world's environments are built to them, an agent builds its networks for them, every
+/// observation sample carries them and an agent refuses samples of others.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct Dims {
     pub obs: usize,
     pub control: usize,
+}
+
+impl Dims {
+    /// Coverage with `m` landmarks: own velocity and position (4), then each landmark
+    /// relative to the agent (2 each); a 2-D force.
+    pub const fn coverage(m: usize) -> Self {
+        Self {
+            obs: 4 + 2 * m,
+            control: 2,
+        }
+    }
+
+    /// Formation: own velocity and position (4), the landmark relative to the agent (2);
+    /// a 2-D force.
+    pub const FORMATION: Self = Self { obs: 6, control: 2 };
+
+    /// Multiwalker: hull angle and velocities (4), two legs' joints and ground contact
+    /// (10), the package relative to the hull (3); torques of four joints.
+    pub const MULTIWALKER: Self = Self {
+        obs: 17,
+        control: 4,
+    };
 }
 
 /// Header of the world's observation sample: the step and shape, and the environment's

@@ -19,13 +19,9 @@ pub struct Coverage {
 const _: () = assert!(Coverage::dims_for(MAX_LANDMARKS).obs <= MAX_OBS_DIM);
 
 impl Coverage {
-    /// With `m` landmarks: own velocity and position, each landmark relative to self;
-    /// two-dimensional force.
+    /// With `m` landmarks ([`Dims::coverage`]).
     pub const fn dims_for(m: usize) -> Dims {
-        Dims {
-            obs: 4 + 2 * m,
-            control: 2,
-        }
+        Dims::coverage(m)
     }
 
     pub fn new(n_agents: usize, n_landmarks: usize) -> Self {

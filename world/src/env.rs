@@ -82,16 +82,10 @@ macro_rules! postcard_state {
     };
 }
 
-/// The dimensions of the configured environment: stated here, by the environments
-/// (each type's own constants), for every process. The world writes them into every
-/// observation sample; an agent builds its networks for them and refuses observations
-/// of others.
+/// The dimensions of the configured environment ([`Config::dims`]; an instance's own
+/// [`Environment::dims`] are these, a test).
 pub fn dims(config: &Config) -> Dims {
-    match config.env {
-        EnvKind::Coverage => Coverage::dims_for(config.n_landmarks()),
-        EnvKind::Formation => Formation::DIMS,
-        EnvKind::Multiwalker => crate::multiwalker::Multiwalker::DIMS,
-    }
+    config.dims()
 }
 
 /// Why an environment could not be made or restored.

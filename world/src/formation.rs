@@ -26,8 +26,8 @@ pub struct Formation {
 }
 
 impl Formation {
-    /// Own velocity and position, the landmark relative to self; two-dimensional force.
-    pub const DIMS: Dims = Dims { obs: 6, control: 2 };
+    /// [`Dims::FORMATION`].
+    pub const DIMS: Dims = Dims::FORMATION;
 
     pub fn new(n_agents: usize) -> Self {
         Self {

@@ -189,7 +189,7 @@ fn update_flop(c: &Config) -> f64 {
         c.learn.hidden as f64,
         c.learn.layers as f64,
     );
-    let actions = (world::env::dims(c).control + 1) as f64;
+    let actions = (c.dims().control + 1) as f64;
     let gru = if c.learn.recurrent { 6.0 * h * h } else { 0.0 };
     let weights = |out: f64| i * h + (l - 1.0) * h * h + gru + h * out;
     let actor_out = match c.learn.log_std_head {

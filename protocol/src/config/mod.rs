@@ -339,6 +339,17 @@ impl Config {
         toml::to_string(self).expect("a Config always serialises")
     }
 
+    /// The configured environment's observation and control lengths
+    /// ([`crate::messages::Dims`]: stated there, once, for every process).
+    pub fn dims(&self) -> crate::messages::Dims {
+        use crate::messages::Dims;
+        match self.env {
+            EnvKind::Coverage => Dims::coverage(self.n_landmarks()),
+            EnvKind::Formation => Dims::FORMATION,
+            EnvKind::Multiwalker => Dims::MULTIWALKER,
+        }
+    }
+
     /// The processes host `host` of `[hosts]` runs, in role order (None: no such host).
     pub fn roles_on(&self, host: &str) -> Option<Vec<crate::peers::Role>> {
         hosts::roles_of(&self.hosts, host, self.n_agents)

@@ -167,12 +167,8 @@ pub struct StepReport {
 }
 
 impl Multiwalker {
-    /// Hull angle and velocities (4), two legs' joints and contact (10), the package
-    /// relative to the hull (3); torques of four joints.
-    pub const DIMS: Dims = Dims {
-        obs: 17,
-        control: 4,
-    };
+    /// [`Dims::MULTIWALKER`]: the observation layout is in the module's documentation.
+    pub const DIMS: Dims = Dims::MULTIWALKER;
 
     pub fn new(params: MultiwalkerParams) -> Self {
         let mut rng = <ChaCha8Rng as rand::SeedableRng>::seed_from_u64(0);
