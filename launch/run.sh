@@ -12,7 +12,7 @@ command -v cargo >/dev/null || { echo "run.sh: cargo not found: install Rust (ht
 CONFIG=launch/configs/default.toml
 if [ $# -gt 0 ] && [ "${1#--}" = "$1" ]; then CONFIG=$1; shift; fi
 cargo build --release --quiet --bins
-OUT=runs/$(basename "$CONFIG" .toml)-$(date +%Y%m%d-%H%M%S)
+OUT=$(PDC_ROOT=$ROOT target/release/deployctl default-out "$CONFIG")
 for ((i = 1; i <= $#; i++)); do [ "${!i}" = "--out" ] && j=$((i + 1)) && OUT=${!j}; done
 PDC_BIN_DIR=target/release launch/deploy.sh "$CONFIG" --out "$OUT" "$@"
 echo

@@ -80,6 +80,8 @@ enum Command {
         #[arg(long)]
         run_dir: PathBuf,
     },
+    /// Print the run folder a deployment of CONFIG given no --out would use.
+    DefaultOut { config: PathBuf },
     /// Remove the deployment's stale iceoryx2 resources.
     Clean {
         #[arg(long)]
@@ -138,6 +140,10 @@ fn main() -> ExitCode {
         }),
         Command::IoxConfig { run_dir } => protocol::services::write_iox_config_file(&run_dir)
             .map(|path| println!("{}", path.display())),
+        Command::DefaultOut { config } => {
+            println!("{}", launch::supervisor::default_out(&config).display());
+            Ok(())
+        }
         Command::Clean { run_dir, force } => launch::clean::clean(&run_dir, force).map(|r| {
             if r.dead_nodes_cleaned > 0 || !r.leftovers_removed.is_empty() {
                 eprintln!(

@@ -1,10 +1,17 @@
 use super::*;
 
 #[test]
-fn civil_dates() {
-    assert_eq!(civil_from_days(0), (1970, 1, 1));
-    assert_eq!(civil_from_days(20_801), (2026, 12, 14));
-    assert_eq!(civil_from_days(11_016), (2000, 2, 29));
+fn the_default_run_folder_names_the_config_and_the_time() {
+    let out = default_out(Path::new("launch/configs/default.toml"));
+    let name = out.file_name().unwrap().to_string_lossy().into_owned();
+    let stamp = name
+        .strip_prefix("default-")
+        .expect("the config's stem first");
+    // YYYYMMDD-HHMMSS, this year.
+    assert_eq!(stamp.len(), 15, "{name}");
+    assert_eq!(&stamp[8..9], "-");
+    assert!(stamp[..4].parse::<i32>().unwrap() >= 2026, "{name}");
+    assert_eq!(out.parent().unwrap().file_name().unwrap(), "runs");
 }
 
 #[test]
