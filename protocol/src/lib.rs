@@ -5,8 +5,10 @@
 //! - [`messages`]: the `#[repr(C)]` zero-copy samples of the step protocol.
 //! - [`services`]: the one function that opens every iceoryx2 service of a deployment.
 //! - [`config`]: the deployment config (TOML), validated once, up front.
+//! - [`error`]: every error of a process, with its exit code.
 //! - [`priority`]: 3-bit quantisation of the continuous priority `a_p`.
 //! - [`radio`]: the frames that would go on air, encoded with postcard, and their sizes.
+//! - [`role`]: the processes of a deployment (world, arbiter, agent i).
 //! - [`peers`]: bounded, event-driven waiting that names a dead or silent peer.
 //! - [`ports`]: every port a role opens, and the checked receive of each sample kind.
 //! - [`runtime`]: run folder, logging, atomic result files, exit codes.
@@ -14,12 +16,15 @@
 //! - [`seeds`]: every random stream's seed, from (master seed, stream, index).
 
 pub mod config;
+pub mod error;
+mod files;
 pub mod limits;
 pub mod messages;
 pub mod peers;
 pub mod ports;
 pub mod priority;
 pub mod radio;
+pub mod role;
 pub mod runtime;
 pub mod seeds;
 pub mod services;

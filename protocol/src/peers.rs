@@ -6,140 +6,21 @@
 //! [`PeerError::Gone`] naming every peer that died or left, or, after `peer_silence`
 //! without news, with [`PeerError::Silent`] naming the peers it still waits for.
 
-use std::fmt;
 use std::time::{Duration, Instant};
 
 use iceoryx2::node::{Node, NodeState, NodeView, NodeWaitFailure};
 use iceoryx2::port::listener::{Listener, ListenerWaitError};
 use iceoryx2::prelude::CallbackProgression;
 
-use crate::ports::WireError;
-use crate::services::{Ipc, ServiceError};
+use crate::error::ServiceError;
+use crate::error::{names, WireError};
+pub use crate::error::{PeerError, PeerState};
+pub use crate::role::Role;
+pub use crate::services::clean_dead_nodes;
+use crate::services::Ipc;
 
 mod blame;
 pub use blame::{blame, silent_roots, Announcement, Blame, Verdict, WAITING_DIR};
-
-/// A process of a deployment, named as its iceoryx2 node is.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash)]
-pub enum Role {
-    World,
-    Arbiter,
-    Agent(usize),
-}
-
-impl Role {
-    /// The node name this role's process registers.
-    pub fn node_name(self) -> String {
-        self.to_string()
-    }
-
-    /// Every process of a deployment of N agents.
-    pub fn all(n_agents: usize) -> Vec<Role> {
-        let mut roles = vec![Role::World, Role::Arbiter];
-        roles.extend((0..n_agents).map(Role::Agent));
-        roles
-    }
-}
-
-impl fmt::Display for Role {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        match self {
-            Role::World => write!(f, "world"),
-            Role::Arbiter => write!(f, "arbiter"),
-            Role::Agent(i) => write!(f, "agent-{i}"),
-        }
-    }
-}
-
-/// How a peer was found when surveyed.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum PeerState {
-    Alive,
-    /// Its process died without cleaning up (crash, SIGKILL).
-    Dead,
-    /// No node of that name: it exited, or never started.
-    Absent,
-}
-
-/// Why a wait ended without its condition.
-#[derive(Debug, thiserror::Error)]
-pub enum PeerError {
-    #[error("{waiting} at step {step}: peer(s) gone: {}", list(peers))]
-    Gone {
-        waiting: String,
-        step: u64,
-        peers: Vec<(Role, PeerState)>,
-    },
-    #[error(
-        "{waiting} at step {step}: no message for {silence_s:.1} s from {} (alive but silent){}",
-        names(peers),
-        through(via)
-    )]
-    Silent {
-        waiting: String,
-        step: u64,
-        silence_s: f64,
-        /// The silent processes at the root: awaited, and not themselves waiting.
-        peers: Vec<Role>,
-        /// The peers this process waited on that were themselves waiting on the root.
-        via: Vec<Role>,
-    },
-    #[error("{waiting}: not every process of the deployment appeared within {timeout_s:.1} s; missing: {}", list(missing))]
-    Startup {
-        waiting: String,
-        timeout_s: f64,
-        missing: Vec<(Role, PeerState)>,
-    },
-    #[error("termination requested (SIGINT/SIGTERM) while {waiting} at step {step}")]
-    Terminated { waiting: String, step: u64 },
-    #[error("{waiting}: {message}")]
-    Ipc { waiting: String, message: String },
-    #[error("{waiting} at step {step}: protocol violation: {error}")]
-    Malformed {
-        waiting: String,
-        step: u64,
-        error: WireError,
-    },
-}
-
-impl PeerError {
-    /// The process exit code the launcher reads (documented in the README).
-    pub fn exit_code(&self) -> i32 {
-        match self {
-            PeerError::Gone { .. } => 3,
-            PeerError::Silent { .. } => 4,
-            PeerError::Startup { .. } => 5,
-            PeerError::Terminated { .. } => 130,
-            PeerError::Ipc { .. } => 6,
-            PeerError::Malformed { error, .. } => error.exit_code() as i32,
-        }
-    }
-}
-
-fn list(peers: &[(Role, PeerState)]) -> String {
-    let parts: Vec<String> = peers
-        .iter()
-        .map(|(r, s)| match s {
-            PeerState::Dead => format!("{r} (died)"),
-            PeerState::Absent => format!("{r} (exited or never started)"),
-            PeerState::Alive => format!("{r} (alive)"),
-        })
-        .collect();
-    parts.join(", ")
-}
-
-fn through(via: &[Role]) -> String {
-    if via.is_empty() {
-        String::new()
-    } else {
-        format!("; waited on through {}, which wait(s) on it", names(via))
-    }
-}
-
-fn names(peers: &[Role]) -> String {
-    let parts: Vec<String> = peers.iter().map(|r| r.to_string()).collect();
-    parts.join(", ")
-}
 
 /// Surveys the deployment's nodes: the state of each role in `peers`, dead first.
 pub fn survey(
@@ -168,26 +49,6 @@ pub fn survey(
     .map_err(|e| ServiceError::iox("Node::list", e))?;
     states.sort_by_key(|&(r, s)| (s != PeerState::Dead, r));
     Ok(states)
-}
-
-/// Removes the resources of dead nodes under this deployment's prefix. Returns how many
-/// dead nodes were cleaned.
-pub fn clean_dead_nodes(config: &iceoryx2::config::Config) -> Result<u64, ServiceError> {
-    let mut cleaned = 0;
-    let mut dead = Vec::new();
-    Node::<Ipc>::list(config, |node| {
-        if let NodeState::Dead(v) = node {
-            dead.push(v);
-        }
-        CallbackProgression::Continue
-    })
-    .map_err(|e| ServiceError::iox("Node::list", e))?;
-    for view in dead {
-        if view.try_remove_stale_resources().is_ok() {
-            cleaned += 1;
-        }
-    }
-    Ok(cleaned)
 }
 
 /// One process's bounded waits on its wake-up listener.
@@ -241,7 +102,7 @@ impl Waiter {
                 awaited: awaited.to_vec(),
                 verdict,
             };
-            let _ = crate::runtime::atomic_write(&dir.join(me.node_name()), a.to_text().as_bytes());
+            let _ = crate::files::atomic_write(&dir.join(me.node_name()), a.to_text().as_bytes());
         }
     }
 

@@ -21,6 +21,7 @@ use iceoryx2::sample::Sample;
 use iceoryx2::service::port_factory::publish_subscribe::PortFactory;
 
 use crate::config::Config;
+pub use crate::error::WireError;
 use crate::limits::PRIORITY_LEVELS;
 use crate::messages::{
     ActionHeader, ActionRecord, DeliveryRecord, Dims, ObsHeader, ObsRecord, StepHeader,
@@ -48,60 +49,6 @@ impl Expect {
             n_envs: config.n_envs,
             n_agents: config.n_agents,
             steps: config.steps,
-        }
-    }
-}
-
-/// A received sample that does not fit the step protocol, or a failed receive.
-#[derive(Debug, Clone, PartialEq, thiserror::Error)]
-pub enum WireError {
-    #[error("receive {kind}: {message}")]
-    Receive { kind: &'static str, message: String },
-    #[error("{kind} sample for step {got}, expected step {expected}")]
-    Step {
-        kind: &'static str,
-        got: u64,
-        expected: u64,
-    },
-    #[error(
-        "{kind} sample of {envs} instance(s) x {agents} agent(s) in {records} record(s), expected {expected_envs} x {expected_agents} in {expected_records}"
-    )]
-    Shape {
-        kind: &'static str,
-        envs: u32,
-        agents: u32,
-        records: usize,
-        expected_envs: usize,
-        expected_agents: usize,
-        expected_records: usize,
-    },
-    #[error(
-        "observation sample of an environment with {}-value observations and {}-value controls; this agent was built for {} and {}",
-        got.obs, got.control, expected.obs, expected.control
-    )]
-    Dims { got: Dims, expected: Dims },
-    #[error("action sample from agent {agent}: the deployment has agents 0..{n_agents}")]
-    Agent { agent: u32, n_agents: usize },
-    #[error("action sample of agent {agent} for step {step} has last = {last}, expected {expected} (the run ends at step {steps})")]
-    Last {
-        agent: u32,
-        step: u64,
-        last: u32,
-        expected: u32,
-        steps: u64,
-    },
-    #[error("agent {agent} sent priority {level} for instance {env} (3 bits: 0..=7)")]
-    Priority { agent: u32, env: usize, level: u8 },
-    #[error("agent {agent} sent a non-finite control {value} for instance {env}")]
-    NonFinite { agent: u32, env: usize, value: f32 },
-}
-
-impl WireError {
-    /// 6 for a failure of iceoryx2 to receive, 8 for a sample that breaks the protocol.
-    pub fn exit_code(&self) -> u8 {
-        match self {
-            WireError::Receive { .. } => 6,
-            _ => 8,
         }
     }
 }

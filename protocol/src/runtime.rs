@@ -1,13 +1,14 @@
 //! What every process of a deployment does the same way: read its run folder, log,
 //! write result files atomically, and map failures to documented exit codes.
 
-use std::fs::{self, File};
-use std::io::Write;
+use std::fs;
 use std::path::{Path, PathBuf};
 
 use crate::config::{Config, ConfigError};
-use crate::peers::PeerError;
-use crate::services::{self, ServiceError};
+pub use crate::error::ProcessError;
+pub use crate::files::atomic_write;
+pub(crate) use crate::files::tmp_path;
+use crate::services;
 
 /// The name of the config file inside a run folder.
 pub const CONFIG_FILE: &str = "config.toml";
@@ -112,68 +113,6 @@ pub fn write_toml(path: &Path, value: &impl serde::Serialize) -> Result<(), Proc
     atomic_write(path, text.as_bytes())
 }
 
-/// Any failure of a deployment process.
-#[derive(Debug, thiserror::Error)]
-pub enum ProcessError {
-    #[error(transparent)]
-    Config(#[from] ConfigError),
-    #[error(transparent)]
-    Peer(#[from] PeerError),
-    #[error(transparent)]
-    Service(#[from] ServiceError),
-    #[error("cannot read {path}: {source}")]
-    Read {
-        path: String,
-        source: std::io::Error,
-    },
-    #[error("cannot write {path}: {source}")]
-    Write {
-        path: String,
-        source: std::io::Error,
-    },
-    #[error("protocol violation: {0}")]
-    Protocol(String),
-}
-
-impl ProcessError {
-    /// Exit codes: 2 config or arguments, 3 a peer died or left, 4 a peer went silent,
-    /// 5 start-up incomplete, 6 iceoryx2 failure, 7 reading or writing a file,
-    /// 8 protocol violation (a malformed sample), 130 terminated.
-    pub fn exit_code(&self) -> u8 {
-        match self {
-            ProcessError::Config(_) => 2,
-            ProcessError::Peer(p) => p.exit_code() as u8,
-            ProcessError::Service(_) => 6,
-            ProcessError::Read { .. } | ProcessError::Write { .. } => 7,
-            ProcessError::Protocol(_) => 8,
-        }
-    }
-
-    /// Reading `path` failed.
-    pub fn read(path: &Path, source: std::io::Error) -> Self {
-        ProcessError::Read {
-            path: path.display().to_string(),
-            source,
-        }
-    }
-
-    /// `path` was read but does not decode (a checkpoint of another version, truncated).
-    pub fn undecodable(path: &Path, what: impl std::fmt::Display) -> Self {
-        Self::read(
-            path,
-            std::io::Error::new(std::io::ErrorKind::InvalidData, what.to_string()),
-        )
-    }
-
-    /// Writing `path` failed.
-    pub fn write(path: &Path, source: std::io::Error) -> Self {
-        ProcessError::Write {
-            path: path.display().to_string(),
-            source,
-        }
-    }
-}
-
 /// Logs to stderr, filtered by `RUST_LOG` (default `info`).
 pub fn init_tracing() {
     let filter = tracing_subscriber::EnvFilter::try_from_default_env()
@@ -214,26 +153,6 @@ impl RunDir {
     pub fn iox_config(&self) -> Result<iceoryx2::config::Config, ProcessError> {
         Ok(services::iox_config(&self.prefix)?)
     }
-}
-
-/// Writes `contents` to `path` atomically: a temporary file in the same folder, synced,
-/// then renamed over the target.
-pub fn atomic_write(path: &Path, contents: &[u8]) -> Result<(), ProcessError> {
-    let tmp = tmp_path(path);
-    let result = (|| {
-        let mut f = File::create(&tmp)?;
-        f.write_all(contents)?;
-        f.sync_all()?;
-        fs::rename(&tmp, path)
-    })();
-    result.map_err(|e| ProcessError::write(path, e))
-}
-
-/// Where a file is written before it is renamed to `path`: `NAME.partial`.
-pub(crate) fn tmp_path(path: &Path) -> PathBuf {
-    let mut name = path.file_name().unwrap_or_default().to_os_string();
-    name.push(".partial");
-    path.with_file_name(name)
 }
 
 #[cfg(test)]

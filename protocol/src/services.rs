@@ -19,32 +19,17 @@ use iceoryx2::prelude::*;
 use iceoryx2::service::port_factory::{event, publish_subscribe};
 
 use crate::config::Config;
+pub use crate::error::ServiceError;
 use crate::messages::{
     ActionHeader, ActionRecord, DeliveryRecord, ObsHeader, ObsRecord, StepHeader,
 };
-use crate::peers::Role;
+use crate::role::Role;
 
 pub type Ipc = ipc::Service;
 pub type ObsService = publish_subscribe::PortFactory<Ipc, [ObsRecord], ObsHeader>;
 pub type ActionService = publish_subscribe::PortFactory<Ipc, [ActionRecord], ActionHeader>;
 pub type DeliveryService = publish_subscribe::PortFactory<Ipc, [DeliveryRecord], StepHeader>;
 pub type WakeService = event::PortFactory<Ipc>;
-
-/// Errors of building a deployment's services.
-#[derive(Debug, thiserror::Error)]
-pub enum ServiceError {
-    #[error("iceoryx2 {what}: {message}")]
-    Iox { what: String, message: String },
-}
-
-impl ServiceError {
-    pub fn iox(what: impl Into<String>, e: impl std::fmt::Debug) -> Self {
-        ServiceError::Iox {
-            what: what.into(),
-            message: format!("{e:?}"),
-        }
-    }
-}
 
 /// The iceoryx2 file-name prefix of the deployment writing into `run_dir`: a hash of its
 /// canonical path, so two deployments (two run folders) never share a resource, and a
@@ -118,7 +103,7 @@ pub fn clean_up_if_orphaned() {
             CallbackProgression::Continue
         });
         if alive == 0 {
-            let _ = crate::peers::clean_dead_nodes(iox);
+            let _ = clean_dead_nodes(iox);
             let prefix = iox.global.prefix.to_string();
             if let Ok(entries) = std::fs::read_dir("/dev/shm") {
                 for entry in entries.flatten() {
@@ -183,13 +168,13 @@ pub const IOX_CONFIG_FILE: &str = "iceoryx2.toml";
 /// (atomically): exactly the config its processes use.
 pub fn write_iox_config_file(
     run_dir: &Path,
-) -> Result<std::path::PathBuf, crate::runtime::ProcessError> {
+) -> Result<std::path::PathBuf, crate::error::ProcessError> {
     let config = iox_config(&deployment_prefix(run_dir))?;
     let text = toml::to_string(&config).map_err(|e| {
-        crate::runtime::ProcessError::Protocol(format!("iceoryx2 config as TOML: {e}"))
+        crate::error::ProcessError::Protocol(format!("iceoryx2 config as TOML: {e}"))
     })?;
     let path = run_dir.join(IOX_CONFIG_FILE);
-    crate::runtime::atomic_write(&path, text.as_bytes())?;
+    crate::files::atomic_write(&path, text.as_bytes())?;
     Ok(path)
 }
 
@@ -381,6 +366,26 @@ impl PortCounts {
 fn name(s: &str) -> Result<ServiceName, ServiceError> {
     s.try_into()
         .map_err(|e| ServiceError::iox(format!("service name {s:?}"), e))
+}
+
+/// Removes the resources of dead nodes under this deployment's prefix. Returns how many
+/// dead nodes were cleaned.
+pub fn clean_dead_nodes(config: &iceoryx2::config::Config) -> Result<u64, ServiceError> {
+    let mut cleaned = 0;
+    let mut dead = Vec::new();
+    Node::<Ipc>::list(config, |node| {
+        if let NodeState::Dead(v) = node {
+            dead.push(v);
+        }
+        CallbackProgression::Continue
+    })
+    .map_err(|e| ServiceError::iox("Node::list", e))?;
+    for view in dead {
+        if view.try_remove_stale_resources().is_ok() {
+            cleaned += 1;
+        }
+    }
+    Ok(cleaned)
 }
 
 #[cfg(test)]

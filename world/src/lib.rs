@@ -7,6 +7,7 @@
 //! - [`multiwalker`]: Multiwalker on rapier2d (PettingZoo multiwalker_v9, the paper's variant).
 //! - [`multiwalker_box2d`]: the same Multiwalker on PettingZoo's own Box2D, a Python
 //!   process per instance (`physics = "box2d"`), to tell the two physics apart.
+//! - [`make`]: one instance of the configured environment, of whichever kind.
 //! - [`vec_env`]: E instances with auto-reset, episode bookkeeping and the shared reward.
 //! - [`process`]: the world process: its work per step, and its step loop over the ports.
 //!
@@ -16,12 +17,13 @@ pub mod controllers;
 pub mod coverage;
 pub mod env;
 pub mod formation;
+pub mod make;
 pub mod multiwalker;
 pub mod multiwalker_box2d;
 pub mod particle;
 pub mod process;
-pub mod render;
 pub mod vec_env;
 
-pub use env::{make_env, Environment};
+pub use env::Environment;
+pub use make::make_env;
 pub use vec_env::{EpisodeRecord, VecEnv};

@@ -11,7 +11,8 @@ use protocol::seeds::{derive, Stream};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
-use crate::env::{make_env, EnvError, Environment, EpisodeFacts};
+use crate::env::{EnvError, Environment, EpisodeFacts};
+use crate::make::make_env;
 
 /// One finished episode of one instance.
 #[derive(Debug, Clone, Copy, PartialEq)]

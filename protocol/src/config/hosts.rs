@@ -19,7 +19,7 @@ use std::collections::BTreeMap;
 use serde::{Deserialize, Deserializer, Serialize};
 
 use super::ConfigError;
-use crate::peers::Role;
+use crate::role::Role;
 
 /// One machine of a deployment across hosts.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

@@ -351,12 +351,12 @@ impl Config {
     }
 
     /// The processes host `host` of `[hosts]` runs, in role order (None: no such host).
-    pub fn roles_on(&self, host: &str) -> Option<Vec<crate::peers::Role>> {
+    pub fn roles_on(&self, host: &str) -> Option<Vec<crate::role::Role>> {
         hosts::roles_of(&self.hosts, host, self.n_agents)
     }
 
     /// The host of `[hosts]` that runs `role` (None without `[hosts]`).
-    pub fn host_of(&self, role: crate::peers::Role) -> Option<&str> {
+    pub fn host_of(&self, role: crate::role::Role) -> Option<&str> {
         self.hosts
             .keys()
             .find(|h| self.roles_on(h).is_some_and(|r| r.contains(&role)))

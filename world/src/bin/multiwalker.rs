@@ -249,7 +249,7 @@ fn main() {
                     let path = out.join(format!("frame-{t:04}.svg"));
                     std::fs::write(
                         &path,
-                        world::render::svg(&env, &format!("{policy}, step {t}")),
+                        world::multiwalker::render::svg(&env, &format!("{policy}, step {t}")),
                     )
                     .expect("write frame");
                     frames += 1;
@@ -261,7 +261,10 @@ fn main() {
                 if env.step(&actions, &mut rng).1 {
                     std::fs::write(
                         out.join(format!("frame-{:04}.svg", t + 1)),
-                        world::render::svg(&env, &format!("{policy}, step {} (end)", t + 1)),
+                        world::multiwalker::render::svg(
+                            &env,
+                            &format!("{policy}, step {} (end)", t + 1),
+                        ),
                     )
                     .unwrap();
                     frames += 1;

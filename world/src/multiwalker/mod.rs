@@ -53,6 +53,7 @@ use rapier2d::prelude::*;
 use crate::env::{Dims, Environment, EpisodeFacts};
 
 mod build;
+pub mod render;
 
 /// Pixels per metre of PettingZoo's constants.
 pub const SCALE: f32 = 30.0;
@@ -463,7 +464,7 @@ impl Environment for Multiwalker {
         v
     }
     fn frame_svg(&self, caption: &str) -> Option<String> {
-        Some(crate::render::svg(self, caption))
+        Some(render::svg(self, caption))
     }
 }
 

@@ -3,8 +3,8 @@
 
 use std::fmt::Write;
 
+use super::Multiwalker;
 use crate::env::Environment;
-use crate::multiwalker::Multiwalker;
 
 /// One frame as an SVG document (800 × 400 px, 40 px per metre).
 pub fn svg(env: &Multiwalker, caption: &str) -> String {
