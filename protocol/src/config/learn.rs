@@ -459,76 +459,90 @@ impl Config {
                 l.rollout_steps * self.n_envs
             ));
         }
-        for (name, v) in [
-            ("lr_actor", l.lr_actor),
-            ("lr_critic", l.lr_critic),
-            ("max_grad_norm", l.max_grad_norm),
-            ("huber_delta", l.huber_delta),
-            ("adam_eps", l.adam_eps),
-        ] {
-            if !(v.is_finite() && v > 0.0) {
-                return bad(format!("learn.{name} = {v}: must be positive"));
-            }
+        check_coefficients(l)?;
+        check_log_std_bounds(l)
+    }
+}
+
+/// The optimiser's and the loss's numbers: rates, norms and coefficients in range.
+fn check_coefficients(l: &LearnConfig) -> Result<(), ConfigError> {
+    let bad = |m: String| Err(ConfigError::Invalid(m));
+    for (name, v) in [
+        ("lr_actor", l.lr_actor),
+        ("lr_critic", l.lr_critic),
+        ("max_grad_norm", l.max_grad_norm),
+        ("huber_delta", l.huber_delta),
+        ("adam_eps", l.adam_eps),
+    ] {
+        if !(v.is_finite() && v > 0.0) {
+            return bad(format!("learn.{name} = {v}: must be positive"));
         }
-        for (name, v) in [
-            ("gamma", l.gamma),
-            ("gae_lambda", l.gae_lambda),
-            ("clip", l.clip),
-        ] {
-            if !(v > 0.0 && v <= 1.0) {
-                return bad(format!("learn.{name} = {v}: must be in (0, 1]"));
-            }
+    }
+    for (name, v) in [
+        ("gamma", l.gamma),
+        ("gae_lambda", l.gae_lambda),
+        ("clip", l.clip),
+    ] {
+        if !(v > 0.0 && v <= 1.0) {
+            return bad(format!("learn.{name} = {v}: must be in (0, 1]"));
         }
-        for (name, v) in [
-            ("value_clip", l.value_clip),
-            ("entropy_coef", l.entropy_coef),
-            ("value_coef", l.value_coef),
-            ("target_kl", l.target_kl),
-            ("xi", l.xi),
-        ] {
-            if !(v.is_finite() && v >= 0.0) {
-                return bad(format!("learn.{name} = {v}: must be a non-negative number"));
-            }
+    }
+    for (name, v) in [
+        ("value_clip", l.value_clip),
+        ("entropy_coef", l.entropy_coef),
+        ("value_coef", l.value_coef),
+        ("target_kl", l.target_kl),
+        ("xi", l.xi),
+    ] {
+        if !(v.is_finite() && v >= 0.0) {
+            return bad(format!("learn.{name} = {v}: must be a non-negative number"));
         }
-        for (name, init) in [
-            ("log_std_init", Some(l.log_std_init)),
-            ("priority_log_std_init", l.priority_log_std_init),
-        ] {
-            if let Some(v) = init.filter(|v| !(v.is_finite() && (-5.0..=2.0).contains(v))) {
-                return bad(format!("learn.{name} = {v}: must be in [-5, 2]"));
-            }
+    }
+    Ok(())
+}
+
+/// Every initial log-std in range and within its dimension's bounds, and the bounds
+/// themselves ordered.
+fn check_log_std_bounds(l: &LearnConfig) -> Result<(), ConfigError> {
+    let bad = |m: String| Err(ConfigError::Invalid(m));
+    for (name, init) in [
+        ("log_std_init", Some(l.log_std_init)),
+        ("priority_log_std_init", l.priority_log_std_init),
+    ] {
+        if let Some(v) = init.filter(|v| !(v.is_finite() && (-5.0..=2.0).contains(v))) {
+            return bad(format!("learn.{name} = {v}: must be in [-5, 2]"));
         }
-        for (name, lo, hi, init_name, init) in [
-            (
-                "",
-                l.log_std_min,
-                l.log_std_max,
-                "log_std_init",
-                l.log_std_init,
-            ),
-            (
-                "priority_",
-                l.priority_log_std_min,
-                l.priority_log_std_max,
-                match l.priority_log_std_init {
-                    Some(_) => "priority_log_std_init",
-                    None => "log_std_init",
-                },
-                l.initial_priority_log_std(),
-            ),
-        ] {
-            let range = -20.0..=2.0;
-            if !(range.contains(&lo) && range.contains(&hi) && lo < hi) {
-                return bad(format!(
+    }
+    for (name, lo, hi, init_name, init) in [
+        (
+            "",
+            l.log_std_min,
+            l.log_std_max,
+            "log_std_init",
+            l.log_std_init,
+        ),
+        (
+            "priority_",
+            l.priority_log_std_min,
+            l.priority_log_std_max,
+            match l.priority_log_std_init {
+                Some(_) => "priority_log_std_init",
+                None => "log_std_init",
+            },
+            l.initial_priority_log_std(),
+        ),
+    ] {
+        let range = -20.0..=2.0;
+        if !(range.contains(&lo) && range.contains(&hi) && lo < hi) {
+            return bad(format!(
                     "learn.{name}log_std_min = {lo} / learn.{name}log_std_max = {hi}: need -20 <= min < max <= 2"
                 ));
-            }
-            if !(lo..=hi).contains(&init) {
-                return bad(format!(
-                    "learn.{init_name} = {init}: outside learn.{name}log_std_min..max = [{lo}, {hi}]"
-                ));
-            }
         }
-        Ok(())
+        if !(lo..=hi).contains(&init) {
+            return bad(format!(
+                "learn.{init_name} = {init}: outside learn.{name}log_std_min..max = [{lo}, {hi}]"
+            ));
+        }
     }
+    Ok(())
 }

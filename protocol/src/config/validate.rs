@@ -9,7 +9,6 @@ impl Config {
     /// Checks every value; the message names the offending key.
     pub fn validate(&self) -> Result<(), ConfigError> {
         let bad = |m: String| Err(ConfigError::Invalid(m));
-        let n = self.n_agents;
         if let Some(ev) = &self.evaluate {
             if self.policy.kind != PolicyKind::Learned {
                 return bad(
@@ -20,6 +19,21 @@ impl Config {
                 return bad("evaluate.episodes = 0: must be at least 1".into());
             }
         }
+        self.check_sizes()?;
+        self.check_environment()?;
+        self.check_networks()?;
+        self.check_timeouts()?;
+        self.check_learn()?;
+        if self.output.stats_every == 0 {
+            return bad("output.stats_every = 0: must be at least 1".into());
+        }
+        self.check_deployment()
+    }
+
+    /// N, E, L, the steps and the world's threads.
+    fn check_sizes(&self) -> Result<(), ConfigError> {
+        let bad = |m: String| Err(ConfigError::Invalid(m));
+        let n = self.n_agents;
         if !(2..=MAX_AGENTS).contains(&n) {
             return bad(format!(
                 "n_agents = {n}: must be in 2..={MAX_AGENTS} (the supported maximum)"
@@ -50,6 +64,12 @@ impl Config {
                 u32::MAX
             ));
         }
+        Ok(())
+    }
+
+    /// The environment's own keys, and the policies and physics it has.
+    fn check_environment(&self) -> Result<(), ConfigError> {
+        let bad = |m: String| Err(ConfigError::Invalid(m));
         if self.env == EnvKind::Multiwalker && self.policy.kind == PolicyKind::Heuristic {
             return bad("policy.kind = \"heuristic\" with env = \"multiwalker\": there is no scripted multiwalker heuristic; use \"random\" or \"learned\"".into());
         }
@@ -80,7 +100,11 @@ impl Config {
                 ));
             }
         }
-        self.check_networks()?;
+        Ok(())
+    }
+
+    fn check_timeouts(&self) -> Result<(), ConfigError> {
+        let bad = |m: String| Err(ConfigError::Invalid(m));
         let t = &self.timeouts;
         for (name, v) in [
             ("timeouts.startup_s", t.startup_s),
@@ -98,10 +122,14 @@ impl Config {
                 t.liveness_poll_ms
             ));
         }
-        self.check_learn()?;
-        if self.output.stats_every == 0 {
-            return bad("output.stats_every = 0: must be at least 1".into());
-        }
+        Ok(())
+    }
+
+    /// How the deployment is spread and supervised: `[hosts]`, the gateway's name,
+    /// supervised restarts.
+    fn check_deployment(&self) -> Result<(), ConfigError> {
+        let bad = |m: String| Err(ConfigError::Invalid(m));
+        let n = self.n_agents;
         super::hosts::validate(&self.hosts, n)?;
         if !self.hosts.is_empty() && self.supervise.restarts > 0 {
             return bad(format!(
