@@ -11,7 +11,10 @@ source launch/env.sh # the libtorch venv (created once) for tch's build
 command -v cargo >/dev/null || { echo "run.sh: cargo not found: install Rust (https://rustup.rs)" >&2; exit 1; }
 CONFIG=launch/configs/default.toml
 if [ $# -gt 0 ] && [ "${1#--}" = "$1" ]; then CONFIG=$1; shift; fi
-cargo build --release --quiet --bins
+# Only what a deployment on one machine needs (the gateway, plots and benches are built
+# when first asked for: launch/deploy.sh and launch/test.sh build everything).
+cargo build --release --quiet -p world -p arbiter -p agent -p launch \
+    --bin world --bin arbiter --bin agent --bin deployctl --bin pdc-curves
 OUT=$(PDC_ROOT=$ROOT target/release/deployctl default-out "$CONFIG")
 for ((i = 1; i <= $#; i++)); do [ "${!i}" = "--out" ] && j=$((i + 1)) && OUT=${!j}; done
 PDC_BIN_DIR=target/release launch/deploy.sh "$CONFIG" --out "$OUT" "$@"
@@ -22,4 +25,4 @@ if [ -f "$OUT/metrics-agent-0.csv" ]; then
     echo "== learning (agent 0: mean episode return per tenth of the run)"
     target/release/pdc-curves "$OUT"
 fi
-echo "== outputs in $OUT: config.toml, episodes.csv, arbiter.csv, metrics-agent-*.csv, checkpoints/, *_summary.toml, logs/"
+echo "== outputs in $OUT: config.toml, episodes.csv, arbiter.csv, metrics-agent-*.csv (the learning curve: mean_return per update), checkpoints/, *_summary.toml, logs/"
