@@ -231,3 +231,42 @@ fn a_second_deployment_into_a_running_folder_is_refused() {
     assert!(pids(&out).iter().all(|(_, p)| !alive(*p)));
     assert!(leftovers(&out).is_empty(), "{:?}", leftovers(&out));
 }
+
+/// The README's first command: `launch/run.sh` trains the default deployment (Formation
+/// N = 3, learning), prints the world's, the arbiter's and the learning summaries and
+/// says where its outputs are; and a config path and `--set` pass through. (Prebuilt
+/// binaries: the test harness holds cargo's lock, so run.sh's own build is not run here.)
+#[test]
+fn run_sh_trains_the_default_deployment_and_says_where_its_outputs_are() {
+    let out = run_dir("run-sh");
+    let o = std::process::Command::new(root().join("launch/run.sh"))
+        .args(["--out", out.to_str().unwrap(), "--set", "steps=1000"])
+        .env("PDC_BIN_DIR", bin_dir())
+        .output_within(COMMAND_LIMIT);
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    assert!(
+        o.status.success(),
+        "run.sh failed: {stdout}\n{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    let config = read_toml(&out.join("config.toml"));
+    assert_eq!(config["env"].as_str(), Some("formation"));
+    assert_eq!(config["policy"]["kind"].as_str(), Some("learned"));
+    assert_eq!(config["steps"].as_integer(), Some(1000));
+    for part in [
+        "== world",
+        "== arbiter",
+        "== learning",
+        "mean_episode_return",
+    ] {
+        assert!(stdout.contains(part), "no {part:?} in: {stdout}");
+    }
+    assert!(
+        stdout.contains(&format!("== outputs in {}", out.display())),
+        "{stdout}"
+    );
+    // 1 000 steps at 100 steps per rollout: an update starts each rollout after the
+    // first, at steps 100, 200, ..., 900 (the tenth rollout ends with the run).
+    let (_, updates) = read_csv(&out.join("metrics-agent-0.csv"));
+    assert_eq!(updates.len(), 9);
+}
