@@ -267,7 +267,7 @@ impl Outbound<'_> {
         self.forward_until_done(&iox, &readers, &listeners, &publishers)
     }
 
-    /// 1. Waits until this host's processes are alive with all their ports (exit 5
+    /// Phase 1: waits until this host's processes are alive with all their ports (exit 5
     /// after `timeouts.startup_s`, naming the missing ones).
     fn await_local_processes(
         &self,
@@ -315,7 +315,7 @@ impl Outbound<'_> {
         }
     }
 
-    /// 2. Announces this host's processes, then the host itself (the token returned):
+    /// Phase 2: announces this host's processes, then the host itself (the token returned):
     /// the other hosts then start their stand-ins.
     fn announce(&mut self, hash: &str) -> Result<zenoh::liveliness::LivelinessToken, Failure> {
         for &role in &self.plan.local {
@@ -340,7 +340,7 @@ impl Outbound<'_> {
         Ok(host)
     }
 
-    /// 3. Waits until every other host is ready. A local process that ends meanwhile
+    /// Phase 3: waits until every other host is ready. A local process that ends meanwhile
     /// is most likely its own start-up wait running out because a host never came up
     /// (exit 5, naming the host), not a peer lost (exit 3).
     fn await_other_hosts(
@@ -446,7 +446,7 @@ impl Outbound<'_> {
             .map_err(|e| Failure::zenoh("publisher", e))
     }
 
-    /// 4. Forwards what the local processes publish, woken by the stand-in listeners,
+    /// Phase 4: forwards what the local processes publish, woken by the stand-in listeners,
     /// until every local process has ended (or the run stops).
     fn forward_until_done(
         &mut self,
