@@ -330,6 +330,84 @@ pub const FINALS_HEADER: [&str; 20] = [
     "level7",
 ];
 
+/// A finals row flat (the levels one column each, four decimals), as [`FINALS_HEADER`]
+/// names them: what `finals.csv` holds and [`read_finals`] reads back.
+pub fn finals_record(f: &RunFinals) -> Vec<String> {
+    let mut row = vec![
+        f.setting.clone(),
+        f.method.clone(),
+        f.seed.to_string(),
+        f.env_steps.to_string(),
+        f.updates.to_string(),
+    ];
+    row.extend(
+        [
+            f.paper,
+            f.episode_return,
+            f.approx_kl_median,
+            f.clip_frac,
+            f.log_std_min,
+            f.log_std_max,
+            f.log_std_priority,
+        ]
+        .iter()
+        .chain(&f.levels)
+        .map(|v| format!("{v:.4}")),
+    );
+    row
+}
+
+/// The runs of an earlier `finals.csv` (written by [`finals_record`]): how the finals of
+/// runs whose folders are gone (another machine, an earlier stretch of work) stay in a
+/// study's table and its paired differences.
+pub fn read_finals(path: &Path) -> Result<Vec<RunFinals>, ProcessError> {
+    let (header, rows) = protocol::tables::read_csv(path)?;
+    if header.iter().collect::<Vec<_>>() != FINALS_HEADER {
+        return Err(ProcessError::undecodable(
+            path,
+            "not a finals.csv (its header is not FINALS_HEADER)",
+        ));
+    }
+    let bad = |what: &str| ProcessError::undecodable(path, format!("a row with a bad {what}"));
+    rows.iter()
+        .map(|r| {
+            let number = |i: usize| -> Result<f64, ProcessError> {
+                r.get(i)
+                    .and_then(|v| v.parse().ok())
+                    .ok_or_else(|| bad(FINALS_HEADER[i]))
+            };
+            let mut levels = [0.0; 8];
+            for (k, level) in levels.iter_mut().enumerate() {
+                *level = number(12 + k)?;
+            }
+            Ok(RunFinals {
+                setting: r.get(0).ok_or_else(|| bad("setting"))?.to_string(),
+                method: r.get(1).ok_or_else(|| bad("method"))?.to_string(),
+                seed: r
+                    .get(2)
+                    .and_then(|v| v.parse().ok())
+                    .ok_or_else(|| bad("seed"))?,
+                env_steps: r
+                    .get(3)
+                    .and_then(|v| v.parse().ok())
+                    .ok_or_else(|| bad("env_steps"))?,
+                updates: r
+                    .get(4)
+                    .and_then(|v| v.parse().ok())
+                    .ok_or_else(|| bad("updates"))?,
+                paper: number(5)?,
+                episode_return: number(6)?,
+                approx_kl_median: number(7)?,
+                clip_frac: number(8)?,
+                log_std_min: number(9)?,
+                log_std_max: number(10)?,
+                log_std_priority: number(11)?,
+                levels,
+            })
+        })
+        .collect()
+}
+
 /// Reads a run folder's finals (its metrics, final or `.partial`).
 pub fn run_finals(dir: &Path, fraction: f64) -> Result<RunFinals, ProcessError> {
     let name = dir

@@ -141,3 +141,38 @@ fn finals_summarise_the_last_tenth_and_pairs_take_a_t_interval() {
         "{mean:?}"
     );
 }
+
+#[test]
+fn finals_read_back_what_finals_record_wrote() {
+    let f = RunFinals {
+        setting: "multiwalker-3".into(),
+        method: "priority".into(),
+        seed: 2,
+        env_steps: 1_995_000,
+        updates: 38,
+        paper: 59.29,
+        episode_return: 78.4504,
+        approx_kl_median: 0.012,
+        clip_frac: 0.1775,
+        log_std_min: 1.9924,
+        log_std_max: 2.0,
+        log_std_priority: f64::NAN,
+        levels: [0.9293, 0.0021, 0.0021, 0.002, 0.0019, 0.002, 0.0019, 0.0586],
+    };
+    let dir = std::env::temp_dir().join(format!("pdc-finals-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let path = dir.join("finals.csv");
+    let bytes = protocol::tables::csv_bytes(&FINALS_HEADER, [finals_record(&f)]).unwrap();
+    std::fs::write(&path, bytes).unwrap();
+    let back = read_finals(&path).unwrap();
+    assert_eq!(back.len(), 1);
+    assert_eq!(finals_record(&back[0]), finals_record(&f));
+    // Another file is refused, naming it.
+    std::fs::write(&path, "a,b\n1,2\n").unwrap();
+    let e = read_finals(&path).unwrap_err().to_string();
+    assert!(
+        e.contains("finals.csv") && e.contains("FINALS_HEADER"),
+        "{e}"
+    );
+    std::fs::remove_dir_all(&dir).unwrap();
+}

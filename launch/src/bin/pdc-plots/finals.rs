@@ -7,7 +7,7 @@ use launch::results;
 
 use crate::write_csv;
 
-pub(crate) fn finals(exp_dir: &Path, out: &Path) -> Result<(), String> {
+pub(crate) fn finals(exp_dir: &Path, out: &Path, keep: Option<&Path>) -> Result<(), String> {
     std::fs::create_dir_all(out).map_err(|e| format!("{}: {e}", out.display()))?;
     let mut rows = Vec::new();
     for dirs in results::group_runs(exp_dir)
@@ -21,12 +21,24 @@ pub(crate) fn finals(exp_dir: &Path, out: &Path) -> Result<(), String> {
             }
         }
     }
+    // The runs of an earlier finals.csv whose folders are not here any more.
+    if let Some(keep) = keep {
+        let earlier = results::read_finals(keep).map_err(|e| e.to_string())?;
+        for f in earlier {
+            let here = rows
+                .iter()
+                .any(|r| (&r.setting, &r.method, r.seed) == (&f.setting, &f.method, f.seed));
+            if !here {
+                rows.push(f);
+            }
+        }
+    }
     rows.sort_by(|a, b| (&a.setting, a.seed, &a.method).cmp(&(&b.setting, b.seed, &b.method)));
     let paired = results::paired(&rows);
     write_csv(
         &out.join("finals.csv"),
         &results::FINALS_HEADER,
-        rows.iter().map(finals_row),
+        rows.iter().map(results::finals_record),
     )?;
     write_csv(&out.join("paired.csv"), &results::PAIRED_HEADER, &paired)?;
     for p in &paired {
@@ -36,30 +48,4 @@ pub(crate) fn finals(exp_dir: &Path, out: &Path) -> Result<(), String> {
         );
     }
     Ok(())
-}
-
-/// A finals row flat (the levels one column each), as FINALS_HEADER names them.
-fn finals_row(f: &results::RunFinals) -> Vec<String> {
-    let mut row = vec![
-        f.setting.clone(),
-        f.method.clone(),
-        f.seed.to_string(),
-        f.env_steps.to_string(),
-        f.updates.to_string(),
-    ];
-    row.extend(
-        [
-            f.paper,
-            f.episode_return,
-            f.approx_kl_median,
-            f.clip_frac,
-            f.log_std_min,
-            f.log_std_max,
-            f.log_std_priority,
-        ]
-        .iter()
-        .chain(&f.levels)
-        .map(|v| format!("{v:.4}")),
-    );
-    row
 }

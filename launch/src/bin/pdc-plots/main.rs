@@ -93,6 +93,11 @@ enum Cmd {
         exp_dir: PathBuf,
         #[arg(long, default_value = "results")]
         out: PathBuf,
+        /// An earlier finals.csv: its runs that have no folder in EXP_DIR (lost with
+        /// another machine, or run in another stretch of work) stay in the table and in
+        /// the paired differences.
+        #[arg(long)]
+        keep: Option<PathBuf>,
     },
 }
 
@@ -115,7 +120,7 @@ fn run(args: Args) -> Result<(), String> {
             bins,
         } => figure4(&exp_dir, &out, &name, bins),
         Cmd::Bandwidth { exp_dir, out } => bandwidth(&exp_dir, &out),
-        Cmd::Finals { exp_dir, out } => finals(&exp_dir, &out),
+        Cmd::Finals { exp_dir, out, keep } => finals(&exp_dir, &out, keep.as_deref()),
         Cmd::Figure5 { trace, out, name } => figure5(&trace, &out, &name),
         Cmd::Animation {
             eval_dir,
