@@ -287,7 +287,13 @@ impl Agent {
             let resumed_here = self.resume_step == Some(t);
             if self.work.begin_step(t, resumed_here) {
                 if let Some(ev) = self.evaluation.as_mut() {
-                    ev.observe(&self.work, cfg.learn.xi)?;
+                    // The baseline sends no priority and pays no penalty (its a_p is
+                    // a placeholder 0.5), as in training.
+                    let xi = match cfg.method {
+                        Method::Priority => cfg.learn.xi,
+                        Method::RoundRobin => 0.0,
+                    };
+                    ev.observe(&self.work, xi)?;
                 }
                 // An evaluated recurrent policy resets its memory at episode ends.
                 self.work.observe();

@@ -204,6 +204,23 @@ fn evaluating_a_missing_checkpoint_is_a_config_error() {
     assert!(String::from_utf8_lossy(&o.stderr).contains("no checkpoint of every process"));
 }
 
+/// The round-robin baseline pays no priority penalty in evaluation, as in training:
+/// each episode's return is its control return (it was 0.025 per step lower: ξ times
+/// the baseline's placeholder a_p = 0.5).
+#[test]
+fn a_round_robin_evaluation_returns_the_control_return() {
+    let run = trained_with("eval-rr", &["method=\"round_robin\""]);
+    let (a, _) = evaluated_twice(&run);
+    let (header, rows) = read_csv(&a.join("eval.csv"));
+    let ret = column(&header, &rows, "return");
+    let ctl = column(&header, &rows, "control_return");
+    assert_eq!(ret.len(), 3);
+    assert!(
+        ret.iter().zip(&ctl).all(|(r, c)| (r - c).abs() < 1e-9),
+        "{ret:?} {ctl:?}"
+    );
+}
+
 #[test]
 fn a_recurrent_run_evaluates_deterministically_from_an_empty_memory_per_episode() {
     let run = trained_with("eval-gru", &["learn.recurrent=true", "learn.seq_len=10"]);
