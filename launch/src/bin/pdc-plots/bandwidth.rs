@@ -47,19 +47,7 @@ pub(crate) fn bandwidth(exp_dir: &Path, out: &Path) -> Result<(), String> {
                 .map(|(s, _)| results::final_value(s, 0.1))
                 .unwrap_or((f64::NAN, f64::NAN, 0))
         };
-        let evals: Vec<(f64, f64)> = dirs
-            .iter()
-            .filter_map(|d| results::read_evaluation(d))
-            .collect();
-        let (er, ed) = if evals.is_empty() {
-            (f64::NAN, f64::NAN)
-        } else {
-            let k = evals.len() as f64;
-            (
-                evals.iter().map(|e| e.0).sum::<f64>() / k,
-                evals.iter().map(|e| e.1).sum::<f64>() / k,
-            )
-        };
+        let (er, ed) = mean_evaluation(dirs);
         let shown = |v: f64, unit: &str| {
             if v.is_finite() {
                 format!("{v:.1}{unit}")
@@ -117,4 +105,21 @@ pub(crate) fn bandwidth(exp_dir: &Path, out: &Path) -> Result<(), String> {
     write_atomic(&out.join("bandwidth.md"), md.as_bytes())?;
     println!("{}", out.join("bandwidth.md").display());
     Ok(())
+}
+
+/// The mean over runs of each run's latest evaluation: return and package displacement
+/// (NaN where no run was evaluated).
+fn mean_evaluation(dirs: &[std::path::PathBuf]) -> (f64, f64) {
+    let evals: Vec<(f64, f64)> = dirs
+        .iter()
+        .filter_map(|d| results::read_evaluation(d))
+        .collect();
+    if evals.is_empty() {
+        return (f64::NAN, f64::NAN);
+    }
+    let k = evals.len() as f64;
+    (
+        evals.iter().map(|e| e.0).sum::<f64>() / k,
+        evals.iter().map(|e| e.1).sum::<f64>() / k,
+    )
 }
