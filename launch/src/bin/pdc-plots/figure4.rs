@@ -5,6 +5,7 @@ use std::collections::BTreeMap;
 use std::path::Path;
 
 use launch::results::{self, Band, Quantity, Series};
+use plotters::coord::types::RangedCoordf64;
 use plotters::coord::Shift;
 use plotters::prelude::*;
 
@@ -150,22 +151,9 @@ fn draw_panels<DB: DrawingBackend>(
             .flatten()
             .map(|(_, b)| b)
             .collect();
-        let x_max = bands
-            .iter()
-            .filter_map(|b| b.x.last())
-            .fold(0.0f64, |a, &b| a.max(b))
-            / 1e6;
-        let (lo, hi) = bands
-            .iter()
-            .fold((f64::INFINITY, f64::NEG_INFINITY), |acc, b| {
-                b.mean
-                    .iter()
-                    .zip(&b.std)
-                    .fold(acc, |(lo, hi), (m, s)| (lo.min(m - s), hi.max(m + s)))
-            });
-        if !(lo.is_finite() && hi.is_finite() && x_max > 0.0) {
+        let Some((x_max, lo, hi)) = extent(&bands) else {
             continue;
-        }
+        };
         let pad = (hi - lo).max(1e-6) * 0.05;
         let seeds = methods
             .iter()
@@ -193,46 +181,7 @@ fn draw_panels<DB: DrawingBackend>(
             .draw()
             .map_err(err)?;
         for (method, q) in &methods {
-            let color = if method.as_str() == "priority" {
-                RGBColor(31, 119, 180)
-            } else {
-                RGBColor(214, 39, 40)
-            };
-            if let Some((_, band)) = q.get(&main) {
-                let upper = band.x.iter().zip(&band.mean).zip(&band.std);
-                let mut polygon: Vec<(f64, f64)> =
-                    upper.clone().map(|((x, m), s)| (x / 1e6, m + s)).collect();
-                polygon.extend(upper.rev().map(|((x, m), s)| (x / 1e6, m - s)));
-                chart
-                    .draw_series(std::iter::once(Polygon::new(polygon, color.mix(0.18))))
-                    .map_err(err)?;
-                chart
-                    .draw_series(LineSeries::new(
-                        band.x.iter().zip(&band.mean).map(|(x, m)| (x / 1e6, *m)),
-                        color.stroke_width(2),
-                    ))
-                    .map_err(err)?
-                    .label(method.replace('_', "-"))
-                    .legend(move |(x, y)| {
-                        PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(2))
-                    });
-            }
-            if method.as_str() == "priority" {
-                if let Some((_, band)) = q.get(&control) {
-                    chart
-                        .draw_series(DashedLineSeries::new(
-                            band.x.iter().zip(&band.mean).map(|(x, m)| (x / 1e6, *m)),
-                            6,
-                            4,
-                            color.stroke_width(1),
-                        ))
-                        .map_err(err)?
-                        .label("priority, control reward alone")
-                        .legend(move |(x, y)| {
-                            PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(1))
-                        });
-                }
-            }
+            draw_method(&mut chart, method, q, main, control)?;
         }
         chart
             .configure_series_labels()
@@ -244,5 +193,83 @@ fn draw_panels<DB: DrawingBackend>(
             .map_err(err)?;
     }
     root.present().map_err(err)?;
+    Ok(())
+}
+
+/// The panel's extent: the last step in millions, and the lowest and highest of
+/// mean ± std over its bands (None where there is nothing finite to draw).
+fn extent(bands: &[&Band]) -> Option<(f64, f64, f64)> {
+    let x_max = bands
+        .iter()
+        .filter_map(|b| b.x.last())
+        .fold(0.0f64, |a, &b| a.max(b))
+        / 1e6;
+    let (lo, hi) = bands
+        .iter()
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |acc, b| {
+            b.mean
+                .iter()
+                .zip(&b.std)
+                .fold(acc, |(lo, hi), (m, s)| (lo.min(m - s), hi.max(m + s)))
+        });
+    (lo.is_finite() && hi.is_finite() && x_max > 0.0).then_some((x_max, lo, hi))
+}
+
+/// The priority method in blue, round-robin in red (matplotlib's first and fourth).
+fn method_color(method: &str) -> RGBColor {
+    if method == "priority" {
+        RGBColor(31, 119, 180)
+    } else {
+        RGBColor(214, 39, 40)
+    }
+}
+
+/// One method's curve in a panel: its mean ± std band and mean line, and for the
+/// priority method its control reward alone, dashed.
+fn draw_method<DB: DrawingBackend>(
+    chart: &mut ChartContext<'_, DB, Cartesian2d<RangedCoordf64, RangedCoordf64>>,
+    method: &str,
+    q: &MethodCurves,
+    main: Quantity,
+    control: Quantity,
+) -> Result<(), String> {
+    let err = |e: DrawingAreaErrorKind<DB::ErrorType>| format!("drawing: {e:?}");
+    let color = method_color(method);
+    if let Some((_, band)) = q.get(&main) {
+        let upper = band.x.iter().zip(&band.mean).zip(&band.std);
+        let mut polygon: Vec<(f64, f64)> =
+            upper.clone().map(|((x, m), s)| (x / 1e6, m + s)).collect();
+        polygon.extend(upper.rev().map(|((x, m), s)| (x / 1e6, m - s)));
+        chart
+            .draw_series(std::iter::once(Polygon::new(polygon, color.mix(0.18))))
+            .map_err(err)?;
+        chart
+            .draw_series(LineSeries::new(
+                band.x.iter().zip(&band.mean).map(|(x, m)| (x / 1e6, *m)),
+                color.stroke_width(2),
+            ))
+            .map_err(err)?
+            .label(method.replace('_', "-"))
+            .legend(move |(x, y)| {
+                PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(2))
+            });
+    }
+    if method == "priority" {
+        if let Some((_, band)) = q.get(&control) {
+            chart
+                .draw_series(DashedLineSeries::new(
+                    band.x.iter().zip(&band.mean).map(|(x, m)| (x / 1e6, *m)),
+                    6,
+                    4,
+                    color.stroke_width(1),
+                ))
+                .map_err(err)?
+                .label("priority, control reward alone")
+                .legend(move |(x, y)| {
+                    PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(1))
+                });
+        }
+    }
+
     Ok(())
 }
