@@ -97,7 +97,23 @@ fn draw_trace<DB: DrawingBackend>(
     } else {
         (root.clone(), None)
     };
-    let mut chart = ChartBuilder::on(&top)
+    draw_levels(&top, rows, n, steps)?;
+    if let Some(bottom) = bottom {
+        draw_positions(&bottom, rows, n, steps)?;
+    }
+    root.present().map_err(err)?;
+    Ok(())
+}
+
+/// The upper panel: each agent's 3-bit level over the steps, the slot winner marked.
+fn draw_levels<DB: DrawingBackend>(
+    top: &DrawingArea<DB, Shift>,
+    rows: &[TraceRow],
+    n: usize,
+    steps: f64,
+) -> Result<(), String> {
+    let err = |e: DrawingAreaErrorKind<DB::ErrorType>| format!("drawing: {e:?}");
+    let mut chart = ChartBuilder::on(top)
         .caption(
             "Evaluation episode: each agent's 3-bit priority level; slot winner marked",
             ("sans-serif", 22),
@@ -143,60 +159,69 @@ fn draw_trace<DB: DrawingBackend>(
         .label_font(("sans-serif", 14))
         .draw()
         .map_err(err)?;
-    if let Some(bottom) = bottom {
-        let xs = rows.iter().flat_map(|r| [r.hull_x, r.package_x]).flatten();
-        let (lo, hi) = xs.fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), x| {
-            (a.min(x), b.max(x))
-        });
-        let mut chart = ChartBuilder::on(&bottom)
-            .margin(12)
-            .x_label_area_size(35)
-            .y_label_area_size(50)
-            .build_cartesian_2d(0.0..steps.max(1.0), (lo - 0.5)..(hi + 0.5))
-            .map_err(err)?;
+    Ok(())
+}
+
+/// The lower panel (Multiwalker): every hull's x and the package's, dashed.
+fn draw_positions<DB: DrawingBackend>(
+    bottom: &DrawingArea<DB, Shift>,
+    rows: &[TraceRow],
+    n: usize,
+    steps: f64,
+) -> Result<(), String> {
+    let err = |e: DrawingAreaErrorKind<DB::ErrorType>| format!("drawing: {e:?}");
+    let xs = rows.iter().flat_map(|r| [r.hull_x, r.package_x]).flatten();
+    let (lo, hi) = xs.fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), x| {
+        (a.min(x), b.max(x))
+    });
+    let mut chart = ChartBuilder::on(bottom)
+        .margin(12)
+        .x_label_area_size(35)
+        .y_label_area_size(50)
+        .build_cartesian_2d(0.0..steps.max(1.0), (lo - 0.5)..(hi + 0.5))
+        .map_err(err)?;
+    chart
+        .configure_mesh()
+        .x_desc("step")
+        .y_desc("x (m)")
+        .label_style(("sans-serif", 14))
+        .draw()
+        .map_err(err)?;
+    for agent in 0..n {
+        let color = AGENT_COLORS[agent % AGENT_COLORS.len()];
         chart
-            .configure_mesh()
-            .x_desc("step")
-            .y_desc("x (m)")
-            .label_style(("sans-serif", 14))
-            .draw()
-            .map_err(err)?;
-        for agent in 0..n {
-            let color = AGENT_COLORS[agent % AGENT_COLORS.len()];
-            chart
-                .draw_series(LineSeries::new(
-                    rows.iter()
-                        .filter(|r| r.agent == agent)
-                        .filter_map(|r| Some((r.step, r.hull_x?))),
-                    color.stroke_width(2),
-                ))
-                .map_err(err)?
-                .label(format!("hull {agent}"))
-                .legend(move |(x, y)| {
-                    PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(2))
-                });
-        }
-        chart
-            .draw_series(DashedLineSeries::new(
+            .draw_series(LineSeries::new(
                 rows.iter()
-                    .filter(|r| r.agent == 0)
-                    .filter_map(|r| Some((r.step, r.package_x?))),
-                6,
-                4,
-                BLACK.stroke_width(2),
+                    .filter(|r| r.agent == agent)
+                    .filter_map(|r| Some((r.step, r.hull_x?))),
+                color.stroke_width(2),
             ))
             .map_err(err)?
-            .label("package")
-            .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], BLACK.stroke_width(2)));
-        chart
-            .configure_series_labels()
-            .position(SeriesLabelPosition::UpperLeft)
-            .background_style(WHITE.mix(0.85))
-            .border_style(BLACK)
-            .label_font(("sans-serif", 14))
-            .draw()
-            .map_err(err)?;
+            .label(format!("hull {agent}"))
+            .legend(move |(x, y)| {
+                PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(2))
+            });
     }
-    root.present().map_err(err)?;
+    chart
+        .draw_series(DashedLineSeries::new(
+            rows.iter()
+                .filter(|r| r.agent == 0)
+                .filter_map(|r| Some((r.step, r.package_x?))),
+            6,
+            4,
+            BLACK.stroke_width(2),
+        ))
+        .map_err(err)?
+        .label("package")
+        .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], BLACK.stroke_width(2)));
+    chart
+        .configure_series_labels()
+        .position(SeriesLabelPosition::UpperLeft)
+        .background_style(WHITE.mix(0.85))
+        .border_style(BLACK)
+        .label_font(("sans-serif", 14))
+        .draw()
+        .map_err(err)?;
+
     Ok(())
 }
