@@ -125,23 +125,22 @@ impl Multiwalker {
         }
     }
 
-    fn build_walker(
+    /// Walker i's hull at (x, y): PettingZoo's polygon, density 5, friction 0.1.
+    fn build_hull(
         world: &mut PhysicsWorld,
-        i: usize,
-        init_x: f32,
-        init_y: f32,
-        push: f32,
-    ) -> Walker {
-        let groups = groups_of_walker(i);
+        groups: InteractionGroups,
+        x: f32,
+        y: f32,
+    ) -> (RigidBodyHandle, ColliderHandle) {
         let hull_points: Vec<Vector> = HULL_POLY
             .iter()
             .map(|&(x, y)| Vector::new(x / SCALE, y / SCALE))
             .collect();
         let hull = world
             .bodies
-            .insert(RigidBodyBuilder::dynamic().translation(Vector::new(init_x, init_y)));
+            .insert(RigidBodyBuilder::dynamic().translation(Vector::new(x, y)));
         // convex_hull, not convex_polyline: HULL_POLY is clockwise.
-        let hull_collider = world.colliders.insert_with_parent(
+        let collider = world.colliders.insert_with_parent(
             ColliderBuilder::convex_hull(&hull_points)
                 .expect("the hull outline is convex")
                 .density(5.0)
@@ -152,6 +151,20 @@ impl Multiwalker {
             hull,
             &mut world.bodies,
         );
+        (hull, collider)
+    }
+
+    /// Walker i: its hull, two legs of two segments each, hip and knee joints with
+    /// their motors (off until the first action).
+    fn build_walker(
+        world: &mut PhysicsWorld,
+        i: usize,
+        init_x: f32,
+        init_y: f32,
+        push: f32,
+    ) -> Walker {
+        let groups = groups_of_walker(i);
+        let (hull, hull_collider) = Self::build_hull(world, groups, init_x, init_y);
 
         let mut legs = [RigidBodyHandle::invalid(); 4];
         let mut leg_colliders = [ColliderHandle::invalid(); 4];
