@@ -22,7 +22,8 @@ use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
 use clap::{Parser, Subcommand};
-use plotters::prelude::FontStyle;
+use plotters::coord::types::RangedCoordf64;
+use plotters::prelude::*;
 
 mod animation;
 mod bandwidth;
@@ -157,4 +158,19 @@ pub(crate) fn register_font() -> Result<(), String> {
     let bytes: &'static [u8] = Box::leak(bytes.into_boxed_slice());
     plotters::style::register_font("sans-serif", FontStyle::Normal, bytes)
         .map_err(|_| format!("font {path}: not a TrueType font"))
+}
+
+/// A chart's legend as every figure draws it: boxed, half-transparent white, 14 px text.
+pub(crate) fn draw_legend<'a, DB: DrawingBackend + 'a>(
+    chart: &mut ChartContext<'a, DB, Cartesian2d<RangedCoordf64, RangedCoordf64>>,
+    position: SeriesLabelPosition,
+) -> Result<(), String> {
+    chart
+        .configure_series_labels()
+        .position(position)
+        .background_style(WHITE.mix(0.85))
+        .border_style(BLACK)
+        .label_font(("sans-serif", 14))
+        .draw()
+        .map_err(|e| format!("drawing: {e:?}"))
 }
