@@ -48,6 +48,7 @@ fn main() {
     ] {
         for (label, sets) in [
             ("defaults", &[][..]),
+            ("defaults fused", &["learn.update_engine=\"fused\""][..]),
             ("defaults GRU", &["learn.recurrent=true"][..]),
             ("paper-256", PAPER_256_LEARN_OVERRIDES),
             ("paper code", PAPER_LEARN_OVERRIDES),

@@ -132,6 +132,51 @@ impl Adam {
         &self.flat_params
     }
 
+    /// Where the parameter `name` lies in the flat buffers: (offset, length).
+    pub(crate) fn span(&self, name: &str) -> Option<(usize, usize)> {
+        let i = self.names.iter().position(|n| n == name)?;
+        let (off, len) = self.spans[i];
+        Some((off as usize, len as usize))
+    }
+
+    /// The flat parameters as a slice, to read (the fused engine's acting).
+    pub(crate) fn host_params(&self) -> &[f32] {
+        let t = &self.flat_params;
+        assert!(
+            t.device() == tch::Device::Cpu && t.kind() == Kind::Float && t.is_contiguous(),
+            "the fused engine needs contiguous f32 buffers on the CPU"
+        );
+        // SAFETY: a contiguous f32 CPU buffer of `numel` elements owned by this Adam;
+        // nothing writes it while `self` is borrowed.
+        unsafe { std::slice::from_raw_parts(t.data_ptr() as *const f32, t.numel()) }
+    }
+
+    /// The flat parameters, to read, and the flat gradients, to write, as slices: what
+    /// the fused engine computes on (CPU only). [`Adam::step`] reads the gradients
+    /// from the same buffer.
+    pub(crate) fn host_slices(&mut self) -> (&[f32], &mut [f32]) {
+        // After `new`, every parameter's gradient is a view of `flat_grads`, and a
+        // backward pass accumulates into it in place: bind once more in case one ran.
+        self.bind_grads();
+        for t in [&self.flat_params, &self.flat_grads] {
+            assert!(
+                t.device() == tch::Device::Cpu && t.kind() == Kind::Float && t.is_contiguous(),
+                "the fused engine needs contiguous f32 buffers on the CPU"
+            );
+        }
+        let n = self.flat_params.numel();
+        // SAFETY: both tensors are contiguous f32 CPU buffers of `n` elements owned by
+        // this Adam (the parameters are views of `flat_params`, read only here), they do
+        // not overlap, and the borrows of `self` keep them alive and unaliased by other
+        // Rust references for the slices' lifetime.
+        unsafe {
+            (
+                std::slice::from_raw_parts(self.flat_params.data_ptr() as *const f32, n),
+                std::slice::from_raw_parts_mut(self.flat_grads.data_ptr() as *mut f32, n),
+            )
+        }
+    }
+
     /// One update from the parameters' current gradients, scaled by `grad_scale` (the
     /// factor of a global norm clip; 1 for none).
     pub fn step(&mut self, grad_scale: f64) {

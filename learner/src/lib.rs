@@ -14,6 +14,8 @@
 //! - [`carried`]: what a learner carries between steps besides its networks (progress
 //!   counters, normalisers, random stream, GRU states).
 //! - [`batches`]: the rollout laid out for minibatches (steps, or replayed sequences).
+//! - [`fused`]: the update's minibatch step without libtorch, for the feed-forward
+//!   learner (`learn.update_engine = "fused"`).
 //! - [`losses`]: the clipped surrogate, the value loss, advantage normalisation, the
 //!   gradient-norm clip, as functions of tensors.
 //! - [`metrics`]: an update's row of the metrics CSV, a minibatch's diagnostics, the
@@ -30,6 +32,7 @@ pub mod checkpoint;
 pub mod device;
 pub mod distribution;
 mod eval;
+mod fused;
 pub mod losses;
 pub mod metrics;
 pub mod nets;

@@ -147,6 +147,11 @@ pub fn clip_scale(grads: &[&Tensor], max_norm: f64) -> f64 {
             .reduce(|a, b| a + b)
             .map_or(0.0, |sq| sq.double_value(&[]).sqrt())
     });
+    clip_factor(total, max_norm)
+}
+
+/// The factor that brings a gradient of L2 norm `total` down to `max_norm`.
+pub fn clip_factor(total: f64, max_norm: f64) -> f64 {
     if total > max_norm {
         max_norm / (total + 1e-6)
     } else {

@@ -8,7 +8,7 @@
 
 use std::time::Instant;
 
-use protocol::config::{LearnConfig, PriorityRatio, PrioritySquash};
+use protocol::config::{LearnConfig, PriorityRatio, PrioritySquash, UpdateEngine};
 use protocol::seeds::{self, Stream};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
@@ -19,6 +19,7 @@ use crate::adam::Adam;
 use crate::buffer::Rollout;
 use crate::carried::{reset_ended, Memory, Progress};
 use crate::distribution::{to_priority, LOG_SQRT_2PI};
+use crate::fused::Fused;
 use crate::metrics::UpdateStats;
 use crate::nets::ActorCritic;
 use crate::normalize::{RewardScaler, RunningMeanStd, ValueNorm};
@@ -31,6 +32,9 @@ pub enum LearnError {
     /// Writing a checkpoint failed (the file, and whether it was the write or the rename).
     #[error(transparent)]
     Write(#[from] protocol::runtime::ProcessError),
+    /// `learn.update_engine = "fused"` asked of networks it does not compute.
+    #[error("learn.update_engine = \"fused\": {0}")]
+    Fused(String),
 }
 
 /// Sizes fixed for a learner's life.
@@ -75,6 +79,8 @@ pub struct Learner {
     normalized: Vec<f32>,
     /// Why `device = "cuda"` runs on the CPU, where it does.
     cpu_fallback: Option<String>,
+    /// The update's engine where it is not libtorch (`learn.update_engine = "fused"`).
+    pub(crate) fused: Option<Fused>,
 }
 
 impl Learner {
@@ -103,7 +109,15 @@ impl Learner {
         let adam_actor = Adam::new(&net.actor_vs, cfg.lr_actor, cfg.adam_eps);
         let adam_critic = Adam::new(&net.critic_vs, cfg.lr_critic, cfg.adam_eps);
         let memory = Memory::new(shape.n_envs, cfg.rollout_steps, net.state_dim);
+        let fused = match cfg.update_engine {
+            UpdateEngine::Fused => Some(
+                Fused::new(&adam_actor, &adam_critic, cfg, shape.input_dim, a)
+                    .map_err(LearnError::Fused)?,
+            ),
+            UpdateEngine::Libtorch => None,
+        };
         Ok(Self {
+            fused,
             memory,
             value_norm: cfg.value_norm.then(|| ValueNorm::new(device)),
             last_log_std: Vec::new(),
@@ -197,38 +211,24 @@ impl Learner {
             self.progress.obs_rms.update(&self.normalized);
             self.progress.obs_rms.normalize(&mut self.normalized);
         }
-        let x = Tensor::from_slice(&self.normalized)
-            .view([e as i64, d as i64])
-            .to_device(self.device);
         let stats = if self.rollout.is_full() {
+            let x = Tensor::from_slice(&self.normalized)
+                .view([e as i64, d as i64])
+                .to_device(self.device);
             Some(self.update(&x))
         } else {
             None
         };
-
-        let (h_actor, h_critic) = (
-            self.state(&self.memory.actor),
-            self.state(&self.memory.critic),
-        );
-        let (mean, log_std, value, h_actor, h_critic) = tch::no_grad(|| {
-            let (policy, h_actor) = self.net.policy_step(&x, &h_actor);
-            let (value, h_critic) = self.net.value_step(&x, &h_critic);
-            let log_std = policy.log_std_rows();
-            (policy.mean, log_std, value, h_actor, h_critic)
-        });
-        if self.net.recurrent() {
-            // The states this step ran with go into the rollout; the next ones carry on.
-            let span = self.rollout.len * e * self.net.state_dim
-                ..(self.rollout.len + 1) * e * self.net.state_dim;
-            self.memory.rollout_actor[span.clone()].copy_from_slice(&self.memory.actor);
-            self.memory.rollout_critic[span].copy_from_slice(&self.memory.critic);
-            self.memory.actor = to_vec(&h_actor);
-            self.memory.critic = to_vec(&h_critic);
-        }
-        let mean: Vec<f32> =
-            Vec::try_from(mean.to_device(Device::Cpu).reshape([-1])).expect("f32 means");
-        let value: Vec<f32> = Vec::try_from(value.to_device(Device::Cpu)).expect("f32 values");
-        let log_std = to_vec(&log_std);
+        let (mean, log_std, value) = match self.fused.as_mut() {
+            Some(fused) => {
+                let (mean, log_std, value) =
+                    fused.act(&self.adam_actor, &self.adam_critic, &self.normalized, e);
+                // One log-std for every row, as the parameter head's `log_std_rows`.
+                let rows: Vec<f32> = (0..e).flat_map(|_| log_std.iter().copied()).collect();
+                (mean.to_vec(), rows, value.to_vec())
+            }
+            None => self.forward_for_acting(),
+        };
         if self.net.log_std_parameter().is_none() {
             self.last_log_std = (0..a)
                 .map(|k| (0..e).map(|env| log_std[env * a + k]).sum::<f32>() / e as f32)
@@ -262,6 +262,38 @@ impl Learner {
         self.rollout
             .push(&self.normalized, &raw, &log_probs, &value);
         stats
+    }
+
+    /// libtorch's forward pass of the normalised inputs for acting: means, log-stds
+    /// (`[E, a]` each) and values; a recurrent network's states move on.
+    fn forward_for_acting(&mut self) -> (Vec<f32>, Vec<f32>, Vec<f32>) {
+        let (e, d) = (self.shape.n_envs, self.shape.input_dim);
+        let x = Tensor::from_slice(&self.normalized)
+            .view([e as i64, d as i64])
+            .to_device(self.device);
+        let (h_actor, h_critic) = (
+            self.state(&self.memory.actor),
+            self.state(&self.memory.critic),
+        );
+        let (mean, log_std, value, h_actor, h_critic) = tch::no_grad(|| {
+            let (policy, h_actor) = self.net.policy_step(&x, &h_actor);
+            let (value, h_critic) = self.net.value_step(&x, &h_critic);
+            let log_std = policy.log_std_rows();
+            (policy.mean, log_std, value, h_actor, h_critic)
+        });
+        if self.net.recurrent() {
+            // The states this step ran with go into the rollout; the next ones carry on.
+            let span = self.rollout.len * e * self.net.state_dim
+                ..(self.rollout.len + 1) * e * self.net.state_dim;
+            self.memory.rollout_actor[span.clone()].copy_from_slice(&self.memory.actor);
+            self.memory.rollout_critic[span].copy_from_slice(&self.memory.critic);
+            self.memory.actor = to_vec(&h_actor);
+            self.memory.critic = to_vec(&h_critic);
+        }
+        let mean: Vec<f32> =
+            Vec::try_from(mean.to_device(Device::Cpu).reshape([-1])).expect("f32 means");
+        let value: Vec<f32> = Vec::try_from(value.to_device(Device::Cpu)).expect("f32 values");
+        (mean, to_vec(&log_std), value)
     }
 
     /// Takes the shared rewards and episode ends that followed the last action.

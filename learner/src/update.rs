@@ -12,8 +12,8 @@ use crate::batches::Batches;
 use crate::buffer::gae;
 use crate::distribution::gaussian_log_prob;
 use crate::losses::{
-    clip_scale, explained_variance, normalize_advantages, normalize_rollout_advantages,
-    split_log_probs, surrogate, value_loss, OldLogProbs,
+    clip_factor, clip_scale, explained_variance, normalize_advantages,
+    normalize_rollout_advantages, split_log_probs, surrogate, value_loss, OldLogProbs,
 };
 use crate::metrics::{Diagnostics, UpdateStats};
 use crate::ppo::{to_vec, Learner};
@@ -30,21 +30,29 @@ impl Learner {
             self.adam_actor.lr = cfg.lr_actor * frac.max(0.0);
             self.adam_critic.lr = cfg.lr_critic * frac.max(0.0);
         }
-        let batches = Batches::new(
-            &self.rollout,
-            &self.memory,
-            &advantages,
-            &returns,
-            self.net.state_dim,
-            if self.net.recurrent() { cfg.seq_len } else { 1 },
-            self.device,
-        )
-        .laid_out(cfg.sequence_layout);
+        // The libtorch engine's rollout as tensors; the fused engine reads the rollout.
+        let batches = self.fused.is_none().then(|| {
+            Batches::new(
+                &self.rollout,
+                &self.memory,
+                &advantages,
+                &returns,
+                self.net.state_dim,
+                if self.net.recurrent() { cfg.seq_len } else { 1 },
+                self.device,
+            )
+            .laid_out(cfg.sequence_layout)
+        });
 
         // A minibatch is whole sequences (single steps for a feed-forward learner).
-        let units = batches.units();
+        let units = match &batches {
+            Some(b) => b.units(),
+            None => self.rollout.len * self.shape.n_envs,
+        };
         let minibatch = units / cfg.minibatches;
-        let old_parts = self.old_part_log_probs(&batches, &cfg);
+        let old_parts = batches
+            .as_ref()
+            .and_then(|b| self.old_part_log_probs(b, &cfg));
         let mut last_policy_log_std: Option<Tensor> = None;
         let mut order: Vec<i64> = (0..units as i64).collect();
         // Diagnostics of each minibatch of the epoch in progress, measured before its
@@ -59,13 +67,23 @@ impl Learner {
             }
             epoch_diag.clear();
             for mb in 0..cfg.minibatches {
-                let idx = Tensor::from_slice(&order[mb * minibatch..(mb + 1) * minibatch])
-                    .to_device(self.device);
-                let (diag, stepped) = self.minibatch_step(&batches, &idx, old_parts.as_ref(), &cfg);
+                let units = &order[mb * minibatch..(mb + 1) * minibatch];
+                let (diag, stepped) = match &batches {
+                    Some(batches) => {
+                        let idx = Tensor::from_slice(units).to_device(self.device);
+                        let (diag, log_std) =
+                            self.minibatch_step(batches, &idx, old_parts.as_ref(), &cfg);
+                        let stepped = log_std.is_some();
+                        if log_std.is_some() {
+                            last_policy_log_std = log_std;
+                        }
+                        (diag, stepped)
+                    }
+                    None => self.fused_step(units, (&advantages, &returns), &cfg),
+                };
                 epoch_diag.push(diag);
-                match stepped {
-                    Some(log_std) => last_policy_log_std = Some(log_std),
-                    None => break 'epochs,
+                if !stepped {
+                    break 'epochs;
                 }
                 steps_taken += 1;
             }
@@ -88,7 +106,7 @@ impl Learner {
     /// The update's targets from the rollout and the input after it (`next_x`, whose
     /// value bootstraps the last step): GAE advantages (normalised over the rollout where
     /// `advantage_norm` says so), returns, and the critic's explained variance.
-    fn targets(&self, next_x: &Tensor, cfg: &LearnConfig) -> (Vec<f32>, Vec<f32>, f64) {
+    pub(crate) fn targets(&self, next_x: &Tensor, cfg: &LearnConfig) -> (Vec<f32>, Vec<f32>, f64) {
         let e = self.shape.n_envs;
         let r = &self.rollout;
         let h_critic = self.state(&self.memory.critic);
@@ -146,6 +164,45 @@ impl Learner {
         old_parts: Option<&(Tensor, Tensor)>,
         cfg: &LearnConfig,
     ) -> (Diagnostics, Option<Tensor>) {
+        let (loss, diag, log_std) = self.minibatch_loss(batches, idx, old_parts, cfg);
+        // The trust region: once this minibatch shows the policy has moved further than
+        // target_kl from the one that collected the rollout, no more steps
+        // (Stable-Baselines3's early stop, without its 1.5 factor).
+        if cfg.target_kl > 0.0 && diag.approx_kl > cfg.target_kl {
+            return (diag, None);
+        }
+
+        self.adam_actor.zero_grad();
+        self.adam_critic.zero_grad();
+        loss.backward();
+        let (actor_scale, critic_scale) = match cfg.grad_clip {
+            GradClip::Global => {
+                let scale = clip_scale(
+                    &[self.adam_actor.gradient(), self.adam_critic.gradient()],
+                    cfg.max_grad_norm,
+                );
+                (scale, scale)
+            }
+            GradClip::PerNetwork => (
+                clip_scale(&[self.adam_actor.gradient()], cfg.max_grad_norm),
+                clip_scale(&[self.adam_critic.gradient()], cfg.max_grad_norm),
+            ),
+        };
+        self.adam_actor.step(actor_scale);
+        self.adam_critic.step(critic_scale);
+        self.project_log_std();
+        (diag, Some(log_std))
+    }
+
+    /// The loss of the minibatch of units `idx` under the networks as they are, its
+    /// diagnostics, and the policy's log-std rows (detached).
+    pub(crate) fn minibatch_loss(
+        &mut self,
+        batches: &Batches,
+        idx: &Tensor,
+        old_parts: Option<&(Tensor, Tensor)>,
+        cfg: &LearnConfig,
+    ) -> (Tensor, Diagnostics, Tensor) {
         let (d, a) = (self.shape.input_dim as i64, self.shape.action_dim() as i64);
         let (batch, policy, values) = batches.forward(&self.net, idx);
         let mb_actions = batch.narrow(1, d, a);
@@ -190,33 +247,40 @@ impl Learner {
         let loss = &pg_loss - &entropy * cfg.entropy_coef + &v_loss * cfg.value_coef;
 
         let diag = Diagnostics::measure(&pg_loss, &v_loss, &entropy, &log_ratio, cfg.clip);
-        // The trust region: once this minibatch shows the policy has moved further than
-        // target_kl from the one that collected the rollout, no more steps
-        // (Stable-Baselines3's early stop, without its 1.5 factor).
-        if cfg.target_kl > 0.0 && diag.approx_kl > cfg.target_kl {
-            return (diag, None);
-        }
+        (loss, diag, policy.log_std.detach())
+    }
 
-        self.adam_actor.zero_grad();
-        self.adam_critic.zero_grad();
-        loss.backward();
+    /// [`Learner::minibatch_step`] by the fused engine: the same losses, KL limit,
+    /// clip, Adam steps and log-std bounds, on the rollout's rows `units`. Returns the
+    /// diagnostics and whether a step was taken.
+    fn fused_step(
+        &mut self,
+        units: &[i64],
+        targets: (&[f32], &[f32]),
+        cfg: &LearnConfig,
+    ) -> (Diagnostics, bool) {
+        let fused = self.fused.as_mut().expect("the fused engine");
+        let (adam_actor, adam_critic) = (&mut self.adam_actor, &mut self.adam_critic);
+        let (diag, d_log_std) =
+            fused.forward(adam_actor, adam_critic, &self.rollout, units, targets, cfg);
+        if cfg.target_kl > 0.0 && diag.approx_kl > cfg.target_kl {
+            return (diag, false);
+        }
+        let (actor_sq, critic_sq) = fused.backward(adam_actor, adam_critic, &d_log_std);
         let (actor_scale, critic_scale) = match cfg.grad_clip {
             GradClip::Global => {
-                let scale = clip_scale(
-                    &[self.adam_actor.gradient(), self.adam_critic.gradient()],
-                    cfg.max_grad_norm,
-                );
+                let scale = clip_factor((actor_sq + critic_sq).sqrt(), cfg.max_grad_norm);
                 (scale, scale)
             }
             GradClip::PerNetwork => (
-                clip_scale(&[self.adam_actor.gradient()], cfg.max_grad_norm),
-                clip_scale(&[self.adam_critic.gradient()], cfg.max_grad_norm),
+                clip_factor(actor_sq.sqrt(), cfg.max_grad_norm),
+                clip_factor(critic_sq.sqrt(), cfg.max_grad_norm),
             ),
         };
-        self.adam_actor.step(actor_scale);
-        self.adam_critic.step(critic_scale);
+        adam_actor.step(actor_scale);
+        adam_critic.step(critic_scale);
         self.project_log_std();
-        (diag, Some(policy.log_std.detach()))
+        (diag, true)
     }
 
     /// Closes an update: its metrics row (timings left at 0 for the caller), and the

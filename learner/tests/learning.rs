@@ -3,7 +3,7 @@
 
 use learner::losses::{policy_loss, value_loss};
 use learner::{Learner, Shape};
-use protocol::config::LearnConfig;
+use protocol::config::{LearnConfig, UpdateEngine};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use tch::Tensor;
@@ -97,12 +97,20 @@ fn clipped_losses_match_hand_computation() {
     assert!((value_loss(&v, &old, &ret, 0.2, Some(1.0)).double_value(&[]) - expected).abs() < 1e-5);
 }
 
+/// Either update engine learns the task.
 #[test]
 fn learner_solves_a_noisy_one_dimensional_target() {
+    for engine in [UpdateEngine::Libtorch, UpdateEngine::Fused] {
+        solves_the_target(engine);
+    }
+}
+
+fn solves_the_target(engine: UpdateEngine) {
     tch::set_num_threads(1);
     let e = 16;
     let cfg = LearnConfig {
         lr_actor: 3e-3,
+        update_engine: engine,
         ..small_config()
     };
     let shape = Shape {
@@ -141,13 +149,20 @@ fn learner_solves_a_noisy_one_dimensional_target() {
     }
     assert!(
         after < 0.05,
-        "after {} updates the mean action is {after:.3} off target (before: {before:.3})",
+        "{engine:?}: after {} updates the mean action is {after:.3} off target (before: {before:.3})",
         l.updates()
     );
 }
 
+/// With either update engine.
 #[test]
 fn checkpoint_round_trip_gives_bit_identical_actions() {
+    for engine in [UpdateEngine::Libtorch, UpdateEngine::Fused] {
+        round_trip(engine);
+    }
+}
+
+fn round_trip(engine: UpdateEngine) {
     tch::set_num_threads(1);
     let shape = Shape {
         n_envs: 4,
@@ -155,7 +170,10 @@ fn checkpoint_round_trip_gives_bit_identical_actions() {
         control_dim: 2,
         with_priority: true,
     };
-    let cfg = small_config();
+    let cfg = LearnConfig {
+        update_engine: engine,
+        ..small_config()
+    };
     let mut a = Learner::new(&cfg, shape, 1000, 5, 0).unwrap();
     let (mut c, mut p) = (vec![0.0; 8], vec![0.0; 4]);
     let inputs =
@@ -177,7 +195,7 @@ fn checkpoint_round_trip_gives_bit_identical_actions() {
         a.observe(&[0.3, -0.1, 0.0, 0.2], &[false; 4], &[false; 4]);
         t += 1;
     }
-    let dir = std::env::temp_dir().join(format!("pdc-ckpt-{}", std::process::id()));
+    let dir = std::env::temp_dir().join(format!("pdc-ckpt-{}-{engine:?}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     let path = dir.join("agent.ckpt");
     // The update runs inside act: do it, then checkpoint before acting again.

@@ -44,7 +44,9 @@ fn main() {
     println!("binaries: {}", bin_dir.display());
     let gflops = matmul_gflops();
     println!("single-thread f32 matmul (5250x256 @ 256x256): {gflops:.1} GFLOP/s");
-    let cases: [(&str, &str, &[&str], &[&str]); 9] = [
+    // The defaults with the update's minibatch steps by the fused engine.
+    const FUSED: &[&str] = &["learn.update_engine=\"fused\""];
+    let cases: [(&str, &str, &[&str], &[&str]); 12] = [
         (
             "multiwalker N=3 paper-256",
             "multiwalker-3-priority.toml",
@@ -62,6 +64,12 @@ fn main() {
             "multiwalker-3-priority.toml",
             DEFAULTS,
             &[],
+        ),
+        (
+            "multiwalker N=3 defaults fused",
+            "multiwalker-3-priority.toml",
+            DEFAULTS,
+            FUSED,
         ),
         (
             "formation N=8 paper-256",
@@ -82,6 +90,12 @@ fn main() {
             &[],
         ),
         (
+            "formation N=8 defaults fused",
+            "formation-8-priority.toml",
+            DEFAULTS,
+            FUSED,
+        ),
+        (
             "coverage N=3 paper-256",
             "coverage-3-priority.toml",
             PAPER_256_LEARN_OVERRIDES,
@@ -98,6 +112,12 @@ fn main() {
             "coverage-3-priority.toml",
             DEFAULTS,
             &[],
+        ),
+        (
+            "coverage N=3 defaults fused",
+            "coverage-3-priority.toml",
+            DEFAULTS,
+            FUSED,
         ),
     ];
     println!(

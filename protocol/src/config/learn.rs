@@ -261,6 +261,11 @@ pub struct LearnConfig {
     pub checkpoint_every: usize,
     /// Where the networks run. Default cpu.
     pub device: ComputeDevice,
+    /// `libtorch` or `fused`: what computes the update's minibatch steps
+    /// ([`UpdateEngine`]). Default libtorch. Not written into a run's config when it is
+    /// the default.
+    #[serde(skip_serializing_if = "UpdateEngine::is_libtorch")]
+    pub update_engine: UpdateEngine,
 }
 
 /// `learn.device`: where an agent's networks run.
@@ -271,6 +276,28 @@ pub enum ComputeDevice {
     Cpu,
     /// GPU 0 where libtorch sees one, the CPU otherwise (the agent logs why).
     Cuda,
+}
+
+/// `learn.update_engine`: what computes the update's minibatch steps.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum UpdateEngine {
+    /// libtorch's operators and autograd: every learner option.
+    #[default]
+    Libtorch,
+    /// The feed-forward learner's forward, losses and backward written out over flat
+    /// buffers (`learner::fused`): the same arithmetic in a few loops and products
+    /// instead of a hundred dispatched calls, for the defaults' shape of learner (an
+    /// MLP without LayerNorms or GRU, the parameter log-std, the joint ratio, no value
+    /// normalisation or Huber loss, the CPU). Not bit-for-bit libtorch's: a run
+    /// differs from the libtorch engine's in the last bits of the first step.
+    Fused,
+}
+
+impl UpdateEngine {
+    fn is_libtorch(&self) -> bool {
+        *self == UpdateEngine::Libtorch
+    }
 }
 
 /// The paper code's learner (GitHub GQYXYH/etc_ippop, its defaults in
@@ -409,6 +436,7 @@ impl Default for LearnConfig {
             scale_rewards: true,
             checkpoint_every: 10,
             device: ComputeDevice::Cpu,
+            update_engine: UpdateEngine::Libtorch,
         }
     }
 }
@@ -460,7 +488,38 @@ impl Config {
             ));
         }
         check_coefficients(l)?;
+        check_fused(l)?;
         check_log_std_bounds(l)
+    }
+}
+
+/// `update_engine = "fused"` computes only the learner it was written for: every option
+/// it does not compute is named, rather than silently run by libtorch.
+fn check_fused(l: &LearnConfig) -> Result<(), ConfigError> {
+    if l.update_engine != UpdateEngine::Fused {
+        return Ok(());
+    }
+    let unsupported = [
+        ("learn.recurrent = true", l.recurrent),
+        ("learn.input_layer_norm = true", l.input_layer_norm),
+        ("learn.hidden_layer_norm = true", l.hidden_layer_norm),
+        (
+            "learn.log_std_head = \"linear\"",
+            l.log_std_head != LogStdHead::Parameter,
+        ),
+        (
+            "learn.priority_ratio other than \"joint\"",
+            l.priority_ratio != PriorityRatio::Joint,
+        ),
+        ("learn.value_norm = true", l.value_norm),
+        ("learn.huber_value_loss = true", l.huber_value_loss),
+        ("learn.device = \"cuda\"", l.device != ComputeDevice::Cpu),
+    ];
+    match unsupported.iter().find(|(_, set)| *set) {
+        Some((what, _)) => Err(ConfigError::Invalid(format!(
+            "learn.update_engine = \"fused\" computes the feed-forward MLP learner on the CPU only: {what} needs learn.update_engine = \"libtorch\""
+        ))),
+        None => Ok(()),
     }
 }
 

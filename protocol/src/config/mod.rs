@@ -27,7 +27,7 @@ mod validate;
 pub use hosts::{GatewayConfig, HostConfig};
 pub use learn::{
     Activation, AdvantageNorm, ComputeDevice, GradClip, LearnConfig, LogStdHead, PriorityRatio,
-    PrioritySquash, SequenceLayout, PAPER_256_LEARN_OVERRIDES, PAPER_LEARN_OVERRIDES,
+    PrioritySquash, SequenceLayout, UpdateEngine, PAPER_256_LEARN_OVERRIDES, PAPER_LEARN_OVERRIDES,
 };
 pub use network::{BurstConfig, FaultWindow, NetworkConfig, NetworkSettings};
 use overrides::{apply_override, offending_line};

@@ -165,6 +165,15 @@ fn every_documented_key_refuses_a_bad_value_naming_it() {
         (&["learn.scale_rewards=0"], "scale_rewards"),
         (&["learn.checkpoint_every=0"], "learn.checkpoint_every = 0"),
         (&["learn.device=\"tpu\""], "unknown variant `tpu`"),
+        (&["learn.update_engine=\"jax\""], "unknown variant `jax`"),
+        (
+            &["learn.update_engine=\"fused\"", "learn.recurrent=true"],
+            "learn.update_engine = \"fused\" computes the feed-forward MLP learner on the CPU only: learn.recurrent = true needs learn.update_engine = \"libtorch\"",
+        ),
+        (
+            &["learn.update_engine=\"fused\"", "learn.device=\"cuda\""],
+            "learn.device = \"cuda\" needs learn.update_engine = \"libtorch\"",
+        ),
         (&["learn.nonsense=1"], "unknown field `nonsense`"),
         (&["network.p_loss=-0.1"], "network.p_loss = -0.1"),
         (

@@ -1,0 +1,541 @@
+//! The feed-forward learner's minibatch step without libtorch (`learn.update_engine =
+//! "fused"`): the forward pass of actor and critic, the PPO losses and their backward
+//! pass written out over flat f32 buffers, with `matrixmultiply`'s sgemm for the
+//! products. Adam, the gradient clip and the log-std projection stay the learner's.
+//!
+//! Why: at this project's sizes (hidden 64, a few hundred samples a minibatch) a
+//! libtorch minibatch step is about a hundred dispatched operators and autograd nodes
+//! whose fixed cost is several times their arithmetic. Here a step is the products and
+//! a few loops that each do what several operators did. The formulas are those of
+//! `losses`, `distribution` and `nets`, including PyTorch's rules at the edges
+//! (`maximum` splits its gradient at a tie; `clamp` passes it at the bounds); the
+//! rounding is not libtorch's, so a run differs from the libtorch engine's in the last
+//! bits from its first step on (the tests bound one step's difference).
+//!
+//! Parameters are read from, and gradients written into, the flat buffers of the two
+//! [`Adam`]s, where every parameter of the `VarStore`s lives: checkpoints, acting and
+//! evaluation see the same tensors whichever engine updates them.
+
+use protocol::config::{Activation, AdvantageNorm, LearnConfig};
+
+use crate::adam::Adam;
+use crate::buffer::Rollout;
+use crate::distribution::LOG_SQRT_2PI;
+use crate::metrics::Diagnostics;
+
+/// One linear layer's place in its network's flat buffer: `y = x·Wᵀ + b` with `W`
+/// `[out, inp]` row-major at `w` and `b` `[out]` at `b`.
+#[derive(Debug, Clone, Copy)]
+struct Dense {
+    w: usize,
+    b: usize,
+    inp: usize,
+    out: usize,
+}
+
+impl Dense {
+    fn find(adam: &Adam, prefix: &str) -> Result<Self, String> {
+        let span = |part: &str| {
+            adam.span(&format!("{prefix}.{part}"))
+                .ok_or_else(|| format!("the network has no {prefix}.{part}"))
+        };
+        let ((w, w_len), (b, out)) = (span("weight")?, span("bias")?);
+        Ok(Self {
+            w,
+            b,
+            inp: w_len / out,
+            out,
+        })
+    }
+
+    /// `y[rows, out] = x[rows, inp]·Wᵀ + b`.
+    fn forward(&self, p: &[f32], x: &[f32], rows: usize, y: &mut [f32]) {
+        let (w, bias) = (
+            &p[self.w..self.w + self.out * self.inp],
+            &p[self.b..self.b + self.out],
+        );
+        assert!(x.len() >= rows * self.inp && y.len() >= rows * self.out);
+        for row in y[..rows * self.out].chunks_exact_mut(self.out) {
+            row.copy_from_slice(bias);
+        }
+        // SAFETY: the asserts and the slicing above bound every index sgemm reads
+        // (x: rows·inp, W: out·inp read transposed) and writes (y: rows·out).
+        unsafe {
+            matrixmultiply::sgemm(
+                rows,
+                self.inp,
+                self.out,
+                1.0,
+                x.as_ptr(),
+                self.inp as isize,
+                1,
+                w.as_ptr(),
+                1,
+                self.inp as isize,
+                1.0,
+                y.as_mut_ptr(),
+                self.out as isize,
+                1,
+            );
+        }
+    }
+
+    /// From `dy[rows, out]`: `dW = dyᵀ·x` and `db = Σ dy` into the gradient buffer
+    /// `g`, and `dx = dy·W` where asked.
+    fn backward(
+        &self,
+        p: &[f32],
+        x: &[f32],
+        dy: &[f32],
+        rows: usize,
+        g: &mut [f32],
+        dx: Option<&mut [f32]>,
+    ) {
+        let (inp, out) = (self.inp, self.out);
+        assert!(x.len() >= rows * inp && dy.len() >= rows * out);
+        let dw = &mut g[self.w..self.w + out * inp];
+        // SAFETY: dy is read as its transpose [out, rows], x as [rows, inp], dW written
+        // [out, inp]: all within the lengths asserted and sliced above.
+        unsafe {
+            matrixmultiply::sgemm(
+                out,
+                rows,
+                inp,
+                1.0,
+                dy.as_ptr(),
+                1,
+                out as isize,
+                x.as_ptr(),
+                inp as isize,
+                1,
+                0.0,
+                dw.as_mut_ptr(),
+                inp as isize,
+                1,
+            );
+        }
+        let db = &mut g[self.b..self.b + out];
+        db.fill(0.0);
+        for row in dy[..rows * out].chunks_exact(out) {
+            for (d, v) in db.iter_mut().zip(row) {
+                *d += v;
+            }
+        }
+        if let Some(dx) = dx {
+            let w = &p[self.w..self.w + out * inp];
+            assert!(dx.len() >= rows * inp);
+            // SAFETY: dy [rows, out] · W [out, inp] → dx [rows, inp], within bounds.
+            unsafe {
+                matrixmultiply::sgemm(
+                    rows,
+                    out,
+                    inp,
+                    1.0,
+                    dy.as_ptr(),
+                    out as isize,
+                    1,
+                    w.as_ptr(),
+                    inp as isize,
+                    1,
+                    0.0,
+                    dx.as_mut_ptr(),
+                    inp as isize,
+                    1,
+                );
+            }
+        }
+    }
+}
+
+/// tanh in f32 by Eigen's rational approximation (`generic_fast_tanh_float`): a
+/// polynomial ratio that the compiler vectorises, within a few ulp of tanh (libm's
+/// `tanhf` per element would cost as much as the products).
+fn tanh_in_place(v: &mut [f32]) {
+    const CLAMP: f32 = 7.905_311;
+    const A1: f32 = 4.893_524_6e-3;
+    const A3: f32 = 6.372_619_3e-4;
+    const A5: f32 = 1.485_722_4e-5;
+    const A7: f32 = 5.122_297e-8;
+    const A9: f32 = -8.604_672e-11;
+    const A11: f32 = 2.000_188e-13;
+    const A13: f32 = -2.760_768_5e-16;
+    const B0: f32 = 4.893_525e-3;
+    const B2: f32 = 2.268_434_6e-3;
+    const B4: f32 = 1.185_347e-4;
+    const B6: f32 = 1.198_258_4e-6;
+    for y in v {
+        let x = y.clamp(-CLAMP, CLAMP);
+        let x2 = x * x;
+        let p = x * (A1 + x2 * (A3 + x2 * (A5 + x2 * (A7 + x2 * (A9 + x2 * (A11 + x2 * A13))))));
+        let q = B0 + x2 * (B2 + x2 * (B4 + x2 * B6));
+        // Near 0 the ratio loses the last bits that x itself has.
+        *y = if x.abs() < 4e-4 { x } else { p / q };
+    }
+}
+
+/// An MLP body and its linear output, as [`crate::nets`] builds them.
+struct Mlp {
+    hidden: Vec<Dense>,
+    out: Dense,
+}
+
+impl Mlp {
+    fn find(adam: &Adam, prefix: &str, layers: usize) -> Result<Self, String> {
+        Ok(Self {
+            hidden: (0..layers)
+                .map(|k| Dense::find(adam, &format!("{prefix}.fc{k}")))
+                .collect::<Result<_, _>>()?,
+            out: Dense::find(adam, &format!("{prefix}.out"))?,
+        })
+    }
+
+    /// The hidden activations (kept for the backward pass) and the output of `x`.
+    fn forward(&self, p: &[f32], x: &[f32], rows: usize, relu: bool, s: &mut NetScratch) {
+        s.acts.resize_with(self.hidden.len(), Vec::new);
+        for (k, layer) in self.hidden.iter().enumerate() {
+            let (done, rest) = s.acts.split_at_mut(k);
+            let input = if k == 0 { x } else { &done[k - 1] };
+            let y = &mut rest[0];
+            y.resize(rows * layer.out, 0.0);
+            layer.forward(p, input, rows, y);
+            if relu {
+                y.iter_mut().for_each(|v| *v = v.max(0.0));
+            } else {
+                tanh_in_place(y);
+            }
+        }
+        let last = self.hidden.len().checked_sub(1).map_or(x, |k| &s.acts[k]);
+        s.out.resize(rows * self.out.out, 0.0);
+        self.out.forward(p, last, rows, &mut s.out);
+    }
+
+    /// The gradient of every parameter into `g`, from the loss's gradient with respect
+    /// to the output, `s.d_out`.
+    fn backward(
+        &self,
+        p: &[f32],
+        x: &[f32],
+        rows: usize,
+        relu: bool,
+        s: &mut NetScratch,
+        g: &mut [f32],
+    ) {
+        let n = self.hidden.len();
+        let last = n.checked_sub(1).map_or(x, |k| &s.acts[k]);
+        let width = self
+            .hidden
+            .iter()
+            .map(|l| l.inp.max(l.out))
+            .max()
+            .unwrap_or(0);
+        s.d_a.resize(rows * width, 0.0);
+        s.d_b.resize(rows * width, 0.0);
+        self.out.backward(
+            p,
+            last,
+            &s.d_out,
+            rows,
+            g,
+            (n > 0).then_some(&mut s.d_a[..]),
+        );
+        for k in (0..n).rev() {
+            let layer = &self.hidden[k];
+            let (y, dy) = (&s.acts[k], &mut s.d_a[..rows * layer.out]);
+            // Through the activation, from its output y: tanh' = 1 − y², relu' = [y > 0]
+            // (PyTorch's threshold_backward on the result).
+            if relu {
+                dy.iter_mut().zip(y).for_each(|(d, &y)| {
+                    if y <= 0.0 {
+                        *d = 0.0
+                    }
+                });
+            } else {
+                dy.iter_mut().zip(y).for_each(|(d, &y)| *d *= 1.0 - y * y);
+            }
+            let input = if k == 0 { x } else { &s.acts[k - 1] };
+            layer.backward(p, input, dy, rows, g, (k > 0).then_some(&mut s.d_b[..]));
+            std::mem::swap(&mut s.d_a, &mut s.d_b);
+        }
+    }
+}
+
+/// One network's buffers, kept between minibatches (no allocation on the hot path).
+#[derive(Default)]
+struct NetScratch {
+    acts: Vec<Vec<f32>>,
+    out: Vec<f32>,
+    d_out: Vec<f32>,
+    d_a: Vec<f32>,
+    d_b: Vec<f32>,
+}
+
+/// The fused engine of one learner: where its parameters lie and its buffers.
+pub(crate) struct Fused {
+    actor: Mlp,
+    critic: Mlp,
+    /// The actor's log-std parameter `[a]` in the actor's flat buffer.
+    log_std: usize,
+    relu: bool,
+    input_dim: usize,
+    action_dim: usize,
+    /// The minibatch gathered from the rollout.
+    x: Vec<f32>,
+    actions: Vec<f32>,
+    old_log_probs: Vec<f32>,
+    old_values: Vec<f32>,
+    advantages: Vec<f32>,
+    returns: Vec<f32>,
+    /// Per sample, kept from the forward pass for the backward pass.
+    ratio: Vec<f32>,
+    log_ratio: Vec<f32>,
+    actor_s: NetScratch,
+    critic_s: NetScratch,
+    /// Acting's buffers (kept apart from the update's).
+    acting_actor: NetScratch,
+    acting_critic: NetScratch,
+}
+
+impl Fused {
+    /// The engine for the networks whose parameters the two Adams hold.
+    pub(crate) fn new(
+        adam_actor: &Adam,
+        adam_critic: &Adam,
+        cfg: &LearnConfig,
+        input_dim: usize,
+        action_dim: usize,
+    ) -> Result<Self, String> {
+        let (log_std, len) = adam_actor
+            .span("actor_log_std")
+            .ok_or("the actor has no log-std parameter (the linear head is not fused)")?;
+        if len != action_dim {
+            return Err(format!("the log-std has {len} values, not {action_dim}"));
+        }
+        Ok(Self {
+            actor: Mlp::find(adam_actor, "actor", cfg.layers)?,
+            critic: Mlp::find(adam_critic, "critic", cfg.layers)?,
+            log_std,
+            relu: cfg.activation == Activation::Relu,
+            input_dim,
+            action_dim,
+            x: Vec::new(),
+            actions: Vec::new(),
+            old_log_probs: Vec::new(),
+            old_values: Vec::new(),
+            advantages: Vec::new(),
+            returns: Vec::new(),
+            ratio: Vec::new(),
+            log_ratio: Vec::new(),
+            actor_s: NetScratch::default(),
+            critic_s: NetScratch::default(),
+            acting_actor: NetScratch::default(),
+            acting_critic: NetScratch::default(),
+        })
+    }
+
+    /// Acting's forward pass of `rows` inputs `x`: the policy's means `[rows, a]`, its
+    /// log-std `[a]` and the values `[rows]`.
+    pub(crate) fn act<'s>(
+        &'s mut self,
+        adam_actor: &'s Adam,
+        adam_critic: &Adam,
+        x: &[f32],
+        rows: usize,
+    ) -> (&'s [f32], &'s [f32], &'s [f32]) {
+        let (pa, pc) = (adam_actor.host_params(), adam_critic.host_params());
+        self.actor
+            .forward(pa, x, rows, self.relu, &mut self.acting_actor);
+        self.critic
+            .forward(pc, x, rows, self.relu, &mut self.acting_critic);
+        (
+            &self.acting_actor.out,
+            &pa[self.log_std..self.log_std + self.action_dim],
+            &self.acting_critic.out,
+        )
+    }
+
+    /// Gathers the samples `units` (rows `t·E + e` of the rollout) and their targets.
+    fn gather(&mut self, r: &Rollout, units: &[i64], advantages: &[f32], returns: &[f32]) {
+        let (d, a) = (self.input_dim, self.action_dim);
+        let b = units.len();
+        self.x.resize(b * d, 0.0);
+        self.actions.resize(b * a, 0.0);
+        for v in [
+            &mut self.old_log_probs,
+            &mut self.old_values,
+            &mut self.advantages,
+            &mut self.returns,
+        ] {
+            v.resize(b, 0.0);
+        }
+        for (i, &u) in units.iter().enumerate() {
+            let u = u as usize;
+            self.x[i * d..(i + 1) * d].copy_from_slice(&r.inputs[u * d..(u + 1) * d]);
+            self.actions[i * a..(i + 1) * a].copy_from_slice(&r.actions[u * a..(u + 1) * a]);
+            self.old_log_probs[i] = r.log_probs[u];
+            self.old_values[i] = r.values[u];
+            self.advantages[i] = advantages[u];
+            self.returns[i] = returns[u];
+        }
+    }
+
+    /// The forward pass and the losses of the minibatch `units`: its diagnostics, and
+    /// the loss's gradients with respect to the actor's means (`actor_s.d_out`), the
+    /// log-std (returned) and the values (`critic_s.d_out`), ready for
+    /// [`Fused::backward`].
+    pub(crate) fn forward(
+        &mut self,
+        adam_actor: &mut Adam,
+        adam_critic: &mut Adam,
+        r: &Rollout,
+        units: &[i64],
+        targets: (&[f32], &[f32]),
+        cfg: &LearnConfig,
+    ) -> (Diagnostics, Vec<f32>) {
+        self.gather(r, units, targets.0, targets.1);
+        let (b, a) = (units.len(), self.action_dim);
+        let (pa, _) = adam_actor.host_slices();
+        let (pc, _) = adam_critic.host_slices();
+        self.actor
+            .forward(pa, &self.x, b, self.relu, &mut self.actor_s);
+        self.critic
+            .forward(pc, &self.x, b, self.relu, &mut self.critic_s);
+        let log_std = &pa[self.log_std..self.log_std + a];
+        let var: Vec<f32> = log_std.iter().map(|s| (s * 2.0).exp()).collect();
+
+        if cfg.advantage_norm == AdvantageNorm::Minibatch {
+            normalize_sample(&mut self.advantages);
+        }
+        // Policy: the joint log-ratio, the clipped surrogate and its gradient per sample.
+        let (lo, hi) = ((1.0 - cfg.clip) as f32, (1.0 + cfg.clip) as f32);
+        let mean = &self.actor_s.out;
+        self.ratio.resize(b, 0.0);
+        self.log_ratio.resize(b, 0.0);
+        let (mut pg_sum, mut kl_sum, mut clipped, mut ratio_sum, mut ratio_max) =
+            (0.0f64, 0.0f64, 0usize, 0.0f64, f64::NEG_INFINITY);
+        let mut d_log_prob = vec![0.0f32; b];
+        for i in 0..b {
+            let mut lp = 0.0f32;
+            for k in 0..a {
+                let diff = self.actions[i * a + k] - mean[i * a + k];
+                lp += -(diff * diff / (var[k] * 2.0)) - log_std[k] - LOG_SQRT_2PI as f32;
+            }
+            let log_ratio = lp - self.old_log_probs[i];
+            let ratio = log_ratio.exp();
+            let adv = self.advantages[i];
+            let unclipped = -adv * ratio;
+            let clipped_loss = -adv * ratio.clamp(lo, hi);
+            pg_sum += unclipped.max(clipped_loss) as f64;
+            // d max / d ratio, PyTorch's way: a tie splits the gradient; the clamp
+            // passes it within its bounds (inclusive).
+            let inside = (lo..=hi).contains(&ratio) as u8 as f32;
+            let d_ratio = if unclipped > clipped_loss {
+                -adv
+            } else if unclipped < clipped_loss {
+                -adv * inside
+            } else {
+                0.5 * (-adv) + 0.5 * (-adv * inside)
+            };
+            d_log_prob[i] = d_ratio * ratio / b as f32;
+            self.ratio[i] = ratio;
+            self.log_ratio[i] = log_ratio;
+            kl_sum += ((ratio - 1.0) - log_ratio) as f64;
+            clipped += ((ratio - 1.0).abs() as f64 > cfg.clip) as usize;
+            ratio_sum += ratio as f64;
+            ratio_max = ratio_max.max(ratio as f64);
+        }
+        // d loss / d mean and d loss / d log-std (the entropy's −coef included).
+        let d_mean = &mut self.actor_s.d_out;
+        d_mean.resize(b * a, 0.0);
+        let mut d_log_std = vec![-cfg.entropy_coef as f32; a];
+        for i in 0..b {
+            for k in 0..a {
+                let diff = self.actions[i * a + k] - mean[i * a + k];
+                d_mean[i * a + k] = d_log_prob[i] * diff / var[k];
+                d_log_std[k] += d_log_prob[i] * (diff * diff / var[k] - 1.0);
+            }
+        }
+        let entropy: f32 = log_std.iter().map(|s| s + 0.5 + LOG_SQRT_2PI as f32).sum();
+
+        // Value: ½·mean of the squared error, clipped around the rollout's values.
+        let values = &self.critic_s.out;
+        let d_value = &mut self.critic_s.d_out;
+        d_value.resize(b, 0.0);
+        let c = cfg.value_clip as f32;
+        let scale = (cfg.value_coef * 0.5 / b as f64) as f32;
+        let mut v_sum = 0.0f64;
+        for i in 0..b {
+            let (v, old, ret) = (values[i], self.old_values[i], self.returns[i]);
+            let err = v - ret;
+            let unclipped = err * err;
+            if c > 0.0 {
+                let step = v - old;
+                let vc = old + step.clamp(-c, c);
+                let clipped_loss = (vc - ret) * (vc - ret);
+                let inside = (-c..=c).contains(&step) as u8 as f32;
+                let (d_u, d_c) = (2.0 * err, 2.0 * (vc - ret) * inside);
+                d_value[i] = scale
+                    * if unclipped > clipped_loss {
+                        d_u
+                    } else if unclipped < clipped_loss {
+                        d_c
+                    } else {
+                        0.5 * d_u + 0.5 * d_c
+                    };
+                v_sum += unclipped.max(clipped_loss) as f64;
+            } else {
+                d_value[i] = scale * 2.0 * err;
+                v_sum += unclipped as f64;
+            }
+        }
+        let n = b as f64;
+        let diag = Diagnostics {
+            policy_loss: pg_sum / n,
+            value_loss: v_sum / n * 0.5,
+            entropy: entropy as f64,
+            approx_kl: kl_sum / n,
+            clip_frac: clipped as f64 / n,
+            ratio_mean: ratio_sum / n,
+            ratio_max,
+        };
+        (diag, d_log_std)
+    }
+
+    /// The backward pass of the last [`Fused::forward`]: every parameter's gradient into
+    /// the Adams' flat gradient buffers. Returns the squared L2 norms of the actor's and
+    /// the critic's gradients (for the clip).
+    pub(crate) fn backward(
+        &mut self,
+        adam_actor: &mut Adam,
+        adam_critic: &mut Adam,
+        d_log_std: &[f32],
+    ) -> (f64, f64) {
+        let b = self.ratio.len();
+        let (pa, ga) = adam_actor.host_slices();
+        self.actor
+            .backward(pa, &self.x, b, self.relu, &mut self.actor_s, ga);
+        ga[self.log_std..self.log_std + d_log_std.len()].copy_from_slice(d_log_std);
+        let actor_sq = sum_squares(ga);
+        let (pc, gc) = adam_critic.host_slices();
+        self.critic
+            .backward(pc, &self.x, b, self.relu, &mut self.critic_s, gc);
+        (actor_sq, sum_squares(gc))
+    }
+}
+
+fn sum_squares(v: &[f32]) -> f64 {
+    v.iter().map(|&x| (x as f64) * (x as f64)).sum()
+}
+
+/// Mean 0 and sample std 1 (+1e-8), as `losses::normalize_advantages`.
+fn normalize_sample(v: &mut [f32]) {
+    let n = v.len() as f64;
+    let mean = v.iter().map(|&x| x as f64).sum::<f64>() / n;
+    let var = v.iter().map(|&x| (x as f64 - mean).powi(2)).sum::<f64>() / (n - 1.0);
+    let std = var.sqrt() + 1e-8;
+    for x in v {
+        *x = ((*x as f64 - mean) / std) as f32;
+    }
+}
+
+#[cfg(test)]
+mod tests;
