@@ -4,8 +4,9 @@
 //! project's defaults and at the paper's learning configuration. Inputs are random; the
 //! arithmetic does not depend on them. One libtorch thread, as in an agent process.
 //!
-//! `cargo bench -p learner -- formation` runs only the cases whose name contains it;
-//! `-- --updates 20` times 20 updates per case instead of 3.
+//! `cargo bench -p learner --bench learner -- formation` runs only the cases whose name
+//! contains it (`--exact` for the case of that name alone); `-- --updates 20` times 20
+//! updates per case instead of 3.
 
 use std::path::PathBuf;
 use std::time::Instant;
@@ -23,6 +24,7 @@ fn main() {
     let args: Vec<String> = std::env::args().skip(1).collect();
     let mut filter = String::new();
     let mut updates = 3;
+    let mut exact = false;
     let mut it = args.iter();
     while let Some(a) = it.next() {
         match a.as_str() {
@@ -32,6 +34,7 @@ fn main() {
                     .and_then(|u| u.parse().ok())
                     .expect("--updates takes a number")
             }
+            "--exact" => exact = true,
             a if !a.starts_with('-') => filter = a.to_string(),
             _ => {}
         }
@@ -54,7 +57,7 @@ fn main() {
             ("paper code", PAPER_LEARN_OVERRIDES),
         ] {
             let name = format!("{env} {label}");
-            if !name.contains(&filter) {
+            if !name.contains(&filter) || (exact && name != filter) {
                 continue;
             }
             // The paper-setting configs carry the paper's [learn]; reset it to the

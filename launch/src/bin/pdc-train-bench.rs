@@ -46,7 +46,7 @@ fn main() {
     println!("single-thread f32 matmul (5250x256 @ 256x256): {gflops:.1} GFLOP/s");
     // The defaults with the update's minibatch steps by the fused engine.
     const FUSED: &[&str] = &["learn.update_engine=\"fused\""];
-    let cases: [(&str, &str, &[&str], &[&str]); 12] = [
+    let cases: [(&str, &str, &[&str], &[&str]); 14] = [
         (
             "multiwalker N=3 paper-256",
             "multiwalker-3-priority.toml",
@@ -68,6 +68,18 @@ fn main() {
         (
             "multiwalker N=3 defaults fused",
             "multiwalker-3-priority.toml",
+            DEFAULTS,
+            FUSED,
+        ),
+        (
+            "multiwalker N=6 defaults",
+            "multiwalker-6-priority.toml",
+            DEFAULTS,
+            &[],
+        ),
+        (
+            "multiwalker N=6 defaults fused",
+            "multiwalker-6-priority.toml",
             DEFAULTS,
             FUSED,
         ),

@@ -141,8 +141,8 @@ fn one_minibatch_matches_libtorch_autograd() {
 
 /// Two learners that differ only in their engine, fed the same inputs, rewards and
 /// episode ends: after three updates their metrics and parameters agree to float
-/// rounding (acting runs through libtorch in both, so the rollouts differ only as far
-/// as the parameters do).
+/// rounding (their actions draw the same noise, so the rollouts differ only as far as
+/// the two forward passes do).
 #[test]
 fn three_updates_of_either_engine_agree() {
     let mut rows = Vec::new();

@@ -285,9 +285,10 @@ pub enum UpdateEngine {
     /// libtorch's operators and autograd: every learner option.
     #[default]
     Libtorch,
-    /// The feed-forward learner's forward, losses and backward written out over flat
-    /// buffers (`learner::fused`): the same arithmetic in a few loops and products
-    /// instead of a hundred dispatched calls, for the defaults' shape of learner (an
+    /// The feed-forward learner's acting and its update's forward pass, losses and
+    /// backward pass written out over flat buffers (`learner::fused`): the same
+    /// arithmetic in a few loops and products instead of a hundred dispatched calls,
+    /// for the defaults' shape of learner (an
     /// MLP without LayerNorms or GRU, the parameter log-std, the joint ratio, no value
     /// normalisation or Huber loss, the CPU). Not bit-for-bit libtorch's: a run
     /// differs from the libtorch engine's in the last bits of the first step.
