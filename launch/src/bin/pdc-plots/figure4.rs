@@ -7,7 +7,10 @@ use std::path::Path;
 use launch::results::{self, Band, Quantity, Series};
 use plotters::coord::types::RangedCoordf64;
 use plotters::coord::Shift;
+use plotters::element::DashedPathElement;
 use plotters::prelude::*;
+use protocol::config::{LearnConfig, LogStdHead, UpdateEngine};
+use protocol::Config;
 
 use crate::{register_font, write_csv};
 
@@ -32,9 +35,82 @@ pub(crate) fn setting_order(setting: &str) -> (usize, String) {
 type MethodCurves = BTreeMap<Quantity, (Vec<Series>, Band)>;
 type Curves = BTreeMap<(String, String), MethodCurves>;
 
+/// What a figure's titles say of a (setting, method)'s runs, from the first run's
+/// `config.toml`.
+#[derive(Debug, Clone, PartialEq)]
+pub(crate) struct RunFacts {
+    pub slots: usize,
+    /// Planned environment steps (steps × instances).
+    pub budget: u64,
+    pub learner: String,
+}
+
+/// How the runs learned, in words.
+pub(crate) fn learner_label(learn: &LearnConfig) -> String {
+    let base =
+        if learn.recurrent && learn.input_layer_norm && learn.log_std_head == LogStdHead::Linear {
+            "the paper code's learner"
+        } else if learn.recurrent {
+            "this project's learning with a GRU"
+        } else {
+            "this project's learning"
+        };
+    match learn.update_engine {
+        UpdateEngine::Fused => format!("{base} (fused engine)"),
+        UpdateEngine::Libtorch => base.to_string(),
+    }
+}
+
+fn run_facts(dir: &Path) -> Option<RunFacts> {
+    let config = Config::load(&dir.join("config.toml"), &[]).ok()?;
+    Some(RunFacts {
+        slots: config.slots,
+        budget: config.steps * config.n_envs as u64,
+        learner: learner_label(&config.learn),
+    })
+}
+
+/// Environment steps in millions, without spurious decimals: "2 M", "0.5 M".
+pub(crate) fn millions(steps: f64) -> String {
+    let s = format!("{:.2}", steps / 1e6);
+    s.trim_end_matches('0').trim_end_matches('.').to_string()
+}
+
+/// A method as a reader names it: "round-robin" for `roundrobin`.
+fn method_title(method: &str) -> String {
+    match method {
+        "roundrobin" => "round-robin".to_string(),
+        m => m.replace('_', "-"),
+    }
+}
+
+/// "multiwalker-3" → "Multiwalker N = 3".
+fn setting_title(setting: &str) -> String {
+    match setting.rsplit_once('-') {
+        Some((env, n)) if n.parse::<usize>().is_ok() => {
+            let mut env = env.to_string();
+            if let Some(first) = env.get_mut(0..1) {
+                first.make_ascii_uppercase();
+            }
+            format!("{env} N = {n}")
+        }
+        _ => setting.to_string(),
+    }
+}
+
 pub(crate) fn load_curves(exp_dir: &Path, bins: usize) -> Result<Curves, String> {
+    Ok(load_curves_and_facts(exp_dir, bins)?.0)
+}
+
+type Facts = BTreeMap<(String, String), RunFacts>;
+
+fn load_curves_and_facts(exp_dir: &Path, bins: usize) -> Result<(Curves, Facts), String> {
     let mut curves = Curves::new();
+    let mut facts = Facts::new();
     for (key, dirs) in results::group_runs(exp_dir).map_err(|e| e.to_string())? {
+        if let Some(f) = dirs.iter().find_map(|d| run_facts(d)) {
+            facts.insert(key.clone(), f);
+        }
         let mut per_q: BTreeMap<Quantity, Vec<Series>> = BTreeMap::new();
         for dir in &dirs {
             match results::read_run(dir) {
@@ -55,11 +131,11 @@ pub(crate) fn load_curves(exp_dir: &Path, bins: usize) -> Result<Curves, String>
     if curves.is_empty() {
         return Err(format!("{}: no runs with metrics", exp_dir.display()));
     }
-    Ok(curves)
+    Ok((curves, facts))
 }
 
 pub(crate) fn figure4(exp_dir: &Path, out: &Path, name: &str, bins: usize) -> Result<(), String> {
-    let curves = load_curves(exp_dir, bins)?;
+    let (curves, facts) = load_curves_and_facts(exp_dir, bins)?;
     std::fs::create_dir_all(out).map_err(|e| format!("{}: {e}", out.display()))?;
     register_font()?;
     let mut rows = Vec::new();
@@ -105,34 +181,89 @@ pub(crate) fn figure4(exp_dir: &Path, out: &Path, name: &str, bins: usize) -> Re
         let svg = out.join(format!("{name}{suffix}.svg"));
         let png = out.join(format!("{name}{suffix}.png"));
         let size = (1400, 1000);
-        draw_panels(
-            SVGBackend::new(&svg, size).into_drawing_area(),
-            &curves,
+        let figure = Figure {
+            curves: &curves,
+            facts: &facts,
             main,
             control,
             ylabel,
-        )?;
-        draw_panels(
-            BitMapBackend::new(&png, size).into_drawing_area(),
-            &curves,
-            main,
-            control,
-            ylabel,
-        )?;
+        };
+        draw_panels(SVGBackend::new(&svg, size).into_drawing_area(), &figure)?;
+        draw_panels(BitMapBackend::new(&png, size).into_drawing_area(), &figure)?;
         println!("{}\n{}", svg.display(), png.display());
     }
     Ok(())
 }
 
-fn draw_panels<DB: DrawingBackend>(
-    root: DrawingArea<DB, Shift>,
-    curves: &Curves,
+/// What one figure draws: the curves, what their runs were, and which quantity.
+struct Figure<'a> {
+    curves: &'a Curves,
+    facts: &'a Facts,
     main: Quantity,
     control: Quantity,
-    ylabel: &str,
+    ylabel: &'a str,
+}
+
+impl Figure<'_> {
+    /// The figure's title: budget, learner and seeds, each listed once where the
+    /// settings share it.
+    fn title(&self) -> String {
+        let distinct = |f: &dyn Fn(&RunFacts) -> String| {
+            let mut v: Vec<String> = self.facts.values().map(f).collect();
+            v.sort();
+            v.dedup();
+            v.join(" / ")
+        };
+        let seeds = {
+            let mut v: Vec<usize> = self
+                .curves
+                .values()
+                .filter_map(|q| q.get(&self.main).map(|(s, _)| s.len()))
+                .collect();
+            v.sort();
+            v.dedup();
+            v.iter()
+                .map(|n| n.to_string())
+                .collect::<Vec<_>>()
+                .join(" / ")
+        };
+        let band = if seeds == "1" {
+            "1 seed".to_string()
+        } else {
+            format!("mean ± 1 std over {seeds} seeds")
+        };
+        format!(
+            "{} M env steps · {} · {band}",
+            distinct(&|f| millions(f.budget as f64)),
+            distinct(&|f| f.learner.clone())
+        )
+    }
+
+    /// A panel's caption: the setting and each method's slots.
+    fn caption(&self, setting: &str, methods: &[&String]) -> String {
+        let slots: Vec<String> = methods
+            .iter()
+            .filter_map(|m| {
+                let f = self.facts.get(&(setting.to_string(), m.to_string()))?;
+                let unit = if f.slots == 1 { "slot" } else { "slots" };
+                Some(format!("{} {} {unit}", method_title(m), f.slots))
+            })
+            .collect();
+        match slots.is_empty() {
+            true => setting_title(setting),
+            false => format!("{} ({})", setting_title(setting), slots.join(", ")),
+        }
+    }
+}
+
+fn draw_panels<DB: DrawingBackend>(
+    root: DrawingArea<DB, Shift>,
+    fig: &Figure,
 ) -> Result<(), String> {
     let err = |e: DrawingAreaErrorKind<DB::ErrorType>| format!("drawing: {e:?}");
     root.fill(&WHITE).map_err(err)?;
+    let root = root.titled(&fig.title(), ("sans-serif", 26)).map_err(err)?;
+    let curves = fig.curves;
     let mut settings: Vec<&String> = curves.keys().map(|(s, _)| s).collect();
     settings.dedup();
     settings.sort_by_key(|s| setting_order(s));
@@ -147,7 +278,7 @@ fn draw_panels<DB: DrawingBackend>(
             .collect();
         let bands: Vec<&Band> = methods
             .iter()
-            .flat_map(|(_, q)| [q.get(&main), q.get(&control)])
+            .flat_map(|(_, q)| [q.get(&fig.main), q.get(&fig.control)])
             .flatten()
             .map(|(_, b)| b)
             .collect();
@@ -155,33 +286,29 @@ fn draw_panels<DB: DrawingBackend>(
             continue;
         };
         let pad = (hi - lo).max(1e-6) * 0.05;
-        let seeds = methods
-            .iter()
-            .filter_map(|(_, q)| q.get(&main).map(|(s, _)| s.len()))
-            .max()
-            .unwrap_or(0);
+        let names: Vec<&String> = methods.iter().map(|(m, _)| *m).collect();
+        // Whole numbers where the range allows them; one decimal for a narrow one.
+        let decimals = if hi - lo < 5.0 { 1 } else { 0 };
         let mut chart = ChartBuilder::on(area)
-            .caption(
-                format!(
-                    "{setting} ({seeds} seed{})",
-                    if seeds == 1 { "" } else { "s" }
-                ),
-                ("sans-serif", 22),
-            )
+            .caption(fig.caption(setting, &names), ("sans-serif", 22))
             .margin(12)
-            .x_label_area_size(40)
-            .y_label_area_size(60)
+            .x_label_area_size(50)
+            .y_label_area_size(80)
             .build_cartesian_2d(0.0..x_max, (lo - pad)..(hi + pad))
             .map_err(err)?;
         chart
             .configure_mesh()
             .x_desc("environment steps (millions)")
-            .y_desc(ylabel)
-            .label_style(("sans-serif", 14))
+            .y_desc(fig.ylabel)
+            .label_style(("sans-serif", 18))
+            .axis_desc_style(("sans-serif", 18))
+            .x_label_formatter(&|x| millions(x * 1e6))
+            .y_label_formatter(&|y| format!("{y:.decimals$}"))
+            .light_line_style(WHITE.mix(0.0))
             .draw()
             .map_err(err)?;
         for (method, q) in &methods {
-            draw_method(&mut chart, method, q, main, control)?;
+            draw_method(&mut chart, method, q, fig.main, fig.control)?;
         }
         crate::draw_legend(&mut chart, SeriesLabelPosition::LowerRight)?;
     }
@@ -219,8 +346,8 @@ fn method_color(method: &str) -> RGBColor {
 
 /// One method's curve in a panel: its mean ± std band and mean line, and for the
 /// priority method its control reward alone, dashed.
-fn draw_method<DB: DrawingBackend>(
-    chart: &mut ChartContext<'_, DB, Cartesian2d<RangedCoordf64, RangedCoordf64>>,
+fn draw_method<'a, DB: DrawingBackend + 'a>(
+    chart: &mut ChartContext<'a, DB, Cartesian2d<RangedCoordf64, RangedCoordf64>>,
     method: &str,
     q: &MethodCurves,
     main: Quantity,
@@ -242,9 +369,12 @@ fn draw_method<DB: DrawingBackend>(
                 color.stroke_width(2),
             ))
             .map_err(err)?
-            .label(method.replace('_', "-"))
+            .label(method_title(method))
             .legend(move |(x, y)| {
-                PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(2))
+                // The band's shade behind the mean's line, as in the panel.
+                EmptyElement::at((x, y))
+                    + Rectangle::new([(0, -7), (24, 7)], color.mix(0.18).filled())
+                    + PathElement::new(vec![(0, 0), (24, 0)], color.stroke_width(2))
             });
     }
     if method == "priority" {
@@ -259,10 +389,43 @@ fn draw_method<DB: DrawingBackend>(
                 .map_err(err)?
                 .label("priority, control reward alone")
                 .legend(move |(x, y)| {
-                    PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(1))
+                    DashedPathElement::new(vec![(x, y), (x + 24, y)], 6, 4, color.stroke_width(1))
                 });
         }
     }
 
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn titles_name_setting_budget_and_learner_without_spurious_decimals() {
+        assert_eq!(millions(10_000_000.0), "10");
+        assert_eq!(millions(1_999_998.0), "2");
+        assert_eq!(millions(500_000.0), "0.5");
+        assert_eq!(millions(0.0), "0");
+        assert_eq!(setting_title("multiwalker-6"), "Multiwalker N = 6");
+        assert_eq!(setting_title("odd"), "odd");
+        assert_eq!(method_title("roundrobin"), "round-robin");
+        let defaults = LearnConfig::default();
+        assert_eq!(learner_label(&defaults), "this project's learning");
+        let fused = LearnConfig {
+            update_engine: UpdateEngine::Fused,
+            ..LearnConfig::default()
+        };
+        assert_eq!(
+            learner_label(&fused),
+            "this project's learning (fused engine)"
+        );
+        let sets: Vec<String> = protocol::config::PAPER_LEARN_OVERRIDES
+            .iter()
+            .map(|s| s.to_string())
+            .collect();
+        let base = Path::new(env!("CARGO_MANIFEST_DIR")).join("configs/coverage-3-priority.toml");
+        let paper = Config::load(&base, &sets).unwrap().learn;
+        assert_eq!(learner_label(&paper), "the paper code's learner");
+    }
 }

@@ -4,6 +4,7 @@
 use std::path::Path;
 
 use plotters::coord::Shift;
+use plotters::element::DashedPathElement;
 use plotters::prelude::*;
 
 use crate::register_font;
@@ -59,16 +60,35 @@ pub(crate) fn figure5(trace: &Path, out: &Path, name: &str) -> Result<(), String
     register_font()?;
     let svg = out.join(format!("{name}.svg"));
     let png = out.join(format!("{name}.png"));
+    let source = trace_source(trace);
     draw_trace(
         SVGBackend::new(&svg, (1400, 900)).into_drawing_area(),
         &rows,
+        &source,
     )?;
     draw_trace(
         BitMapBackend::new(&png, (1400, 900)).into_drawing_area(),
         &rows,
+        &source,
     )?;
     println!("{}\n{}", svg.display(), png.display());
     Ok(())
+}
+
+/// Which policy the trace shows, from its path `RUN/eval-STEP/trace.csv`: the run,
+/// its seed and the checkpoint's step ("multiwalker-6 priority, seed 1, checkpoint at
+/// step 714286"); the path itself where it is not laid out so.
+pub(crate) fn trace_source(trace: &Path) -> String {
+    let named = || {
+        let eval = trace.parent()?;
+        let step = eval.file_name()?.to_str()?.strip_prefix("eval-")?;
+        let run = eval.parent()?.file_name()?.to_str()?;
+        let (setting, method, seed) = launch::results::parse_run_name(run)?;
+        Some(format!(
+            "{setting} {method}, seed {seed}, checkpoint at step {step}"
+        ))
+    };
+    named().unwrap_or_else(|| trace.display().to_string())
 }
 
 const AGENT_COLORS: [RGBColor; 8] = [
@@ -85,6 +105,7 @@ const AGENT_COLORS: [RGBColor; 8] = [
 fn draw_trace<DB: DrawingBackend>(
     root: DrawingArea<DB, Shift>,
     rows: &[TraceRow],
+    source: &str,
 ) -> Result<(), String> {
     let err = |e: DrawingAreaErrorKind<DB::ErrorType>| format!("drawing: {e:?}");
     root.fill(&WHITE).map_err(err)?;
@@ -97,7 +118,7 @@ fn draw_trace<DB: DrawingBackend>(
     } else {
         (root.clone(), None)
     };
-    draw_levels(&top, rows, n, steps)?;
+    draw_levels(&top, rows, n, steps, source)?;
     if let Some(bottom) = bottom {
         draw_positions(&bottom, rows, n, steps)?;
     }
@@ -111,23 +132,28 @@ fn draw_levels<DB: DrawingBackend>(
     rows: &[TraceRow],
     n: usize,
     steps: f64,
+    source: &str,
 ) -> Result<(), String> {
     let err = |e: DrawingAreaErrorKind<DB::ErrorType>| format!("drawing: {e:?}");
     let mut chart = ChartBuilder::on(top)
         .caption(
-            "Evaluation episode: each agent's 3-bit priority level; slot winner marked",
+            format!("Each agent's 3-bit priority level, slot winner marked: {source}"),
             ("sans-serif", 22),
         )
         .margin(12)
-        .x_label_area_size(35)
-        .y_label_area_size(50)
+        .x_label_area_size(45)
+        .y_label_area_size(60)
         .build_cartesian_2d(0.0..steps.max(1.0), -0.5..7.5)
         .map_err(err)?;
     chart
         .configure_mesh()
         .x_desc("step")
         .y_desc("priority level")
-        .label_style(("sans-serif", 14))
+        .label_style(("sans-serif", 18))
+        .axis_desc_style(("sans-serif", 18))
+        .x_label_formatter(&|x| format!("{x:.0}"))
+        .y_labels(8)
+        .y_label_formatter(&|y| format!("{y:.0}"))
         .draw()
         .map_err(err)?;
     for agent in 0..n {
@@ -169,15 +195,18 @@ fn draw_positions<DB: DrawingBackend>(
     });
     let mut chart = ChartBuilder::on(bottom)
         .margin(12)
-        .x_label_area_size(35)
-        .y_label_area_size(50)
+        .x_label_area_size(45)
+        .y_label_area_size(60)
         .build_cartesian_2d(0.0..steps.max(1.0), (lo - 0.5)..(hi + 0.5))
         .map_err(err)?;
     chart
         .configure_mesh()
         .x_desc("step")
         .y_desc("x (m)")
-        .label_style(("sans-serif", 14))
+        .label_style(("sans-serif", 18))
+        .axis_desc_style(("sans-serif", 18))
+        .x_label_formatter(&|x| format!("{x:.0}"))
+        .y_label_formatter(&|y| format!("{y:.0}"))
         .draw()
         .map_err(err)?;
     for agent in 0..n {
@@ -206,8 +235,26 @@ fn draw_positions<DB: DrawingBackend>(
         ))
         .map_err(err)?
         .label("package")
-        .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], BLACK.stroke_width(2)));
+        .legend(|(x, y)| {
+            DashedPathElement::new(vec![(x, y), (x + 24, y)], 6, 4, BLACK.stroke_width(2))
+        });
     crate::draw_legend(&mut chart, SeriesLabelPosition::UpperLeft)?;
 
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_trace_names_its_run_seed_and_checkpoint() {
+        let p = Path::new("/x/runs/fig/multiwalker-6-priority-s2/eval-714286/trace.csv");
+        assert_eq!(
+            trace_source(p),
+            "multiwalker-6 priority, seed 2, checkpoint at step 714286"
+        );
+        let odd = Path::new("elsewhere/trace.csv");
+        assert_eq!(trace_source(odd), "elsewhere/trace.csv");
+    }
 }

@@ -170,7 +170,7 @@ pub(crate) fn draw_legend<'a, DB: DrawingBackend + 'a>(
         .position(position)
         .background_style(WHITE.mix(0.85))
         .border_style(BLACK)
-        .label_font(("sans-serif", 14))
+        .label_font(("sans-serif", 17))
         .draw()
         .map_err(|e| format!("drawing: {e:?}"))
 }
