@@ -399,13 +399,28 @@ impl Fused {
             .forward(pa, &self.x, b, self.relu, &mut self.actor_s);
         self.critic
             .forward(pc, &self.x, b, self.relu, &mut self.critic_s);
-        let log_std = &pa[self.log_std..self.log_std + a];
-        let var: Vec<f32> = log_std.iter().map(|s| (s * 2.0).exp()).collect();
-
         if cfg.advantage_norm == AdvantageNorm::Minibatch {
             normalize_sample(&mut self.advantages);
         }
-        // Policy: the joint log-ratio, the clipped surrogate and its gradient per sample.
+        let log_std = &pa[self.log_std..self.log_std + a];
+        let (policy, d_log_std) = self.policy_loss(log_std, cfg);
+        let value_loss = self.value_loss(cfg);
+        let entropy: f32 = log_std.iter().map(|s| s + 0.5 + LOG_SQRT_2PI as f32).sum();
+        let diag = Diagnostics {
+            value_loss,
+            entropy: entropy as f64,
+            ..policy
+        };
+        (diag, d_log_std)
+    }
+
+    /// The clipped surrogate of the joint ratio over the gathered minibatch, with the
+    /// entropy bonus's gradient: the policy's diagnostics (the value loss and entropy
+    /// left at 0), and the gradients with respect to the means (into `actor_s.d_out`)
+    /// and to the log-std (returned).
+    fn policy_loss(&mut self, log_std: &[f32], cfg: &LearnConfig) -> (Diagnostics, Vec<f32>) {
+        let (b, a) = (self.old_log_probs.len(), self.action_dim);
+        let var: Vec<f32> = log_std.iter().map(|s| (s * 2.0).exp()).collect();
         let (lo, hi) = ((1.0 - cfg.clip) as f32, (1.0 + cfg.clip) as f32);
         let mean = &self.actor_s.out;
         self.ratio.resize(b, 0.0);
@@ -454,9 +469,22 @@ impl Fused {
                 d_log_std[k] += d_log_prob[i] * (diff * diff / var[k] - 1.0);
             }
         }
-        let entropy: f32 = log_std.iter().map(|s| s + 0.5 + LOG_SQRT_2PI as f32).sum();
+        let n = b as f64;
+        let diag = Diagnostics {
+            policy_loss: pg_sum / n,
+            approx_kl: kl_sum / n,
+            clip_frac: clipped as f64 / n,
+            ratio_mean: ratio_sum / n,
+            ratio_max,
+            ..Diagnostics::default()
+        };
+        (diag, d_log_std)
+    }
 
-        // Value: ½·mean of the squared error, clipped around the rollout's values.
+    /// ½·mean of the squared error of the values, clipped around the rollout's values:
+    /// the loss, and its gradient (times `value_coef`) into `critic_s.d_out`.
+    fn value_loss(&mut self, cfg: &LearnConfig) -> f64 {
+        let b = self.returns.len();
         let values = &self.critic_s.out;
         let d_value = &mut self.critic_s.d_out;
         d_value.resize(b, 0.0);
@@ -487,17 +515,7 @@ impl Fused {
                 v_sum += unclipped as f64;
             }
         }
-        let n = b as f64;
-        let diag = Diagnostics {
-            policy_loss: pg_sum / n,
-            value_loss: v_sum / n * 0.5,
-            entropy: entropy as f64,
-            approx_kl: kl_sum / n,
-            clip_frac: clipped as f64 / n,
-            ratio_mean: ratio_sum / n,
-            ratio_max,
-        };
-        (diag, d_log_std)
+        v_sum / b as f64 * 0.5
     }
 
     /// The backward pass of the last [`Fused::forward`]: every parameter's gradient into

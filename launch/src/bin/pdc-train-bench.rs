@@ -30,23 +30,20 @@ struct Args {
 
 const DEFAULTS: &[&str] = &[];
 
-fn main() {
-    tch::set_num_threads(1);
-    let args = Args::parse();
-    let root = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-        .parent()
-        .unwrap()
-        .to_path_buf();
-    let bin_dir = args
-        .bin_dir
-        .clone()
-        .unwrap_or_else(|| root.join("target/release"));
-    println!("binaries: {}", bin_dir.display());
-    let gflops = matmul_gflops();
-    println!("single-thread f32 matmul (5250x256 @ 256x256): {gflops:.1} GFLOP/s");
-    // The defaults with the update's minibatch steps by the fused engine.
-    const FUSED: &[&str] = &["learn.update_engine=\"fused\""];
-    let cases: [(&str, &str, &[&str], &[&str]); 14] = [
+/// The defaults with the update's minibatch steps by the fused engine.
+const FUSED: &[&str] = &["learn.update_engine=\"fused\""];
+
+/// Every case: its name, its config file, its learning overrides (none: this project's
+/// defaults) and extra overrides.
+type Case = (
+    &'static str,
+    &'static str,
+    &'static [&'static str],
+    &'static [&'static str],
+);
+
+fn cases() -> [Case; 14] {
+    [
         (
             "multiwalker N=3 paper-256",
             "multiwalker-3-priority.toml",
@@ -131,7 +128,24 @@ fn main() {
             DEFAULTS,
             FUSED,
         ),
-    ];
+    ]
+}
+
+fn main() {
+    tch::set_num_threads(1);
+    let args = Args::parse();
+    let root = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .parent()
+        .unwrap()
+        .to_path_buf();
+    let bin_dir = args
+        .bin_dir
+        .clone()
+        .unwrap_or_else(|| root.join("target/release"));
+    println!("binaries: {}", bin_dir.display());
+    let gflops = matmul_gflops();
+    println!("single-thread f32 matmul (5250x256 @ 256x256): {gflops:.1} GFLOP/s");
+    let cases = cases();
     println!(
         "{:<26} {:>12} {:>10} {:>10} {:>12} {:>14}",
         "case", "env-steps/s", "rollout s", "update s", "update GF/s", "% of matmul"

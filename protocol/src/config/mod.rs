@@ -20,6 +20,7 @@ pub mod hosts;
 pub mod learn;
 pub mod network;
 mod overrides;
+pub mod paper;
 #[cfg(test)]
 mod tests;
 mod validate;
@@ -27,10 +28,11 @@ mod validate;
 pub use hosts::{GatewayConfig, HostConfig};
 pub use learn::{
     Activation, AdvantageNorm, ComputeDevice, GradClip, LearnConfig, LogStdHead, PriorityRatio,
-    PrioritySquash, SequenceLayout, UpdateEngine, PAPER_256_LEARN_OVERRIDES, PAPER_LEARN_OVERRIDES,
+    PrioritySquash, SequenceLayout, UpdateEngine,
 };
 pub use network::{BurstConfig, FaultWindow, NetworkConfig, NetworkSettings};
 use overrides::{apply_override, offending_line};
+pub use paper::{PAPER_256_LEARN_OVERRIDES, PAPER_LEARN_OVERRIDES};
 
 use serde::{Deserialize, Serialize};
 
