@@ -257,125 +257,191 @@ fn two_hosts(root: &std::path::Path, args: &Args) {
         cases.push((0.0, true));
     }
     for (delay, netns) in cases {
-        // A delayed link is slow by design: fewer steps keep the case near a minute.
-        let steps = if delay > 0.0 {
-            ((20_000.0 / delay) as u64).min(args.steps)
-        } else {
-            args.steps
+        let baseline = Baseline {
+            out: &out,
+            one_rate,
+            radio,
         };
-        let tag = format!("b{}", std::process::id() % 100_000);
-        if netns {
-            let up = Command::new(root.join("launch/netns.sh"))
-                .args(["up", &tag])
-                .status();
-            assert!(
-                up.is_ok_and(|s| s.success()),
-                "launch/netns.sh up failed (root needed)"
-            );
-        }
-        let (addr_a, ns_a, ns_b) = if netns {
-            (
-                "10.77.0.1",
-                Some(format!("pdc-{tag}-a")),
-                Some(format!("pdc-{tag}-b")),
-            )
-        } else {
-            ("127.0.0.1", None, None)
-        };
-        let port_a = free_port();
-        let mut relay = None;
-        let port_b = if delay > 0.0 {
-            let port = free_port();
-            relay = Some(
-                Command::new("python3")
-                    .arg(root.join("launch/linkdelay.py"))
-                    .args([port.to_string(), port_a.to_string(), delay.to_string()])
-                    .spawn()
-                    .expect("python3 runs launch/linkdelay.py"),
-            );
-            std::thread::sleep(std::time::Duration::from_millis(500));
-            port
-        } else {
-            port_a
-        };
-        let mut sets = base(steps);
-        sets.push(format!("hosts.a.listen=\"tcp/{addr_a}:{port_a}\""));
-        sets.push(format!("hosts.b.connect=\"tcp/{addr_a}:{port_b}\""));
-        let name = if netns {
-            "netns".to_string()
-        } else {
-            format!("delay-{delay}ms")
-        };
-        let out_a = out.join(format!("{name}-a"));
-        let out_b = out.join(format!("{name}-b"));
-        let mut b = deploy(
-            root,
-            "two-hosts.toml",
-            &out_b,
-            &sets,
-            Some("b"),
-            ns_b.as_deref(),
-        );
-        let mut a = deploy(
-            root,
-            "two-hosts.toml",
-            &out_a,
-            &sets,
-            Some("a"),
-            ns_a.as_deref(),
-        );
-        let (sa, sb) = (a.wait().unwrap(), b.wait().unwrap());
-        let wire = if netns {
-            let bytes = Command::new(root.join("launch/netns.sh"))
-                .args(["bytes", &tag])
-                .output()
-                .unwrap();
-            let _ = Command::new(root.join("launch/netns.sh"))
-                .args(["down", &tag])
-                .status();
-            let total: f64 = String::from_utf8_lossy(&bytes.stdout)
-                .split_whitespace()
-                .filter_map(|v| v.parse::<f64>().ok())
-                .sum();
-            format!("{:.1}", total / (steps + 1) as f64)
-        } else {
-            "-".to_string()
-        };
-        if let Some(mut r) = relay {
-            let _ = r.kill();
-            let _ = r.wait();
-        }
+        two_host_case(root, args, &baseline, delay, netns, &base);
+    }
+}
+
+/// What every two-host case is set against: the one-host deployment's rate and radio
+/// bytes, and the folder the cases write to.
+struct Baseline<'a> {
+    out: &'a std::path::Path,
+    one_rate: f64,
+    radio: f64,
+}
+
+/// The link between the two hosts: its addresses and ports, each host's network
+/// namespace (with `netns`), and the delaying relay (with a delay).
+struct Link {
+    addr_a: &'static str,
+    ns_a: Option<String>,
+    ns_b: Option<String>,
+    port_a: u16,
+    port_b: u16,
+    relay: Option<std::process::Child>,
+}
+
+fn open_link(root: &std::path::Path, tag: &str, delay: f64, netns: bool) -> Link {
+    if netns {
+        let up = Command::new(root.join("launch/netns.sh"))
+            .args(["up", tag])
+            .status();
         assert!(
-            sa.success() && sb.success(),
-            "the two-host deployment at {delay} ms failed (logs in {})",
-            out.display()
-        );
-        let rate = read_summary(&out_a.join("world_summary.toml"))["steps_per_s"]
-            .as_float()
-            .unwrap();
-        let (header, rows) =
-            protocol::tables::read_csv(&out_a.join("gateway.csv")).expect("gateway.csv");
-        let col = header.iter().position(|c| c == "payload_bytes").unwrap();
-        let link: f64 = rows
-            .iter()
-            .map(|r| r.get(col).unwrap().parse::<f64>().unwrap())
-            .sum();
-        println!(
-            "{:<24} {:>8} {:>10.0} {:>10.1} {:>15.1} {:>12.1} {:>12} {:>13.1}",
-            if netns {
-                "two hosts, netns veth".to_string()
-            } else {
-                format!("two hosts, {delay} ms link")
-            },
-            steps,
-            rate,
-            1e6 / rate,
-            1e6 / rate - 1e6 / one_rate,
-            link / (steps + 1) as f64,
-            wire,
-            radio
+            up.is_ok_and(|s| s.success()),
+            "launch/netns.sh up failed (root needed)"
         );
     }
+    let (addr_a, ns_a, ns_b) = if netns {
+        (
+            "10.77.0.1",
+            Some(format!("pdc-{tag}-a")),
+            Some(format!("pdc-{tag}-b")),
+        )
+    } else {
+        ("127.0.0.1", None, None)
+    };
+    let port_a = free_port();
+    let mut relay = None;
+    let port_b = if delay > 0.0 {
+        let port = free_port();
+        relay = Some(
+            Command::new("python3")
+                .arg(root.join("launch/linkdelay.py"))
+                .args([port.to_string(), port_a.to_string(), delay.to_string()])
+                .spawn()
+                .expect("python3 runs launch/linkdelay.py"),
+        );
+        std::thread::sleep(std::time::Duration::from_millis(500));
+        port
+    } else {
+        port_a
+    };
+    Link {
+        addr_a,
+        ns_a,
+        ns_b,
+        port_a,
+        port_b,
+        relay,
+    }
+}
+
+/// The bytes that crossed the veth pair per step, and the namespaces taken down.
+fn netns_bytes_per_step(root: &std::path::Path, tag: &str, steps: u64) -> String {
+    let bytes = Command::new(root.join("launch/netns.sh"))
+        .args(["bytes", tag])
+        .output()
+        .unwrap();
+    let _ = Command::new(root.join("launch/netns.sh"))
+        .args(["down", tag])
+        .status();
+    let total: f64 = String::from_utf8_lossy(&bytes.stdout)
+        .split_whitespace()
+        .filter_map(|v| v.parse::<f64>().ok())
+        .sum();
+    format!("{:.1}", total / (steps + 1) as f64)
+}
+
+/// One two-host deployment: over a direct link, a delayed one (`delay` ms each way
+/// through `launch/linkdelay.py`), or two network namespaces (`netns`); prints its row.
+fn two_host_case(
+    root: &std::path::Path,
+    args: &Args,
+    baseline: &Baseline,
+    delay: f64,
+    netns: bool,
+    base: &dyn Fn(u64) -> Vec<String>,
+) {
+    let Baseline {
+        out,
+        one_rate,
+        radio,
+    } = *baseline;
+    // A delayed link is slow by design: fewer steps keep the case near a minute.
+    let steps = if delay > 0.0 {
+        ((20_000.0 / delay) as u64).min(args.steps)
+    } else {
+        args.steps
+    };
+    let tag = format!("b{}", std::process::id() % 100_000);
+    let Link {
+        addr_a,
+        ns_a,
+        ns_b,
+        port_a,
+        port_b,
+        relay,
+    } = open_link(root, &tag, delay, netns);
+    let mut sets = base(steps);
+    sets.push(format!("hosts.a.listen=\"tcp/{addr_a}:{port_a}\""));
+    sets.push(format!("hosts.b.connect=\"tcp/{addr_a}:{port_b}\""));
+    let name = if netns {
+        "netns".to_string()
+    } else {
+        format!("delay-{delay}ms")
+    };
+    let out_a = out.join(format!("{name}-a"));
+    let out_b = out.join(format!("{name}-b"));
+    let mut b = deploy(
+        root,
+        "two-hosts.toml",
+        &out_b,
+        &sets,
+        Some("b"),
+        ns_b.as_deref(),
+    );
+    let mut a = deploy(
+        root,
+        "two-hosts.toml",
+        &out_a,
+        &sets,
+        Some("a"),
+        ns_a.as_deref(),
+    );
+    let (sa, sb) = (a.wait().unwrap(), b.wait().unwrap());
+    let wire = if netns {
+        netns_bytes_per_step(root, &tag, steps)
+    } else {
+        "-".to_string()
+    };
+    if let Some(mut r) = relay {
+        let _ = r.kill();
+        let _ = r.wait();
+    }
+    assert!(
+        sa.success() && sb.success(),
+        "the two-host deployment at {delay} ms failed (logs in {})",
+        out.display()
+    );
+    let rate = read_summary(&out_a.join("world_summary.toml"))["steps_per_s"]
+        .as_float()
+        .unwrap();
+    let (header, rows) =
+        protocol::tables::read_csv(&out_a.join("gateway.csv")).expect("gateway.csv");
+    let col = header.iter().position(|c| c == "payload_bytes").unwrap();
+    let link: f64 = rows
+        .iter()
+        .map(|r| r.get(col).unwrap().parse::<f64>().unwrap())
+        .sum();
+    println!(
+        "{:<24} {:>8} {:>10.0} {:>10.1} {:>15.1} {:>12.1} {:>12} {:>13.1}",
+        if netns {
+            "two hosts, netns veth".to_string()
+        } else {
+            format!("two hosts, {delay} ms link")
+        },
+        steps,
+        rate,
+        1e6 / rate,
+        1e6 / rate - 1e6 / one_rate,
+        link / (steps + 1) as f64,
+        wire,
+        radio
+    );
 }
 
 /// Steps per second of the deployment's per-step work done in one process: the real

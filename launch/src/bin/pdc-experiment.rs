@@ -232,31 +232,7 @@ impl<'a> Runner<'a> {
                     }
                 }
             }
-            let mut k = 0;
-            while k < running.len() {
-                match running[k].child.try_wait() {
-                    Ok(Some(status)) => {
-                        let r = running.swap_remove(k);
-                        let run = &runs[r.index];
-                        let state = experiment::state(run).unwrap_or(RunState::Fresh);
-                        if status.success() && state == RunState::Finished {
-                            finished += 1;
-                            eprintln!("experiment: {} finished", run.name);
-                        } else if self.interrupted.load(Ordering::Relaxed) {
-                            // Stopped by the same Ctrl-C: not a failure.
-                        } else {
-                            eprintln!(
-                                "experiment: {} FAILED ({status}); see {}",
-                                run.name,
-                                self.log_path(run).display()
-                            );
-                            failed.push(run.name.clone());
-                        }
-                    }
-                    Ok(None) => k += 1,
-                    Err(e) => return Err(format!("waiting for a deployment: {e}")),
-                }
-            }
+            self.reap(&mut running, &mut finished, &mut failed)?;
             if running.is_empty() && pending.is_empty() {
                 break;
             }
@@ -297,6 +273,43 @@ impl<'a> Runner<'a> {
             );
             Ok(1)
         }
+    }
+
+    /// Collects the deployments that ended: a finished run counts, an ended one that
+    /// did not finish is a failure (unless the runner's own interrupt stopped it).
+    fn reap(
+        &self,
+        running: &mut Vec<Running>,
+        finished: &mut usize,
+        failed: &mut Vec<String>,
+    ) -> Result<(), String> {
+        let runs = &self.exp.runs;
+        let mut k = 0;
+        while k < running.len() {
+            match running[k].child.try_wait() {
+                Ok(Some(status)) => {
+                    let r = running.swap_remove(k);
+                    let run = &runs[r.index];
+                    let state = experiment::state(run).unwrap_or(RunState::Fresh);
+                    if status.success() && state == RunState::Finished {
+                        *finished += 1;
+                        eprintln!("experiment: {} finished", run.name);
+                    } else if self.interrupted.load(Ordering::Relaxed) {
+                        // Stopped by the same Ctrl-C: not a failure.
+                    } else {
+                        eprintln!(
+                            "experiment: {} FAILED ({status}); see {}",
+                            run.name,
+                            self.log_path(run).display()
+                        );
+                        failed.push(run.name.clone());
+                    }
+                }
+                Ok(None) => k += 1,
+                Err(e) => return Err(format!("waiting for a deployment: {e}")),
+            }
+        }
+        Ok(())
     }
 
     fn log_path(&self, run: &RunSpec) -> PathBuf {

@@ -134,91 +134,10 @@ fn main() {
     let mut rng = ChaCha8Rng::seed_from_u64(args.seed);
     let mut env = Multiwalker::new(params);
     env.reset(&mut rng);
-    let mut actions = vec![0.0f32; 4 * args.walkers];
     match args.command {
-        Cmd::Bench { steps } => {
-            let mut obs = [0.0f32; 17];
-            let (mut episodes, mut len) = (0u64, 0u32);
-            let start = Instant::now();
-            for _ in 0..steps {
-                act(&env, "random", 0, &mut rng, &mut actions);
-                let (_, done) = env.step(&actions, &mut rng);
-                for w in 0..args.walkers {
-                    env.observe(w, &mut obs);
-                }
-                len += 1;
-                if done || len >= 500 {
-                    env.reset(&mut rng);
-                    episodes += 1;
-                    len = 0;
-                }
-            }
-            let s = start.elapsed().as_secs_f64();
-            println!("{} walkers, random actions, resets included: {steps} steps in {s:.2} s = {:.0} env-steps/s ({episodes} episodes)", args.walkers, steps as f64 / s);
-        }
-        Cmd::Lengths { episodes } => {
-            let mut lengths = Vec::with_capacity(episodes);
-            let (mut falls, mut drops) = (0, 0);
-            for _ in 0..episodes {
-                env.reset(&mut rng);
-                let mut t = 0u32;
-                loop {
-                    act(&env, "random", t, &mut rng, &mut actions);
-                    let (_, done) = env.step(&actions, &mut rng);
-                    t += 1;
-                    if done || t >= 500 {
-                        if (0..args.walkers).any(|w| env.walker_fallen(w)) {
-                            falls += 1;
-                        } else if done {
-                            drops += 1;
-                        }
-                        break;
-                    }
-                }
-                lengths.push(t as f64);
-            }
-            lengths.sort_by(f64::total_cmp);
-            let mean = lengths.iter().sum::<f64>() / lengths.len() as f64;
-            let sd = (lengths.iter().map(|l| (l - mean).powi(2)).sum::<f64>()
-                / lengths.len() as f64)
-                .sqrt();
-            let q = |p: f64| lengths[((lengths.len() - 1) as f64 * p) as usize];
-            println!(
-                "{episodes} random-action episodes of {} walkers: mean length {mean:.1}, sd {sd:.1}, min {}, p25 {}, median {}, p75 {}, max {}; ended by a fall {falls}, by the package {drops}",
-                args.walkers, lengths[0], q(0.25), q(0.5), q(0.75), lengths[lengths.len() - 1]
-            );
-        }
-        Cmd::Control { policy, steps } => {
-            let x0 = env.package_position().0;
-            let mut ended = None;
-            for t in 0..steps {
-                if std::env::var_os("MW_TRACE").is_some() && t % 10 == 0 {
-                    debug_trace(&env, t);
-                }
-                act(&env, &policy, t, &mut rng, &mut actions);
-                let (_, done) = env.step(&actions, &mut rng);
-                if done {
-                    ended = Some(t + 1);
-                    break;
-                }
-            }
-            let (x, y, _) = env.package_position();
-            println!(
-                "{policy}: package moved {:.2} m (to x = {x:.2}, y = {y:.2}); {}",
-                x - x0,
-                match ended {
-                    Some(t) => format!(
-                        "episode ended at step {t}{}",
-                        if (0..args.walkers).any(|w| env.walker_fallen(w)) {
-                            " (a walker fell)"
-                        } else {
-                            ""
-                        }
-                    ),
-                    None => format!("all walkers standing after {steps} steps"),
-                }
-            );
-        }
+        Cmd::Bench { steps } => bench(&mut env, steps, &mut rng),
+        Cmd::Lengths { episodes } => lengths(&mut env, episodes, &mut rng),
+        Cmd::Control { policy, steps } => control(&mut env, &policy, steps, &mut rng),
         Cmd::Compare { policy, episodes } => {
             for physics in ["rapier", "box2d"] {
                 let mut env: Box<dyn Environment> = if physics == "rapier" {
@@ -241,39 +160,138 @@ fn main() {
             policy,
             steps,
             every,
-        } => {
-            std::fs::create_dir_all(&out).expect("output folder");
-            let mut frames = 0;
-            for t in 0..=steps {
-                if t % every == 0 {
-                    let path = out.join(format!("frame-{t:04}.svg"));
-                    std::fs::write(
-                        &path,
-                        world::multiwalker::render::svg(&env, &format!("{policy}, step {t}")),
-                    )
-                    .expect("write frame");
-                    frames += 1;
-                }
-                if t == steps {
-                    break;
-                }
-                act(&env, &policy, t, &mut rng, &mut actions);
-                if env.step(&actions, &mut rng).1 {
-                    std::fs::write(
-                        out.join(format!("frame-{:04}.svg", t + 1)),
-                        world::multiwalker::render::svg(
-                            &env,
-                            &format!("{policy}, step {} (end)", t + 1),
-                        ),
-                    )
-                    .unwrap();
-                    frames += 1;
-                    break;
-                }
-            }
-            println!("{frames} SVG frames in {}", out.display());
+        } => render(&mut env, &out, &policy, steps, every, &mut rng),
+    }
+}
+
+/// Env steps per second on one core, random actions, resets included.
+fn bench(env: &mut Multiwalker, steps: u64, rng: &mut ChaCha8Rng) {
+    let walkers = env.n_agents();
+    let mut actions = vec![0.0f32; 4 * walkers];
+    let mut obs = [0.0f32; 17];
+    let (mut episodes, mut len) = (0u64, 0u32);
+    let start = Instant::now();
+    for _ in 0..steps {
+        act(env, "random", 0, rng, &mut actions);
+        let (_, done) = env.step(&actions, rng);
+        for w in 0..walkers {
+            env.observe(w, &mut obs);
+        }
+        len += 1;
+        if done || len >= 500 {
+            env.reset(rng);
+            episodes += 1;
+            len = 0;
         }
     }
+    let s = start.elapsed().as_secs_f64();
+    println!("{walkers} walkers, random actions, resets included: {steps} steps in {s:.2} s = {:.0} env-steps/s ({episodes} episodes)", steps as f64 / s);
+}
+
+/// The distribution of random-action episode lengths, and how the episodes ended.
+fn lengths(env: &mut Multiwalker, episodes: usize, rng: &mut ChaCha8Rng) {
+    let walkers = env.n_agents();
+    let mut actions = vec![0.0f32; 4 * walkers];
+    let mut lengths = Vec::with_capacity(episodes);
+    let (mut falls, mut drops) = (0, 0);
+    for _ in 0..episodes {
+        env.reset(rng);
+        let mut t = 0u32;
+        loop {
+            act(env, "random", t, rng, &mut actions);
+            let (_, done) = env.step(&actions, rng);
+            t += 1;
+            if done || t >= 500 {
+                if (0..walkers).any(|w| env.walker_fallen(w)) {
+                    falls += 1;
+                } else if done {
+                    drops += 1;
+                }
+                break;
+            }
+        }
+        lengths.push(t as f64);
+    }
+    lengths.sort_by(f64::total_cmp);
+    let mean = lengths.iter().sum::<f64>() / lengths.len() as f64;
+    let sd =
+        (lengths.iter().map(|l| (l - mean).powi(2)).sum::<f64>() / lengths.len() as f64).sqrt();
+    let q = |p: f64| lengths[((lengths.len() - 1) as f64 * p) as usize];
+    println!(
+        "{episodes} random-action episodes of {walkers} walkers: mean length {mean:.1}, sd {sd:.1}, min {}, p25 {}, median {}, p75 {}, max {}; ended by a fall {falls}, by the package {drops}",
+        lengths[0], q(0.25), q(0.5), q(0.75), lengths[lengths.len() - 1]
+    );
+}
+
+/// One episode of a scripted controller: how far the package got, whether anyone fell.
+fn control(env: &mut Multiwalker, policy: &str, steps: u32, rng: &mut ChaCha8Rng) {
+    let walkers = env.n_agents();
+    let mut actions = vec![0.0f32; 4 * walkers];
+    let x0 = env.package_position().0;
+    let mut ended = None;
+    for t in 0..steps {
+        if std::env::var_os("MW_TRACE").is_some() && t % 10 == 0 {
+            debug_trace(env, t);
+        }
+        act(env, policy, t, rng, &mut actions);
+        let (_, done) = env.step(&actions, rng);
+        if done {
+            ended = Some(t + 1);
+            break;
+        }
+    }
+    let (x, y, _) = env.package_position();
+    let fell = (0..walkers).any(|w| env.walker_fallen(w));
+    let how = match ended {
+        Some(t) => format!(
+            "episode ended at step {t}{}",
+            if fell { " (a walker fell)" } else { "" }
+        ),
+        None => format!("all walkers standing after {steps} steps"),
+    };
+    println!(
+        "{policy}: package moved {:.2} m (to x = {x:.2}, y = {y:.2}); {how}",
+        x - x0
+    );
+}
+
+/// SVG frames of a scripted episode, every `every` steps and at its end.
+fn render(
+    env: &mut Multiwalker,
+    out: &std::path::Path,
+    policy: &str,
+    steps: u32,
+    every: u32,
+    rng: &mut ChaCha8Rng,
+) {
+    let mut actions = vec![0.0f32; 4 * env.n_agents()];
+    std::fs::create_dir_all(out).expect("output folder");
+    let mut frames = 0;
+    for t in 0..=steps {
+        if t % every == 0 {
+            let path = out.join(format!("frame-{t:04}.svg"));
+            std::fs::write(
+                &path,
+                world::multiwalker::render::svg(env, &format!("{policy}, step {t}")),
+            )
+            .expect("write frame");
+            frames += 1;
+        }
+        if t == steps {
+            break;
+        }
+        act(env, policy, t, rng, &mut actions);
+        if env.step(&actions, rng).1 {
+            std::fs::write(
+                out.join(format!("frame-{:04}.svg", t + 1)),
+                world::multiwalker::render::svg(env, &format!("{policy}, step {} (end)", t + 1)),
+            )
+            .unwrap();
+            frames += 1;
+            break;
+        }
+    }
+    println!("{frames} SVG frames in {}", out.display());
 }
 
 /// `episodes` episodes of `policy` on `env` (of at most 500 steps, as the world's
