@@ -518,6 +518,24 @@ const T95: [f64; 10] = [
 
 /// Pairs the runs of each setting by seed (the methods `priority` and `roundrobin`).
 pub fn paired(finals: &[RunFinals]) -> Vec<Paired> {
+    paired_by(finals, "priority", "roundrobin")
+}
+
+/// The header of [`paired_by`]'s rows for the methods `first` and `second` (the
+/// columns [`PAIRED_HEADER`] names `priority` and `round_robin`).
+pub fn paired_header(first: &str, second: &str) -> Vec<String> {
+    let mut header: Vec<String> = PAIRED_HEADER.iter().map(|h| h.to_string()).collect();
+    if (first, second) != ("priority", "roundrobin") {
+        header[2] = first.to_string();
+        header[3] = second.to_string();
+    }
+    header
+}
+
+/// Pairs the runs of each setting by seed: `first` − `second` in the paper's quantity
+/// (in [`Paired`]'s `priority` and `round_robin` fields), per seed and as the mean with
+/// its 95 % interval.
+pub fn paired_by(finals: &[RunFinals], first: &str, second: &str) -> Vec<Paired> {
     let mut out = Vec::new();
     let mut settings: Vec<&str> = finals.iter().map(|f| f.setting.as_str()).collect();
     settings.dedup();
@@ -531,9 +549,9 @@ pub fn paired(finals: &[RunFinals]) -> Vec<Paired> {
         let (mut sum_p, mut sum_r) = (0.0, 0.0);
         for f in finals
             .iter()
-            .filter(|f| f.setting == setting && f.method == "priority")
+            .filter(|f| f.setting == setting && f.method == first)
         {
-            let Some(r) = find("roundrobin", f.seed) else {
+            let Some(r) = find(second, f.seed) else {
                 continue;
             };
             diffs.push(f.paper - r.paper);

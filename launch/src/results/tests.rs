@@ -140,6 +140,36 @@ fn finals_summarise_the_last_tenth_and_pairs_take_a_t_interval() {
         (mean.ci_high - (4.0 + 12.706 * 2.0)).abs() < 1e-9,
         "{mean:?}"
     );
+    // Any two methods pair the same way, under their own names.
+    let engines = paired_by(
+        &[
+            mk("fused", 1, 10.0),
+            mk("fused", 2, 20.0),
+            mk("libtorch", 1, 8.0),
+            mk("libtorch", 2, 14.0),
+        ],
+        "fused",
+        "libtorch",
+    );
+    let key = |r: &Paired| {
+        (
+            r.seed.clone(),
+            r.priority,
+            r.round_robin,
+            r.difference,
+            r.ci_high,
+        )
+    };
+    // (NaN bounds of the per-seed rows compare as text.)
+    assert_eq!(
+        format!("{:?}", engines.iter().map(key).collect::<Vec<_>>()),
+        format!("{:?}", rows.iter().map(key).collect::<Vec<_>>())
+    );
+    assert_eq!(
+        paired_header("fused", "libtorch")[2..4],
+        ["fused", "libtorch"]
+    );
+    assert_eq!(paired_header("priority", "roundrobin"), PAIRED_HEADER);
 }
 
 #[test]
@@ -159,7 +189,7 @@ fn finals_read_back_what_finals_record_wrote() {
         log_std_priority: f64::NAN,
         levels: [0.9293, 0.0021, 0.0021, 0.002, 0.0019, 0.002, 0.0019, 0.0586],
     };
-    let dir = std::env::temp_dir().join(format!("pdc-finals-{}", std::process::id()));
+    let dir = std::env::temp_dir().join(format!("pdc-finals-read-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     let path = dir.join("finals.csv");
     let bytes = protocol::tables::csv_bytes(&FINALS_HEADER, [finals_record(&f)]).unwrap();

@@ -307,8 +307,9 @@ fn draw_panels<DB: DrawingBackend>(
             .light_line_style(WHITE.mix(0.0))
             .draw()
             .map_err(err)?;
-        for (method, q) in &methods {
-            draw_method(&mut chart, method, q, fig.main, fig.control)?;
+        for (place, (method, q)) in methods.iter().enumerate() {
+            let color = method_color(method, place);
+            draw_method(&mut chart, method, color, q, fig.main, fig.control)?;
         }
         crate::draw_legend(&mut chart, SeriesLabelPosition::LowerRight)?;
     }
@@ -335,12 +336,20 @@ fn extent(bands: &[&Band]) -> Option<(f64, f64, f64)> {
     (lo.is_finite() && hi.is_finite() && x_max > 0.0).then_some((x_max, lo, hi))
 }
 
-/// The priority method in blue, round-robin in red (matplotlib's first and fourth).
-fn method_color(method: &str) -> RGBColor {
-    if method == "priority" {
-        RGBColor(31, 119, 180)
-    } else {
-        RGBColor(214, 39, 40)
+/// The priority method in blue, round-robin in red (matplotlib's first and fourth);
+/// any other name (a variant run under its own name) by its place in the panel, in
+/// matplotlib's next colours.
+fn method_color(method: &str, place: usize) -> RGBColor {
+    const OTHERS: [RGBColor; 4] = [
+        RGBColor(44, 160, 44),
+        RGBColor(255, 127, 14),
+        RGBColor(148, 103, 189),
+        RGBColor(140, 86, 75),
+    ];
+    match method {
+        "priority" => RGBColor(31, 119, 180),
+        "roundrobin" => RGBColor(214, 39, 40),
+        _ => OTHERS[place % OTHERS.len()],
     }
 }
 
@@ -349,12 +358,12 @@ fn method_color(method: &str) -> RGBColor {
 fn draw_method<'a, DB: DrawingBackend + 'a>(
     chart: &mut ChartContext<'a, DB, Cartesian2d<RangedCoordf64, RangedCoordf64>>,
     method: &str,
+    color: RGBColor,
     q: &MethodCurves,
     main: Quantity,
     control: Quantity,
 ) -> Result<(), String> {
     let err = |e: DrawingAreaErrorKind<DB::ErrorType>| format!("drawing: {e:?}");
-    let color = method_color(method);
     if let Some((_, band)) = q.get(&main) {
         let upper = band.x.iter().zip(&band.mean).zip(&band.std);
         let mut polygon: Vec<(f64, f64)> =

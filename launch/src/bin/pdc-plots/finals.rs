@@ -7,7 +7,12 @@ use launch::results;
 
 use crate::write_csv;
 
-pub(crate) fn finals(exp_dir: &Path, out: &Path, keep: Option<&Path>) -> Result<(), String> {
+pub(crate) fn finals(
+    exp_dir: &Path,
+    out: &Path,
+    keep: Option<&Path>,
+    (first, second): (&str, &str),
+) -> Result<(), String> {
     std::fs::create_dir_all(out).map_err(|e| format!("{}: {e}", out.display()))?;
     let mut rows = Vec::new();
     for dirs in results::group_runs(exp_dir)
@@ -34,16 +39,18 @@ pub(crate) fn finals(exp_dir: &Path, out: &Path, keep: Option<&Path>) -> Result<
         }
     }
     rows.sort_by(|a, b| (&a.setting, a.seed, &a.method).cmp(&(&b.setting, b.seed, &b.method)));
-    let paired = results::paired(&rows);
+    let paired = results::paired_by(&rows, first, second);
     write_csv(
         &out.join("finals.csv"),
         &results::FINALS_HEADER,
         rows.iter().map(results::finals_record),
     )?;
-    write_csv(&out.join("paired.csv"), &results::PAIRED_HEADER, &paired)?;
+    let header = results::paired_header(first, second);
+    let header: Vec<&str> = header.iter().map(String::as_str).collect();
+    write_csv(&out.join("paired.csv"), &header, &paired)?;
     for p in &paired {
         println!(
-            "{} seed {}: priority {:.1}, round-robin {:.1}, difference {:+.1} [{:.1}, {:.1}]",
+            "{} seed {}: {first} {:.1}, {second} {:.1}, difference {:+.1} [{:.1}, {:.1}]",
             p.setting, p.seed, p.priority, p.round_robin, p.difference, p.ci_low, p.ci_high
         );
     }

@@ -99,6 +99,10 @@ enum Cmd {
         /// the paired differences.
         #[arg(long)]
         keep: Option<PathBuf>,
+        /// The two methods paired by seed, FIRST,SECOND (FIRST − SECOND): any two
+        /// method names of the run folders, e.g. two variants run under their own names.
+        #[arg(long, default_value = "priority,roundrobin")]
+        pair: String,
     },
 }
 
@@ -121,7 +125,15 @@ fn run(args: Args) -> Result<(), String> {
             bins,
         } => figure4(&exp_dir, &out, &name, bins),
         Cmd::Bandwidth { exp_dir, out } => bandwidth(&exp_dir, &out),
-        Cmd::Finals { exp_dir, out, keep } => finals(&exp_dir, &out, keep.as_deref()),
+        Cmd::Finals {
+            exp_dir,
+            out,
+            keep,
+            pair,
+        } => match pair.split_once(',') {
+            Some((first, second)) => finals(&exp_dir, &out, keep.as_deref(), (first, second)),
+            None => Err(format!("--pair {pair}: two method names, FIRST,SECOND")),
+        },
         Cmd::Figure5 { trace, out, name } => figure5(&trace, &out, &name),
         Cmd::Animation {
             eval_dir,
