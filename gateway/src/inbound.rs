@@ -5,6 +5,7 @@
 //! iceoryx2 ports are not `Send`, so this thread opens its own node and ports; Zenoh's
 //! callbacks hand it [`Inbound`] messages through a channel, in arrival order.
 
+use protocol::error::ExitKind;
 use std::collections::{BTreeMap, BTreeSet, VecDeque};
 use std::path::PathBuf;
 use std::sync::mpsc::{Receiver, RecvTimeoutError};
@@ -128,7 +129,7 @@ impl InboundThread {
                         .find_map(|(r, s)| s.ended().then_some(*r))
                     {
                         break Err(Failure::new(
-                            1,
+                            ExitKind::Failed,
                             format!("the stand-in of {role} ended on its own"),
                         ));
                     }
@@ -162,7 +163,7 @@ impl InboundThread {
             .filter(|h| !link.ready.contains(*h))
             .map(|h| h.as_str())
             .collect();
-        Failure::new(5, format!(
+        Failure::new(ExitKind::Startup, format!(
             "no gateway of host(s) {} appeared within {:.1} s (is it started, with the same config, and can it reach this host?)",
             missing.join(", "),
             waited.as_secs_f64()
@@ -253,7 +254,7 @@ impl InboundThread {
         stats: &mut LinkStats,
     ) -> Result<(), Failure> {
         if hash != self.hash {
-            return Err(Failure::new(2, format!(
+            return Err(Failure::new(ExitKind::Config, format!(
                 "host {host} runs another config (hash {hash}, here {}): start every host from the same config and --set overrides",
                 self.hash
             )));
@@ -270,7 +271,10 @@ impl InboundThread {
         let publishers = self.open_publishers(services)?;
         for role in self.plan.remote_roles() {
             let s = StandIn::spawn(&self.run_dir, role).map_err(|e| {
-                Failure::new(1, format!("cannot start the stand-in of {role}: {e}"))
+                Failure::new(
+                    ExitKind::Failed,
+                    format!("cannot start the stand-in of {role}: {e}"),
+                )
             })?;
             link.stand_ins.insert(role, s);
         }
@@ -343,7 +347,7 @@ impl InboundThread {
             return;
         }
         self.shared.fail(Failure::new(
-            3,
+            ExitKind::PeerGone,
             format!(
                 "host {host}'s gateway is gone (killed, or cut off longer than the link's lease) while {} ran there: they count as dead here",
                 lost.join(", ")
@@ -402,7 +406,7 @@ impl InboundThread {
     ) -> Result<(), Failure> {
         let frame = decode(kind, bytes, expect).map_err(|e| {
             Failure::new(
-                e.exit_code(),
+                e.kind(),
                 format!("a {} frame from another host: {e}", kind.name()),
             )
         })?;
@@ -410,10 +414,10 @@ impl InboundThread {
         let wake = |n: &Notifier<Ipc>| {
             n.notify()
                 .map(|_| ())
-                .map_err(|e| Failure::new(6, format!("wake-up: {e:?}")))
+                .map_err(|e| Failure::new(ExitKind::Ipc, format!("wake-up: {e:?}")))
         };
         let sent = |r: Result<(), protocol::runtime::ProcessError>| {
-            r.map_err(|e| Failure::new(6, e.to_string()))
+            r.map_err(|e| Failure::new(ExitKind::Ipc, e.to_string()))
         };
         match frame {
             Frame::Obs(h, records) => {
@@ -439,7 +443,7 @@ impl InboundThread {
             Frame::Actions(h, records) => {
                 let Some((publisher, world, arbiter)) = p.actions.get(&h.agent) else {
                     if self.plan.local.contains(&Role::Agent(h.agent as usize)) {
-                        return Err(Failure::new(8, format!(
+                        return Err(Failure::new(ExitKind::Protocol, format!(
                             "an action sample of agent {} arrived from another host, but agent {} runs here",
                             h.agent, h.agent
                         )));

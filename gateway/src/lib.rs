@@ -23,28 +23,34 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Mutex;
 
 use plan::Kind;
+use protocol::error::ExitKind;
 
-/// Why the gateway stops with a nonzero exit code.
+/// Why the gateway stops with a nonzero exit code: its kind (the code) and what
+/// happened.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct Failure {
-    pub code: u8,
+    pub kind: ExitKind,
     pub message: String,
 }
 
 impl Failure {
-    pub fn new(code: u8, message: impl Into<String>) -> Self {
+    pub fn new(kind: ExitKind, message: impl Into<String>) -> Self {
         Self {
-            code,
+            kind,
             message: message.into(),
         }
     }
 
+    pub fn code(&self) -> u8 {
+        self.kind.code()
+    }
+
     pub fn iox(e: impl std::fmt::Display) -> Self {
-        Self::new(6, e.to_string())
+        Self::new(ExitKind::Ipc, e.to_string())
     }
 
     pub fn zenoh(what: &str, e: impl std::fmt::Display) -> Self {
-        Self::new(6, format!("zenoh {what}: {e}"))
+        Self::new(ExitKind::Ipc, format!("zenoh {what}: {e}"))
     }
 }
 

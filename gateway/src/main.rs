@@ -52,7 +52,7 @@ fn main() -> ExitCode {
         Ok(()) => ExitCode::SUCCESS,
         Err(f) => {
             tracing::error!("gateway of host {host}: {}", f.message);
-            ExitCode::from(f.code)
+            ExitCode::from(f.code())
         }
     }
 }

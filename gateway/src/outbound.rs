@@ -3,6 +3,7 @@
 //! other hosts through the remote roles' stand-in subscribers, woken by the stand-in
 //! listeners. It stops once every local process has ended.
 
+use protocol::error::ExitKind;
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::sync::mpsc;
@@ -80,10 +81,11 @@ struct Publishers {
 
 /// Runs the gateway of host `host` for the deployment in `run_dir`.
 pub fn run(run_dir: &Path, host: &str) -> Result<(), Failure> {
-    let run = RunDir::open(run_dir).map_err(|e| Failure::new(e.exit_code(), e.to_string()))?;
+    let run = RunDir::open(run_dir).map_err(|e| Failure::new(e.kind(), e.to_string()))?;
     let run_dir: PathBuf = std::fs::canonicalize(run_dir).unwrap_or_else(|_| run_dir.to_path_buf());
     let config = run.config.clone();
-    let plan = Plan::new(&config, host).map_err(|e| Failure::new(2, e.to_string()))?;
+    let plan =
+        Plan::new(&config, host).map_err(|e| Failure::new(ExitKind::Config, e.to_string()))?;
     let keys = Keys::new(&config.gateway.name);
     let hash = config_hash(&config);
     let shared = Arc::new(Shared::default());
@@ -107,7 +109,12 @@ pub fn run(run_dir: &Path, host: &str) -> Result<(), Failure> {
         std::thread::Builder::new()
             .name("inbound".into())
             .spawn(move || thread.run())
-            .map_err(|e| Failure::new(1, format!("cannot start the inbound thread: {e}")))?
+            .map_err(|e| {
+                Failure::new(
+                    ExitKind::Failed,
+                    format!("cannot start the inbound thread: {e}"),
+                )
+            })?
     };
 
     let mut out = Outbound {
@@ -252,7 +259,7 @@ impl Outbound<'_> {
     fn serve(&mut self, run: &RunDir, hash: &str) -> Result<(), Failure> {
         let iox = run
             .iox_config()
-            .map_err(|e| Failure::new(6, e.to_string()))?;
+            .map_err(|e| Failure::new(ExitKind::Ipc, e.to_string()))?;
         let node = create_node(&iox, "gateway-out").map_err(Failure::iox)?;
         let services = Services::open(&node, self.config).map_err(Failure::iox)?;
         self.await_local_processes(&iox, &node, &services)?;
@@ -290,7 +297,7 @@ impl Outbound<'_> {
             }
             if Self::terminated(node) {
                 return Err(Failure::new(
-                    130,
+                    ExitKind::Terminated,
                     "terminated while waiting for this host's processes",
                 ));
             }
@@ -299,7 +306,7 @@ impl Outbound<'_> {
             }
             if started.elapsed() > startup {
                 return Err(Failure::new(
-                    5,
+                    ExitKind::Startup,
                     format!(
                         "this host's processes did not all appear within {:.1} s; missing: {}",
                         startup.as_secs_f64(),
@@ -354,7 +361,7 @@ impl Outbound<'_> {
             }
             if Self::terminated(node) {
                 return Err(Failure::new(
-                    130,
+                    ExitKind::Terminated,
                     "terminated while waiting for the other hosts",
                 ));
             }
@@ -362,12 +369,12 @@ impl Outbound<'_> {
                 let missing = self.shared.not_ready(&self.plan.others);
                 if missing.is_empty() {
                     return Err(Failure::new(
-                        3,
+                        ExitKind::PeerGone,
                         format!("{gone} ended before the deployment formed"),
                     ));
                 }
                 return Err(Failure::new(
-                    5,
+                    ExitKind::Startup,
                     format!(
                         "{gone} ended while host(s) {} had not come up (is each host started, with launch/deploy.sh CONFIG --host NAME, and can its gateway reach this one?)",
                         missing.join(", ")
@@ -385,7 +392,7 @@ impl Outbound<'_> {
         let mut readers = Readers::default();
         let mut listeners: Vec<Listener<Ipc>> = Vec::new();
         let iox_err = Failure::iox;
-        let listener_err = |e| Failure::new(6, format!("stand-in listener: {e:?}"));
+        let listener_err = |e| Failure::new(ExitKind::Ipc, format!("stand-in listener: {e:?}"));
         for role in self.plan.remote_roles() {
             match role {
                 Role::World => {
@@ -458,12 +465,12 @@ impl Outbound<'_> {
         let poll = Duration::from_millis(self.config.timeouts.liveness_poll_ms);
         let waitset = WaitSetBuilder::new()
             .create::<Ipc>()
-            .map_err(|e| Failure::new(6, format!("waitset: {e:?}")))?;
+            .map_err(|e| Failure::new(ExitKind::Ipc, format!("waitset: {e:?}")))?;
         let _guards = listeners
             .iter()
             .map(|l| waitset.attach_notification(l))
             .collect::<Result<Vec<_>, _>>()
-            .map_err(|e| Failure::new(6, format!("waitset attach: {e:?}")))?;
+            .map_err(|e| Failure::new(ExitKind::Ipc, format!("waitset attach: {e:?}")))?;
         let mut buffer = Vec::new();
         let mut last_survey = Instant::now();
         loop {
@@ -478,10 +485,13 @@ impl Outbound<'_> {
             );
             match woke {
                 Ok(WaitSetRunResult::TerminationRequest) => {
-                    return Err(Failure::new(130, "terminated (SIGINT/SIGTERM)"));
+                    return Err(Failure::new(
+                        ExitKind::Terminated,
+                        "terminated (SIGINT/SIGTERM)",
+                    ));
                 }
                 Ok(_) => {}
-                Err(e) => return Err(Failure::new(6, format!("waitset: {e:?}"))),
+                Err(e) => return Err(Failure::new(ExitKind::Ipc, format!("waitset: {e:?}"))),
             }
             if last_survey.elapsed() < poll {
                 self.forward(readers, out, &mut buffer)?;
@@ -551,7 +561,7 @@ impl Outbound<'_> {
         out: &Publishers,
         buffer: &mut Vec<u8>,
     ) -> Result<(), Failure> {
-        let recv = |e| Failure::new(6, format!("receive: {e:?}"));
+        let recv = |e| Failure::new(ExitKind::Ipc, format!("receive: {e:?}"));
         let put = |p: &zenoh::pubsub::Publisher<'static>, bytes: &[u8]| {
             p.put(bytes.to_vec())
                 .wait()

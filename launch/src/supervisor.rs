@@ -27,6 +27,7 @@ use std::time::{Duration, SystemTime, UNIX_EPOCH};
 use tokio::signal::unix::{signal, SignalKind};
 use tokio::task::JoinSet;
 
+use protocol::error::ExitKind;
 use protocol::peers::Role;
 use protocol::runtime::{ProcessError, RunDir};
 use protocol::tables::csv_bytes;
@@ -59,17 +60,18 @@ fn say(message: impl AsRef<str>) {
     eprintln!("deploy: {}", message.as_ref());
 }
 
-/// An error that ends `deployctl run` before or between deployments, with its exit code.
-struct Exit(u8, String);
+/// An error that ends `deployctl run` before or between deployments: its kind (the exit
+/// code) and what happened.
+struct Exit(ExitKind, String);
 
 impl From<ProcessError> for Exit {
     fn from(e: ProcessError) -> Self {
         // A config or folder the deployment cannot start from is the caller's error.
-        let code = match e.exit_code() {
-            7 => 7,
-            _ => 2,
+        let kind = match e.kind() {
+            ExitKind::File => ExitKind::File,
+            _ => ExitKind::Config,
         };
-        Exit(code, e.to_string())
+        Exit(kind, e.to_string())
     }
 }
 
@@ -82,14 +84,14 @@ pub fn run(request: RunRequest) -> u8 {
         Ok(rt) => rt,
         Err(e) => {
             say(format!("cannot start the supervisor's runtime: {e}"));
-            return 1;
+            return ExitKind::Failed.code();
         }
     };
     match runtime.block_on(supervise(request)) {
         Ok(code) => code,
-        Err(Exit(code, message)) => {
+        Err(Exit(kind, message)) => {
             say(message);
-            code
+            kind.code()
         }
     }
 }
@@ -97,8 +99,12 @@ pub fn run(request: RunRequest) -> u8 {
 /// Takes the run folder's exclusive lock (flock) before any file in it is touched.
 fn lock_folder(out: &Path) -> Result<File, Exit> {
     // An I/O failure (7), as the README's exit codes say, not a bad argument.
-    std::fs::create_dir_all(out)
-        .map_err(|e| Exit(7, format!("cannot write run folder {}: {e}", out.display())))?;
+    std::fs::create_dir_all(out).map_err(|e| {
+        Exit(
+            ExitKind::File,
+            format!("cannot write run folder {}: {e}", out.display()),
+        )
+    })?;
     let path = out.join(LOCK_FILE);
     let mut file = OpenOptions::new()
         .read(true)
@@ -106,14 +112,14 @@ fn lock_folder(out: &Path) -> Result<File, Exit> {
         .create(true)
         .truncate(false)
         .open(&path)
-        .map_err(|e| Exit(7, format!("{}: {e}", path.display())))?;
+        .map_err(|e| Exit(ExitKind::File, format!("{}: {e}", path.display())))?;
     // SAFETY: flock on a file descriptor this function owns.
     if unsafe { libc::flock(file.as_raw_fd(), libc::LOCK_EX | libc::LOCK_NB) } != 0 {
         let mut holder = String::new();
         let _ = file.read_to_string(&mut holder);
         let holder = holder.trim();
         return Err(Exit(
-            2,
+            ExitKind::Config,
             format!(
                 "run folder {} in use by pid {}",
                 out.display(),
@@ -156,9 +162,9 @@ pub fn default_out(config: &Path) -> PathBuf {
 async fn supervise(request: RunRequest) -> Result<u8, Exit> {
     // Signals first: an interrupt during the start-up is an interrupt too.
     let mut sigint = signal(SignalKind::interrupt())
-        .map_err(|e| Exit(1, format!("cannot handle SIGINT: {e}")))?;
+        .map_err(|e| Exit(ExitKind::Failed, format!("cannot handle SIGINT: {e}")))?;
     let mut sigterm = signal(SignalKind::terminate())
-        .map_err(|e| Exit(1, format!("cannot handle SIGTERM: {e}")))?;
+        .map_err(|e| Exit(ExitKind::Failed, format!("cannot handle SIGTERM: {e}")))?;
 
     let out = run_folder(&request)?;
     let lock = lock_folder(&out)?;
@@ -225,26 +231,31 @@ fn run_folder(request: &RunRequest) -> Result<PathBuf, Exit> {
     let out = match (&request.config, &request.out, request.resume) {
         (_, Some(out), _) => out.clone(),
         (Some(config), None, false) => default_out(config),
-        _ => return Err(Exit(2, "--resume needs the run folder".into())),
+        _ => {
+            return Err(Exit(
+                ExitKind::Config,
+                "--resume needs the run folder".into(),
+            ))
+        }
     };
     // Refused before the folder is read: whatever checkpoints it holds, a host cannot
     // resume on its own.
     if request.resume && request.host.is_some() {
         return Err(Exit(
-            2,
+            ExitKind::Config,
             "--resume with --host: a deployment across hosts cannot resume yet (every host would have to agree on one checkpoint step); start it again".into(),
         ));
     }
     if request.resume && !request.overrides.is_empty() {
         return Err(Exit(
-            2,
+            ExitKind::Config,
             "--resume takes no --set: the run continues with its own config".into(),
         ));
     }
     if let Some(config) = request.config.as_ref().filter(|_| !request.resume) {
         if !config.is_file() {
             return Err(Exit(
-                2,
+                ExitKind::Config,
                 format!("config file not found: {}", config.display()),
             ));
         }
@@ -259,19 +270,19 @@ fn roles_here(config: &protocol::Config, host: Option<&str>) -> Result<Vec<Role>
     match (host, config.hosts.is_empty()) {
         (None, true) => Ok(Role::all(config.n_agents)),
         (None, false) => Err(Exit(
-            2,
+            ExitKind::Config,
             format!(
                 "the config places its processes on hosts {}: start each host's share with --host NAME",
                 hosts()
             ),
         )),
         (Some(host), true) => Err(Exit(
-            2,
+            ExitKind::Config,
             format!("--host {host}: the config has no [hosts] section (a deployment on one machine needs no --host)"),
         )),
         (Some(host), false) => config.roles_on(host).ok_or_else(|| {
             Exit(
-                2,
+                ExitKind::Config,
                 format!("--host {host}: no such host in [hosts] (hosts: {})", hosts()),
             )
         }),
@@ -282,14 +293,16 @@ fn roles_here(config: &protocol::Config, host: Option<&str>) -> Result<Vec<Role>
 /// this one writes first: the iceoryx2 config for observers (its path returned), the
 /// pid list, `processes.csv`'s header, `logs/`.
 fn lay_out_folder(out: &Path) -> Result<PathBuf, Exit> {
-    crate::clean::clean(out, false).map_err(|e| Exit(1, e.to_string()))?;
+    crate::clean::clean(out, false).map_err(|e| Exit(ExitKind::Failed, e.to_string()))?;
     let iox_config = protocol::services::write_iox_config_file(out)?;
-    std::fs::write(out.join("pids"), "").map_err(|e| Exit(7, format!("pids: {e}")))?;
+    std::fs::write(out.join("pids"), "").map_err(|e| Exit(ExitKind::File, format!("pids: {e}")))?;
     let processes = out.join("processes.csv");
     let header = csv_bytes(&PROCESSES_HEADER, std::iter::empty::<()>())
-        .map_err(|e| Exit(7, format!("processes.csv: {e}")))?;
-    std::fs::write(&processes, header).map_err(|e| Exit(7, format!("processes.csv: {e}")))?;
-    std::fs::create_dir_all(out.join("logs")).map_err(|e| Exit(7, format!("logs: {e}")))?;
+        .map_err(|e| Exit(ExitKind::File, format!("processes.csv: {e}")))?;
+    std::fs::write(&processes, header)
+        .map_err(|e| Exit(ExitKind::File, format!("processes.csv: {e}")))?;
+    std::fs::create_dir_all(out.join("logs"))
+        .map_err(|e| Exit(ExitKind::File, format!("logs: {e}")))?;
     Ok(iox_config)
 }
 

@@ -6,6 +6,36 @@
 
 use std::path::Path;
 
+/// What ended a process, as its exit code says it (README, "Exit codes"): every error
+/// type of every binary maps onto one of these, and only here is a kind a number.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ExitKind {
+    /// A process of the deployment failed (the supervisor and the gateway name it).
+    Failed = 1,
+    /// An invalid config or argument.
+    Config = 2,
+    /// A peer died or exited.
+    PeerGone = 3,
+    /// A peer alive but silent for `timeouts.peer_silence_s`.
+    PeerSilent = 4,
+    /// Not every process appeared within `timeouts.startup_s`.
+    Startup = 5,
+    /// iceoryx2 (or the gateway's link) failed.
+    Ipc = 6,
+    /// Reading or writing a file failed.
+    File = 7,
+    /// A sample that breaks the step protocol.
+    Protocol = 8,
+    /// SIGINT or SIGTERM.
+    Terminated = 130,
+}
+
+impl ExitKind {
+    pub fn code(self) -> u8 {
+        self as u8
+    }
+}
+
 use crate::config::ConfigError;
 use crate::messages::Dims;
 use crate::role::Role;
@@ -71,12 +101,16 @@ pub enum WireError {
 }
 
 impl WireError {
-    /// 6 for a failure of iceoryx2 to receive, 8 for a sample that breaks the protocol.
-    pub fn exit_code(&self) -> u8 {
+    /// A failure of iceoryx2 to receive, or a sample that breaks the protocol.
+    pub fn kind(&self) -> ExitKind {
         match self {
-            WireError::Receive { .. } => 6,
-            _ => 8,
+            WireError::Receive { .. } => ExitKind::Ipc,
+            _ => ExitKind::Protocol,
         }
+    }
+
+    pub fn exit_code(&self) -> u8 {
+        self.kind().code()
     }
 }
 
@@ -133,15 +167,19 @@ pub enum PeerError {
 
 impl PeerError {
     /// The process exit code the launcher reads (documented in the README).
-    pub fn exit_code(&self) -> i32 {
+    pub fn kind(&self) -> ExitKind {
         match self {
-            PeerError::Gone { .. } => 3,
-            PeerError::Silent { .. } => 4,
-            PeerError::Startup { .. } => 5,
-            PeerError::Terminated { .. } => 130,
-            PeerError::Ipc { .. } => 6,
-            PeerError::Malformed { error, .. } => error.exit_code() as i32,
+            PeerError::Gone { .. } => ExitKind::PeerGone,
+            PeerError::Silent { .. } => ExitKind::PeerSilent,
+            PeerError::Startup { .. } => ExitKind::Startup,
+            PeerError::Terminated { .. } => ExitKind::Terminated,
+            PeerError::Ipc { .. } => ExitKind::Ipc,
+            PeerError::Malformed { error, .. } => error.kind(),
         }
+    }
+
+    pub fn exit_code(&self) -> i32 {
+        self.kind().code() as i32
     }
 }
 
@@ -194,17 +232,18 @@ pub enum ProcessError {
 }
 
 impl ProcessError {
-    /// Exit codes: 2 config or arguments, 3 a peer died or left, 4 a peer went silent,
-    /// 5 start-up incomplete, 6 iceoryx2 failure, 7 reading or writing a file,
-    /// 8 protocol violation (a malformed sample), 130 terminated.
-    pub fn exit_code(&self) -> u8 {
+    pub fn kind(&self) -> ExitKind {
         match self {
-            ProcessError::Config(_) => 2,
-            ProcessError::Peer(p) => p.exit_code() as u8,
-            ProcessError::Service(_) => 6,
-            ProcessError::Read { .. } | ProcessError::Write { .. } => 7,
-            ProcessError::Protocol(_) => 8,
+            ProcessError::Config(_) => ExitKind::Config,
+            ProcessError::Peer(p) => p.kind(),
+            ProcessError::Service(_) => ExitKind::Ipc,
+            ProcessError::Read { .. } | ProcessError::Write { .. } => ExitKind::File,
+            ProcessError::Protocol(_) => ExitKind::Protocol,
         }
+    }
+
+    pub fn exit_code(&self) -> u8 {
+        self.kind().code()
     }
 
     /// Reading `path` failed.

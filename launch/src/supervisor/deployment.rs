@@ -37,7 +37,8 @@ impl Deployment {
         row: &impl serde::Serialize,
     ) -> Result<(), Exit> {
         let path = self.out.join(file);
-        protocol::tables::append_csv_row(&path, header, row).map_err(|e| Exit(7, e.to_string()))
+        protocol::tables::append_csv_row(&path, header, row)
+            .map_err(|e| Exit(ExitKind::File, e.to_string()))
     }
 
     pub(super) fn append(&self, file: &str, line: &str) -> Result<(), Exit> {
@@ -47,7 +48,7 @@ impl Deployment {
             .append(true)
             .open(&path)
             .and_then(|mut f| writeln!(f, "{line}"))
-            .map_err(|e| Exit(7, format!("{}: {e}", path.display())))
+            .map_err(|e| Exit(ExitKind::File, format!("{}: {e}", path.display())))
     }
 
     /// Starts every process (from `resume`'s step, if any); each log gets a marker line
@@ -85,11 +86,11 @@ impl Deployment {
                 .create(true)
                 .append(true)
                 .open(&log_path)
-                .map_err(|e| Exit(7, format!("{}: {e}", log_path.display())))?;
+                .map_err(|e| Exit(ExitKind::File, format!("{}: {e}", log_path.display())))?;
             let _ = writeln!(log, "deploy: attempt {attempt} unix_ms={}", now_ms());
             let err = log
                 .try_clone()
-                .map_err(|e| Exit(7, format!("{}: {e}", log_path.display())))?;
+                .map_err(|e| Exit(ExitKind::File, format!("{}: {e}", log_path.display())))?;
             let mut cmd = tokio::process::Command::new(self.bin.join(&binary));
             cmd.arg("--run-dir").arg(&self.out).args(&extra);
             if let (Some(step), false) = (resume, binary == "gateway") {
@@ -120,7 +121,7 @@ impl Deployment {
             }
             let mut child = cmd.spawn().map_err(|e| {
                 Exit(
-                    1,
+                    ExitKind::Failed,
                     format!("cannot start {}: {e}", self.bin.join(&binary).display()),
                 )
             })?;
@@ -358,7 +359,7 @@ impl Deployment {
         match outcome {
             Outcome::Interrupted => {
                 say(format!("interrupted; outputs so far in {}", out.display()));
-                130
+                ExitKind::Terminated.code()
             }
             Outcome::Failed(failed) => {
                 say(format!(
@@ -367,7 +368,7 @@ impl Deployment {
                     failed[0],
                     out.display()
                 ));
-                1
+                ExitKind::Failed.code()
             }
             Outcome::Finished => {
                 say(format!(

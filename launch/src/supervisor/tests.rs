@@ -18,10 +18,10 @@ fn the_default_run_folder_names_the_config_and_the_time() {
 fn a_held_folder_is_refused_naming_the_holder() {
     let dir = std::env::temp_dir().join(format!("pdc-lock-{}", std::process::id()));
     let _held = lock_folder(&dir).ok().unwrap();
-    let Err(Exit(code, message)) = lock_folder(&dir) else {
+    let Err(Exit(kind, message)) = lock_folder(&dir) else {
         panic!("a second lock succeeded")
     };
-    assert_eq!(code, 2);
+    assert_eq!(kind.code(), 2);
     assert!(
         message.contains(&format!("in use by pid {}", std::process::id())),
         "{message}"
