@@ -58,22 +58,11 @@ source "$ROOT/launch/bins.sh" reproduce
 export PDC_BIN_DIR
 
 if [ "$MODE" = slurm ]; then
-    "$ROOT/launch/experiment.sh" "$EXP" --slurm
-    submit=$RUNS/submit.sh
-    {
-        echo "#!/usr/bin/env bash"
-        echo "# Submits every job array of $NAME, then the evaluation and figures once all finished."
-        echo "set -euo pipefail"
-        echo "ids=()"
-        for script in "$RUNS"/slurm-*cpu.sh; do
-            echo "ids+=(\$(sbatch --parsable '$script'))"
-        done
-        echo "deps=\$(IFS=:; echo \"\${ids[*]}\")"
-        echo "sbatch --dependency=afterok:\$deps --job-name=pdc-$NAME-report --output='$RUNS/slurm-report-%j.out' --wrap \"cd '$ROOT' && PDC_RUNS_ROOT='${PDC_RUNS_ROOT:-$ROOT/runs}' PDC_RESULTS='${PDC_RESULTS:-$ROOT/results}' launch/reproduce.sh --experiment '$EXP' --episodes $EPISODES --report\""
-    } >"$submit.tmp"
-    chmod +x "$submit.tmp"
-    mv "$submit.tmp" "$submit"
-    echo "reproduce: submit with $submit (the report job runs once every array task finished)" >&2
+    # The job arrays, and submit.sh that submits them and then the report (evaluation
+    # and figures) once every task finished.
+    report="cd '$ROOT' && PDC_RUNS_ROOT='${PDC_RUNS_ROOT:-$ROOT/runs}' PDC_RESULTS='${PDC_RESULTS:-$ROOT/results}' launch/reproduce.sh --experiment '$EXP' --episodes $EPISODES --report"
+    "$ROOT/launch/experiment.sh" "$EXP" --slurm --then "$report"
+    echo "reproduce: submit with $RUNS/submit.sh (the report job runs once every array task finished)" >&2
     exit 0
 fi
 
@@ -86,10 +75,11 @@ fi
 # Every finished run's final checkpoint, evaluated once (an evaluation that did not
 # finish leaves no eval.csv and is redone).
 failed=0
+finished=$("$ROOT/launch/experiment.sh" "$EXP" --finished)
 for run in "$RUNS"/*-s*/; do
     run=${run%/}
     [ -f "$run/config.toml" ] || continue
-    if ! compgen -G "$run/agent-*_summary.toml" >/dev/null; then
+    if ! grep -qxF "$run" <<<"$finished"; then
         echo "reproduce: $run has not finished; not evaluated" >&2
         failed=1
         continue

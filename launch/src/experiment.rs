@@ -289,6 +289,37 @@ pub fn human_duration(seconds: f64) -> String {
     }
 }
 
+/// `submit.sh`: submits every job array of `scripts`, then, where `then` is given, that
+/// shell command as one more job that starts once every array task finished.
+pub fn submit_script(exp: &Experiment, scripts: &[PathBuf], then: Option<&str>) -> String {
+    let mut out = format!(
+        "#!/usr/bin/env bash\n\
+         # Submits every job array of experiment {name}{after}.\n\
+         set -euo pipefail\n\
+         ids=()\n",
+        name = exp.name,
+        after = if then.is_some() {
+            ", then one job once all finished"
+        } else {
+            ""
+        }
+    );
+    for script in scripts {
+        out += &format!("ids+=($(sbatch --parsable '{}'))\n", script.display());
+    }
+    if let Some(then) = then {
+        out += &format!(
+            "deps=$(IFS=:; echo \"${{ids[*]}}\")\n\
+             sbatch --dependency=afterok:$deps --job-name=pdc-{name}-after --output='{dir}/slurm-after-%j.out' --wrap \"{then}\"\n",
+            name = exp.name,
+            dir = exp.dir.display(),
+        );
+    } else {
+        out += "echo \"submitted: ${ids[*]}\"\n";
+    }
+    out
+}
+
 /// Slurm: one job-array script per distinct (CPUs, time limit); each array task runs
 /// one run through this same runner (`--task I`), which resumes it where a preempted or
 /// requeued task left it.

@@ -38,12 +38,20 @@ struct Args {
     /// Only run the run with this index (a Slurm array task).
     #[arg(long)]
     task: Option<usize>,
-    /// Write Slurm job-array scripts into the experiment folder; run nothing.
+    /// Write Slurm job-array scripts and a `submit.sh` that submits them into the
+    /// experiment folder; run nothing.
     #[arg(long)]
     slurm: bool,
+    /// With --slurm: a shell command `submit.sh` submits as one more job, once every
+    /// array task finished (e.g. the evaluation and figures).
+    #[arg(long, requires = "slurm")]
+    then: Option<String>,
     /// Print every run's state and progress; run nothing.
     #[arg(long)]
     list: bool,
+    /// Print the folder of every finished run, one per line; run nothing.
+    #[arg(long)]
+    finished: bool,
     /// The deployment script.
     #[arg(long, default_value = "launch/deploy.sh")]
     deploy: PathBuf,
@@ -78,6 +86,14 @@ fn run(args: &Args) -> Result<u8, String> {
         .map(experiment::state)
         .collect::<Result<_, _>>()
         .map_err(|e| e.to_string())?;
+    if args.finished {
+        for (run, state) in exp.runs.iter().zip(&states) {
+            if *state == RunState::Finished {
+                println!("{}", run.dir.display());
+            }
+        }
+        return Ok(0);
+    }
     if args.list {
         for (run, state) in exp.runs.iter().zip(&states) {
             println!(
@@ -126,11 +142,25 @@ fn write_slurm(args: &Args, exp: &Experiment) -> Result<u8, String> {
         .ok_or_else(|| format!("{}: not inside a repository's launch/", deploy.display()))?;
     let file = canonical(&args.experiment)?;
     let runs_root = canonical(&args.runs_root)?;
+    let write = |path: &Path, body: &str| {
+        protocol::runtime::atomic_write(path, body.as_bytes()).map_err(|e| e.to_string())
+    };
+    let mut scripts = Vec::new();
     for (name, body) in experiment::slurm_scripts(exp, &file, root, &runs_root, &args.overrides) {
         let path = exp.dir.join(&name);
-        protocol::runtime::atomic_write(&path, body.as_bytes()).map_err(|e| e.to_string())?;
+        write(&path, &body)?;
         println!("{}", path.display());
+        scripts.push(path);
     }
+    let submit = exp.dir.join("submit.sh");
+    write(
+        &submit,
+        &experiment::submit_script(exp, &scripts, args.then.as_deref()),
+    )?;
+    use std::os::unix::fs::PermissionsExt;
+    std::fs::set_permissions(&submit, std::fs::Permissions::from_mode(0o755))
+        .map_err(|e| format!("{}: {e}", submit.display()))?;
+    println!("{}", submit.display());
     Ok(0)
 }
 

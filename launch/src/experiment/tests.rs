@@ -158,6 +158,22 @@ fn slurm_scripts_group_runs_by_cpus_and_resume_through_the_runner() {
     );
     assert!(body.contains("--task \"$SLURM_ARRAY_TASK_ID\""));
     assert!(scripts[1].1.contains("#SBATCH --array=2,3\n"));
+
+    // submit.sh submits each array, then the command after them, dependent on all.
+    let paths = [
+        PathBuf::from("/runs/t/slurm-5cpu.sh"),
+        PathBuf::from("/runs/t/slurm-6cpu.sh"),
+    ];
+    let submit = submit_script(&e, &paths, Some("echo done"));
+    assert!(submit.contains("ids+=($(sbatch --parsable '/runs/t/slurm-5cpu.sh'))\n"));
+    assert!(submit.contains("ids+=($(sbatch --parsable '/runs/t/slurm-6cpu.sh'))\n"));
+    assert!(
+        submit.contains("sbatch --dependency=afterok:$deps ")
+            && submit.ends_with("--wrap \"echo done\"\n"),
+        "{submit}"
+    );
+    let alone = submit_script(&e, &paths, None);
+    assert!(!alone.contains("--dependency"), "{alone}");
     std::fs::remove_dir_all(&d).unwrap();
 }
 
