@@ -59,8 +59,8 @@ pub const PAPER_LEARN_OVERRIDES: &[&str] = &[
     "learn.scale_rewards=false",
 ];
 
-/// The first reading of the paper's learner (from an incomplete list), kept so that the
-/// studies made with it keep their meaning: `learning = "paper-256"`. Hidden 256, ReLU,
+/// `learning = "paper-256"`: a learner near the paper's, without its GRU, that the
+/// studies of `results/` named after it ran with. Hidden 256, ReLU,
 /// input LayerNorm, lr 7e-4, T = 375, 15 epochs of one minibatch, entropy 0.015, Huber
 /// (δ = 1), no annealing, KL limit or log-std bounds, a state-independent log-std, no
 /// GRU, no value normalisation, this project's input and reward normalisation.
