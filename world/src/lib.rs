@@ -7,6 +7,8 @@
 //! - [`multiwalker`]: Multiwalker on rapier2d (PettingZoo multiwalker_v9, the paper's variant).
 //! - [`multiwalker_box2d`]: the same Multiwalker on PettingZoo's own Box2D, a Python
 //!   process per instance (`physics = "box2d"`), to tell the two physics apart.
+//! - [`fidelity`]: how closely the rapier2d port behaves like Box2D: scripted policies
+//!   and open-loop sequences on both, compared by statistics.
 //! - [`make`]: one instance of the configured environment, of whichever kind.
 //! - [`vec_env`]: E instances with auto-reset, episode bookkeeping and the shared reward.
 //! - [`process`]: the world process: its work per step, and its step loop over the ports.
@@ -16,6 +18,7 @@
 pub mod controllers;
 pub mod coverage;
 pub mod env;
+pub mod fidelity;
 pub mod formation;
 pub mod make;
 pub mod multiwalker;

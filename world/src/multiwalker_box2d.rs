@@ -301,25 +301,27 @@ impl Environment for Box2dMultiwalker {
     }
 }
 
+/// The interpreter tests run the Box2D server on: `PDC_BOX2D_PYTHON`, or the venv
+/// `launch/setup-box2d.sh` makes.
+#[cfg(test)]
+pub(crate) fn test_python() -> String {
+    if let Ok(p) = std::env::var("PDC_BOX2D_PYTHON") {
+        return p;
+    }
+    let venv =
+        std::path::PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../.venv-box2d/bin/python");
+    assert!(
+        venv.exists(),
+        "{} missing: run launch/setup-box2d.sh (or set PDC_BOX2D_PYTHON)",
+        venv.display()
+    );
+    venv.display().to_string()
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
     use rand::SeedableRng;
-    use std::path::PathBuf;
-
-    /// `PDC_BOX2D_PYTHON`, or the venv `launch/setup-box2d.sh` makes.
-    fn test_python() -> String {
-        if let Ok(p) = std::env::var("PDC_BOX2D_PYTHON") {
-            return p;
-        }
-        let venv = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../.venv-box2d/bin/python");
-        assert!(
-            venv.exists(),
-            "{} missing: run launch/setup-box2d.sh (or set PDC_BOX2D_PYTHON)",
-            venv.display()
-        );
-        venv.display().to_string()
-    }
 
     fn instance() -> Box2dMultiwalker {
         Box2dMultiwalker::with_python(&test_python(), 3, 5.0).unwrap()

@@ -7,9 +7,13 @@
 //! - `multiwalker control hold|gait [--steps 500]`: run a scripted controller; prints
 //!   how far the package got and whether anyone fell.
 //! - `multiwalker render --out DIR [--policy gait|hold|random] [--every 10]`: SVG frames.
-//! - `multiwalker compare random|hold|gait [--episodes 100]`: the same policy on this
-//!   port and on PettingZoo's own Box2D (`physics = "box2d"`; `PDC_BOX2D_PYTHON`):
+//! - `multiwalker compare random|hold|stiff|gait [--episodes 100]`: the same policy on
+//!   this port and on PettingZoo's own Box2D (`physics = "box2d"`; `PDC_BOX2D_PYTHON`):
 //!   episode lengths, how each ended, package displacement and return, per physics.
+//! - `multiwalker fidelity [--episodes 1000] [--resets 20]`: the fidelity suite
+//!   (`world::fidelity`) as two Markdown tables: per scripted policy both physics' episode
+//!   statistics and the KS distance of their lengths; per open-loop sequence the RMS
+//!   differences of hull and joint angles over the first 50 steps.
 //!
 //! Tuning aids: `MW_GAIT="period,amplitude,bend,lean[,backswing]"` overrides the gait;
 //! `MW_TRACE=1` prints every walker's hull pose and joint angles every 10 steps of
@@ -22,6 +26,7 @@ use clap::{Parser, Subcommand};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use world::controllers::{hold, pd, Gait, SPAWN_POSE};
+use world::fidelity::{self, Scripted};
 use world::multiwalker::{Multiwalker, MultiwalkerParams};
 use world::multiwalker_box2d::Box2dMultiwalker;
 use world::Environment;
@@ -58,6 +63,12 @@ enum Cmd {
         policy: String,
         #[arg(long, default_value_t = 100)]
         episodes: usize,
+    },
+    Fidelity {
+        #[arg(long, default_value_t = 1000)]
+        episodes: usize,
+        #[arg(long, default_value_t = 20)]
+        resets: usize,
     },
     Render {
         #[arg(long)]
@@ -139,21 +150,21 @@ fn main() {
         Cmd::Lengths { episodes } => lengths(&mut env, episodes, &mut rng),
         Cmd::Control { policy, steps } => control(&mut env, &policy, steps, &mut rng),
         Cmd::Compare { policy, episodes } => {
+            let Some(policy) = Scripted::parse(&policy) else {
+                eprintln!(
+                    "multiwalker compare: unknown policy {policy:?}: random, hold, stiff or gait"
+                );
+                std::process::exit(2)
+            };
             for physics in ["rapier", "box2d"] {
-                let mut env: Box<dyn Environment> = if physics == "rapier" {
-                    Box::new(Multiwalker::new(params))
-                } else {
-                    Box::new(
-                        Box2dMultiwalker::new(args.walkers, params.forward_reward).unwrap_or_else(
-                            |e| {
-                                eprintln!("multiwalker compare: {e}");
-                                std::process::exit(2)
-                            },
-                        ),
-                    )
-                };
-                compare(env.as_mut(), &policy, episodes, args.seed, physics);
+                let mut env = physics_env(physics, &params, args.walkers);
+                compare(env.as_mut(), policy, episodes, args.seed, physics);
             }
+        }
+        Cmd::Fidelity { episodes, resets } => {
+            let mut rapier = physics_env("rapier", &params, args.walkers);
+            let mut box2d = physics_env("box2d", &params, args.walkers);
+            fidelity(rapier.as_mut(), box2d.as_mut(), episodes, resets, args.seed);
         }
         Cmd::Render {
             out,
@@ -294,44 +305,84 @@ fn render(
     println!("{frames} SVG frames in {}", out.display());
 }
 
-/// `episodes` episodes of `policy` on `env` (of at most 500 steps, as the world's
-/// limit): one line of how long they lasted, how they ended, how far the package went.
-fn compare(env: &mut dyn Environment, policy: &str, episodes: usize, seed: u64, physics: &str) {
-    let mut rng = ChaCha8Rng::seed_from_u64(seed);
-    let mut actions = vec![0.0f32; 4 * env.n_agents()];
-    let (mut lengths, mut displacement, mut returns) = (Vec::new(), 0.0f64, 0.0f64);
-    let (mut falls, mut package, mut full) = (0, 0, 0);
-    for _ in 0..episodes {
-        env.reset(&mut rng);
-        let (mut t, mut ret) = (0u32, 0.0f64);
-        loop {
-            act(env, policy, t, &mut rng, &mut actions);
-            let (r, done) = env.step(&actions, &mut rng);
-            ret += r as f64;
-            t += 1;
-            if done || t >= 500 {
-                let facts = env.episode_facts();
-                displacement += facts.displacement as f64;
-                match (done, facts.fallen > 0) {
-                    (true, true) => falls += 1,
-                    (true, false) => package += 1,
-                    (false, _) => full += 1,
-                }
-                break;
-            }
-        }
-        lengths.push(t as f64);
-        returns += ret;
+/// The rapier port or PettingZoo's Box2D (exit 2, saying why, where its interpreter
+/// cannot run it).
+fn physics_env(physics: &str, params: &MultiwalkerParams, walkers: usize) -> Box<dyn Environment> {
+    if physics == "rapier" {
+        return Box::new(Multiwalker::new(*params));
     }
-    lengths.sort_by(f64::total_cmp);
-    let n = episodes as f64;
+    match Box2dMultiwalker::new(walkers, params.forward_reward) {
+        Ok(env) => Box::new(env),
+        Err(e) => {
+            eprintln!("multiwalker: {e}");
+            std::process::exit(2)
+        }
+    }
+}
+
+/// `episodes` episodes of `policy` on `env`: one line of how long they lasted, how
+/// they ended, how far the package went.
+fn compare(env: &mut dyn Environment, policy: Scripted, episodes: usize, seed: u64, physics: &str) {
+    let e = fidelity::run_episodes(env, policy, episodes, seed);
     println!(
-        "{physics:>6}, {policy}, {episodes} episodes: length mean {:.1}, median {}; ended by a fall {falls}, by the package {package}, full length {full}; package displacement mean {:.2} m; return mean {:.1}",
-        lengths.iter().sum::<f64>() / n,
-        lengths[lengths.len() / 2],
-        displacement / n,
-        returns / n
+        "{physics:>6}, {}, {episodes} episodes: length mean {:.1}, median {}; ended by a fall {}, by the package {}, full length {}; package displacement mean {:.2} m; return mean {:.1}",
+        policy.name(),
+        e.mean_length(),
+        e.median_length(),
+        e.falls,
+        e.package,
+        e.full,
+        e.displacement,
+        e.mean_return
     );
+}
+
+/// The fidelity suite's two tables.
+fn fidelity(
+    rapier: &mut dyn Environment,
+    box2d: &mut dyn Environment,
+    episodes: usize,
+    resets: usize,
+    seed: u64,
+) {
+    println!("| policy | physics | mean length | median | KS distance | fall % | package % | full % | displacement m |");
+    println!("|---|---|---|---|---|---|---|---|---|");
+    for policy in Scripted::ALL {
+        let a = fidelity::run_episodes(rapier, policy, episodes, seed);
+        let b = fidelity::run_episodes(box2d, policy, episodes, seed);
+        let ks = fidelity::ks_distance(&a.lengths, &b.lengths);
+        for (physics, e) in [("rapier", &a), ("box2d", &b)] {
+            println!(
+                "| {} | {physics} | {:.1} | {:.0} | {ks:.3} | {:.1} | {:.1} | {:.1} | {:.2} |",
+                policy.name(),
+                e.mean_length(),
+                e.median_length(),
+                e.percent(e.falls),
+                e.percent(e.package),
+                e.percent(e.full),
+                e.displacement
+            );
+        }
+    }
+    println!();
+    println!(
+        "| open-loop sequence | hull angle RMS rad | joint angle RMS rad | steps both reached |"
+    );
+    println!("|---|---|---|---|");
+    for sequence in fidelity::OpenLoop::ALL {
+        let a = fidelity::open_loop_trace(rapier, sequence, 50, resets, seed);
+        let b = fidelity::open_loop_trace(box2d, sequence, 50, resets, seed);
+        let (hull, joints) = fidelity::trace_gaps(&a, &b);
+        let reached = a
+            .iter()
+            .zip(&b)
+            .filter(|(x, y)| x.iter().chain(y.iter()).all(|v| v.is_finite()))
+            .count();
+        println!(
+            "| {} | {hull:.3} | {joints:.3} | {reached} |",
+            sequence.name()
+        );
+    }
 }
 
 /// One line per walker: hull pose, joint angles, contacts (for `MW_TRACE`).

@@ -1,0 +1,79 @@
+//! The suite's statistics by hand, and the suite on both physics at a small size.
+
+use super::*;
+use crate::multiwalker::{Multiwalker, MultiwalkerParams};
+use crate::multiwalker_box2d::{test_python, Box2dMultiwalker};
+
+#[test]
+fn ks_distance_is_the_largest_gap_of_the_two_distribution_functions() {
+    assert_eq!(ks_distance(&[1, 2, 3], &[3, 2, 1]), 0.0);
+    assert_eq!(ks_distance(&[1, 2], &[5, 6, 7]), 1.0);
+    // F_a: 1/4 at 1, 2/4 at 2, 1 at 3; F_b: 0 until 3, 1/2 at 3, 1 at 4.
+    assert_eq!(ks_distance(&[1, 2, 3, 3], &[3, 4]), 0.5);
+    assert!(ks_distance(&[], &[1]).is_nan());
+}
+
+#[test]
+fn trace_gaps_take_the_rms_over_the_steps_both_reached() {
+    let a = [[0.0, 1.0, 1.0, 1.0, 1.0], [0.1, 0.0, 0.0, 0.0, 0.0]];
+    let b = [[0.3, 1.0, 1.0, 1.0, 3.0], [f64::NAN; 5]];
+    let (hull, joints) = trace_gaps(&a, &b);
+    assert!((hull - 0.3).abs() < 1e-12, "{hull}");
+    // One step: joint differences 0, 0, 0, 2 → mean square 1.
+    assert!((joints - 1.0).abs() < 1e-12, "{joints}");
+}
+
+/// On the port: a fixed seed replays, the counts add up, and the policies differ as
+/// they should (the standing PD law outlasts random actions and the rigid spawn pose).
+#[test]
+fn the_port_replays_and_its_policies_differ() {
+    let mut env = Multiwalker::new(MultiwalkerParams::paper(3));
+    let hold = run_episodes(&mut env, Scripted::Hold, 6, 3);
+    assert_eq!(hold, run_episodes(&mut env, Scripted::Hold, 6, 3));
+    assert_eq!(hold.falls + hold.package + hold.full, 6);
+    let random = run_episodes(&mut env, Scripted::Random, 6, 3);
+    let stiff = run_episodes(&mut env, Scripted::Stiff, 6, 3);
+    assert!(
+        hold.mean_length() > 2.0 * random.mean_length()
+            && hold.mean_length() > 2.0 * stiff.mean_length(),
+        "hold {:?}, random {:?}, stiff {:?}",
+        hold.lengths,
+        random.lengths,
+        stiff.lengths
+    );
+    let trace = open_loop_trace(&mut env, OpenLoop::Zero, 20, 2, 1);
+    assert_eq!(trace.len(), 20);
+    // From the spawn pose: hull level, knees at their limit −0.1 (±0.05).
+    assert!(
+        trace[0][0].abs() < 0.05 && (trace[0][2] + 0.1).abs() < 0.05,
+        "{:?}",
+        trace[0]
+    );
+}
+
+/// The whole suite at a small size on both physics: every policy's episodes end in one
+/// of the three ways within the limit, every open-loop trace starts from the spawn pose
+/// on both, and the distances are numbers (what they are is `multiwalker fidelity`'s).
+#[test]
+fn the_suite_runs_on_both_physics() {
+    let mut rapier = Multiwalker::new(MultiwalkerParams::paper(3));
+    let mut box2d = Box2dMultiwalker::with_python(&test_python(), 3, 5.0).unwrap();
+    for policy in [Scripted::Random, Scripted::Hold] {
+        let a = run_episodes(&mut rapier, policy, 3, 1);
+        let b = run_episodes(&mut box2d, policy, 3, 1);
+        for e in [&a, &b] {
+            assert_eq!(e.falls + e.package + e.full, 3, "{policy:?} {e:?}");
+            assert!(e.lengths.iter().all(|&l| (1..=EPISODE_LIMIT).contains(&l)));
+        }
+        let ks = ks_distance(&a.lengths, &b.lengths);
+        assert!((0.0..=1.0).contains(&ks), "{policy:?}: {ks}");
+    }
+    let a = open_loop_trace(&mut rapier, OpenLoop::Sine, 15, 2, 1);
+    let b = open_loop_trace(&mut box2d, OpenLoop::Sine, 15, 2, 1);
+    for t in [&a, &b] {
+        assert!(t[0].iter().all(|v| v.is_finite()), "{:?}", t[0]);
+        assert!((t[0][2] + 0.1).abs() < 0.05, "knee at spawn: {:?}", t[0]);
+    }
+    let (hull, joints) = trace_gaps(&a, &b);
+    assert!(hull.is_finite() && joints.is_finite(), "{hull} {joints}");
+}
