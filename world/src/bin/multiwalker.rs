@@ -42,6 +42,9 @@ struct Args {
     /// Solver iterations per step.
     #[arg(long, global = true)]
     iterations: Option<usize>,
+    /// Gauss–Seidel passes per solver iteration.
+    #[arg(long, global = true)]
+    pgs_iterations: Option<usize>,
 }
 
 #[derive(Subcommand)]
@@ -141,6 +144,9 @@ fn main() {
     let mut params = MultiwalkerParams::paper(args.walkers);
     if let Some(i) = args.iterations {
         params.solver_iterations = i;
+    }
+    if let Some(i) = args.pgs_iterations {
+        params.pgs_iterations = i;
     }
     let mut rng = ChaCha8Rng::seed_from_u64(args.seed);
     let mut env = Multiwalker::new(params);
