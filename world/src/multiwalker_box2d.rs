@@ -147,10 +147,15 @@ impl Server {
 
     /// Sends `request` and reads the state that follows.
     fn call(&mut self, request: &[u8], n: usize) -> Result<Reply, String> {
-        self.to
-            .write_all(request)
-            .and_then(|_| self.to.flush())
-            .map_err(|e| format!("cannot write to the Box2D server: {e}"))?;
+        if let Err(e) = self.to.write_all(request).and_then(|_| self.to.flush()) {
+            // A server that died between two calls shows first as a closed pipe here:
+            // the same report as one that dies while answering, with how it ended.
+            let exit = self.exit();
+            return Err(format!(
+                "the Box2D server ({}) stopped answering: cannot write to it: {e} ({exit}; its stderr is the world's)",
+                self.python
+            ));
+        }
         self.status()?;
         let mut head = [0u8; 5];
         self.read(&mut head)?;
