@@ -368,17 +368,16 @@ fn two_host_case(
         args.steps
     };
     let tag = format!("b{}", std::process::id() % 100_000);
-    let Link {
-        addr_a,
-        ns_a,
-        ns_b,
-        port_a,
-        port_b,
-        relay,
-    } = open_link(root, &tag, delay, netns);
+    let link = open_link(root, &tag, delay, netns);
     let mut sets = base(steps);
-    sets.push(format!("hosts.a.listen=\"tcp/{addr_a}:{port_a}\""));
-    sets.push(format!("hosts.b.connect=\"tcp/{addr_a}:{port_b}\""));
+    sets.push(format!(
+        "hosts.a.listen=\"tcp/{}:{}\"",
+        link.addr_a, link.port_a
+    ));
+    sets.push(format!(
+        "hosts.b.connect=\"tcp/{}:{}\"",
+        link.addr_a, link.port_b
+    ));
     let name = if netns {
         "netns".to_string()
     } else {
@@ -392,7 +391,7 @@ fn two_host_case(
         &out_b,
         &sets,
         Some("b"),
-        ns_b.as_deref(),
+        link.ns_b.as_deref(),
     );
     let mut a = deploy(
         root,
@@ -400,7 +399,7 @@ fn two_host_case(
         &out_a,
         &sets,
         Some("a"),
-        ns_a.as_deref(),
+        link.ns_a.as_deref(),
     );
     let (sa, sb) = (a.wait().unwrap(), b.wait().unwrap());
     let wire = if netns {
@@ -408,7 +407,7 @@ fn two_host_case(
     } else {
         "-".to_string()
     };
-    if let Some(mut r) = relay {
+    if let Some(mut r) = link.relay {
         let _ = r.kill();
         let _ = r.wait();
     }
