@@ -63,6 +63,18 @@ impl Scripted {
 
     /// Every walker's four actions at step `t` of an episode, into `out`.
     pub fn act(self, env: &dyn Environment, t: u32, rng: &mut ChaCha8Rng, out: &mut [f32]) {
+        self.act_with_gait(&GAIT, env, t, rng, out)
+    }
+
+    /// [`Scripted::act`] with another gait for [`Scripted::Gait`] (a tuning aid).
+    pub fn act_with_gait(
+        self,
+        gait: &Gait,
+        env: &dyn Environment,
+        t: u32,
+        rng: &mut ChaCha8Rng,
+        out: &mut [f32],
+    ) {
         let mut obs = [0.0f32; 17];
         for w in 0..env.n_agents() {
             let a = match self {
@@ -73,7 +85,7 @@ impl Scripted {
                         Scripted::Hold => hold(&obs),
                         Scripted::Stiff => pd(&obs, SPAWN_POSE),
                         _ if t < 50 => hold(&obs),
-                        _ => pd(&obs, GAIT.targets(t - 50)),
+                        _ => pd(&obs, gait.targets(t - 50)),
                     }
                 }
             };

@@ -23,9 +23,9 @@ use std::path::PathBuf;
 use std::time::Instant;
 
 use clap::{Parser, Subcommand};
-use rand::{Rng, SeedableRng};
+use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
-use world::controllers::{hold, pd, Gait, SPAWN_POSE};
+use world::controllers::Gait;
 use world::fidelity::{self, Scripted};
 use world::multiwalker::{Multiwalker, MultiwalkerParams};
 use world::multiwalker_box2d::Box2dMultiwalker;
@@ -87,42 +87,16 @@ enum Cmd {
 
 /// Actions for all walkers at step t under a named policy.
 fn act(env: &dyn Environment, policy: &str, t: u32, rng: &mut ChaCha8Rng, out: &mut [f32]) {
-    let mut obs = [0.0f32; 17];
-    for w in 0..env.n_agents() {
-        let a = match policy {
-            "random" => [(); 4].map(|_| rng.random_range(-1.0f32..1.0)),
-            "hold" => {
-                env.observe(w, &mut obs);
-                hold(&obs)
-            }
-            "stiff" => {
-                env.observe(w, &mut obs);
-                pd(&obs, SPAWN_POSE)
-            }
-            "gait" => {
-                env.observe(w, &mut obs);
-                // Stand for a second, then walk.
-                if t < 50 {
-                    hold(&obs)
-                } else {
-                    pd(&obs, gait().targets(t - 50))
-                }
-            }
-            other => panic!("unknown policy {other:?}: random, hold or gait"),
-        };
-        out[4 * w..4 * w + 4].copy_from_slice(&a);
-    }
+    let Some(scripted) = Scripted::parse(policy) else {
+        eprintln!("multiwalker: unknown policy {policy:?}: random, hold, stiff or gait");
+        std::process::exit(2)
+    };
+    scripted.act_with_gait(&gait(), env, t, rng, out);
 }
 
 /// The gait the tool runs (overridable for tuning: MW_GAIT="period,amplitude,bend,lean[,backswing]").
 fn gait() -> Gait {
-    let mut g = Gait {
-        period: 40,
-        hip_amplitude: 0.3,
-        knee_bend: -0.6,
-        lean: 0.0,
-        bend_on_backswing: false,
-    };
+    let mut g = fidelity::GAIT;
     if let Ok(v) = std::env::var("MW_GAIT") {
         let p: Vec<f32> = v
             .split(',')
