@@ -95,7 +95,7 @@ impl Scripted {
 }
 
 /// What `n` episodes of one policy did.
-#[derive(Debug, Clone, Default, PartialEq)]
+#[derive(Debug, Clone, Default, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Episodes {
     pub lengths: Vec<u32>,
     /// Ended by a walker's fall, by the package (dropped or out of bounds), or at the
@@ -215,6 +215,12 @@ impl OpenLoop {
         }
     }
 
+    /// The sequence of a name, spaces written as dashes or not (`hip-sine`).
+    pub fn parse(name: &str) -> Option<Self> {
+        let name = name.replace('-', " ");
+        Self::ALL.into_iter().find(|s| s.name() == name)
+    }
+
     /// One walker's actions (hip 1, knee 1, hip 2, knee 2) at step `t`.
     pub fn actions(self, t: u32) -> [f32; 4] {
         match self {
@@ -289,6 +295,148 @@ pub fn trace_gaps(a: &[[f64; 5]], b: &[[f64; 5]]) -> (f64, f64) {
         0 => (f64::NAN, f64::NAN),
         _ => ((hull / n as f64).sqrt(), (joints / n as f64).sqrt()),
     }
+}
+
+/// Everything the suite measures on one physics: per scripted policy (in
+/// [`Scripted::ALL`]'s order) its episodes, per open-loop sequence (in [`OpenLoop::ALL`]'s
+/// order) its trace over [`TRACE_STEPS`] steps. Serialisable, so that Box2D's side can be
+/// measured once and kept (`multiwalker fidelity --reference FILE`).
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct Measurements {
+    pub episodes: usize,
+    pub resets: usize,
+    pub seed: u64,
+    pub policies: Vec<Episodes>,
+    pub traces: Vec<Vec<[f64; 5]>>,
+}
+
+/// The open-loop traces' length.
+pub const TRACE_STEPS: u32 = 50;
+
+impl Measurements {
+    /// `episodes` episodes of every scripted policy and `resets` resets of every
+    /// open-loop sequence on `env`, from the random stream `seed`.
+    pub fn measure(env: &mut dyn Environment, episodes: usize, resets: usize, seed: u64) -> Self {
+        Self {
+            episodes,
+            resets,
+            seed,
+            policies: Scripted::ALL
+                .iter()
+                .map(|&p| run_episodes(env, p, episodes, seed))
+                .collect(),
+            traces: OpenLoop::ALL
+                .iter()
+                .map(|&s| open_loop_trace(env, s, TRACE_STEPS, resets, seed))
+                .collect(),
+        }
+    }
+}
+
+/// How far apart two physics' [`Measurements`] are, per policy and per sequence.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Gaps {
+    /// Per policy: [KS distance of the lengths, fall %, package %, full % (absolute
+    /// differences in points), displacement (m, absolute difference)].
+    pub policies: Vec<[f64; 5]>,
+    /// Per sequence: hull angle RMS, joint angle RMS (rad), steps both reached.
+    pub traces: Vec<(f64, f64, usize)>,
+}
+
+impl Gaps {
+    pub fn between(a: &Measurements, b: &Measurements) -> Self {
+        let policies = a
+            .policies
+            .iter()
+            .zip(&b.policies)
+            .map(|(x, y)| {
+                [
+                    ks_distance(&x.lengths, &y.lengths),
+                    (x.percent(x.falls) - y.percent(y.falls)).abs(),
+                    (x.percent(x.package) - y.percent(y.package)).abs(),
+                    (x.percent(x.full) - y.percent(y.full)).abs(),
+                    (x.displacement - y.displacement).abs(),
+                ]
+            })
+            .collect();
+        let traces = a
+            .traces
+            .iter()
+            .zip(&b.traces)
+            .map(|(x, y)| {
+                let (hull, joints) = trace_gaps(x, y);
+                let reached = x
+                    .iter()
+                    .zip(y)
+                    .filter(|(p, q)| p.iter().chain(q.iter()).all(|v| v.is_finite()))
+                    .count();
+                (hull, joints, reached)
+            })
+            .collect();
+        Self { policies, traces }
+    }
+
+    /// The worst of each target's measure: [KS distance, end-fraction gap (points),
+    /// displacement gap (m), joint angle RMS (rad)].
+    pub fn worst(&self) -> [f64; 4] {
+        let max = |it: &mut dyn Iterator<Item = f64>| it.fold(0.0f64, f64::max);
+        [
+            max(&mut self.policies.iter().map(|g| g[0])),
+            max(&mut self.policies.iter().flat_map(|g| g[1..4].to_vec())),
+            max(&mut self.policies.iter().map(|g| g[4])),
+            max(&mut self.traces.iter().map(|t| t.1)),
+        ]
+    }
+
+    /// Whether every measure is within the calibration targets ([`TARGETS`]).
+    pub fn within(&self, targets: &[f64; 4]) -> bool {
+        self.worst().iter().zip(targets).all(|(w, t)| w <= t)
+    }
+}
+
+/// The calibration targets, in [`Gaps::worst`]'s order: KS ≤ 0.1, end fractions within
+/// 5 points, displacement within 0.3 m, open-loop joint angles within 0.05 rad RMS.
+pub const TARGETS: [f64; 4] = [0.1, 5.0, 0.3, 0.05];
+
+/// The suite's two Markdown tables for the port (`a`) against Box2D (`b`), and a line of
+/// the worst gaps against the targets.
+pub fn report(a: &Measurements, b: &Measurements) -> String {
+    use std::fmt::Write;
+    let gaps = Gaps::between(a, b);
+    let mut out = String::new();
+    out.push_str("| policy | physics | mean length | median | KS distance | fall % | package % | full % | displacement m |\n");
+    out.push_str("|---|---|---|---|---|---|---|---|---|\n");
+    for (k, policy) in Scripted::ALL.iter().enumerate() {
+        let ks = gaps.policies[k][0];
+        for (physics, e) in [("rapier", &a.policies[k]), ("box2d", &b.policies[k])] {
+            let _ = writeln!(
+                out,
+                "| {} | {physics} | {:.1} | {:.0} | {ks:.3} | {:.1} | {:.1} | {:.1} | {:.2} |",
+                policy.name(),
+                e.mean_length(),
+                e.median_length(),
+                e.percent(e.falls),
+                e.percent(e.package),
+                e.percent(e.full),
+                e.displacement
+            );
+        }
+    }
+    out.push_str("\n| open-loop sequence | hull angle RMS rad | joint angle RMS rad | steps both reached |\n");
+    out.push_str("|---|---|---|---|\n");
+    for (sequence, (hull, joints, reached)) in OpenLoop::ALL.iter().zip(&gaps.traces) {
+        let _ = writeln!(
+            out,
+            "| {} | {hull:.3} | {joints:.3} | {reached} |",
+            sequence.name()
+        );
+    }
+    let [ks, ends, displacement, joints] = gaps.worst();
+    let _ = writeln!(
+        out,
+        "\nworst: KS {ks:.3} (target 0.1), end fractions {ends:.1} points (5), displacement {displacement:.2} m (0.3), joint angles {joints:.3} rad RMS (0.05)"
+    );
+    out
 }
 
 #[cfg(test)]

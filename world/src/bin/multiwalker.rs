@@ -13,7 +13,11 @@
 //! - `multiwalker fidelity [--episodes 1000] [--resets 20]`: the fidelity suite
 //!   (`world::fidelity`) as two Markdown tables: per scripted policy both physics' episode
 //!   statistics and the KS distance of their lengths; per open-loop sequence the RMS
-//!   differences of hull and joint angles over the first 50 steps.
+//!   differences of hull and joint angles over the first 50 steps. `--reference FILE`
+//!   keeps Box2D's side (TOML) for the next run of the same size and seed.
+//!
+//! - `multiwalker trace [zero|hips-forward|knees-bend|hip-sine] [--steps 50]`: walker
+//!   0's state at every step of an open-loop sequence from one reset, on both physics.
 //!
 //! Tuning aids: `MW_GAIT="period,amplitude,bend,lean[,backswing]"` overrides the gait;
 //! `MW_TRACE=1` prints every walker's hull pose and joint angles every 10 steps of
@@ -27,7 +31,7 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use world::controllers::Gait;
 use world::fidelity::{self, Scripted};
-use world::multiwalker::{Multiwalker, MultiwalkerParams};
+use world::multiwalker::{Multiwalker, MultiwalkerParams, Spawn};
 use world::multiwalker_box2d::Box2dMultiwalker;
 use world::Environment;
 
@@ -45,6 +49,12 @@ struct Args {
     /// Gauss–Seidel passes per solver iteration.
     #[arg(long, global = true)]
     pgs_iterations: Option<usize>,
+    /// Where the walkers start: lifted or settled.
+    #[arg(long, global = true)]
+    spawn: Option<String>,
+    /// Further rapier settings, `key=value,...` (world::multiwalker::SolverTuning).
+    #[arg(long, global = true)]
+    solver: Option<String>,
 }
 
 #[derive(Subcommand)]
@@ -67,11 +77,21 @@ enum Cmd {
         #[arg(long, default_value_t = 100)]
         episodes: usize,
     },
+    Trace {
+        #[arg(default_value = "zero")]
+        sequence: String,
+        #[arg(long, default_value_t = 50)]
+        steps: u32,
+    },
     Fidelity {
         #[arg(long, default_value_t = 1000)]
         episodes: usize,
         #[arg(long, default_value_t = 20)]
         resets: usize,
+        /// Box2D's measurements, kept: read when they are of this size and seed,
+        /// written otherwise.
+        #[arg(long)]
+        reference: Option<PathBuf>,
     },
     Render {
         #[arg(long)]
@@ -122,6 +142,22 @@ fn main() {
     if let Some(i) = args.pgs_iterations {
         params.pgs_iterations = i;
     }
+    match args.spawn.as_deref() {
+        None => {}
+        Some("lifted") => params.spawn = Spawn::Lifted,
+        Some("settled") => params.spawn = Spawn::Settled,
+        Some(other) => {
+            eprintln!("multiwalker: unknown spawn {other:?}: lifted or settled");
+            std::process::exit(2)
+        }
+    }
+    for setting in args.solver.iter().flat_map(|s| s.split(',')) {
+        let (key, value) = setting.split_once('=').unwrap_or((setting, ""));
+        if let Err(e) = params.tuning.set(key.trim(), value.trim()) {
+            eprintln!("multiwalker: --solver: {e}");
+            std::process::exit(2)
+        }
+    }
     let mut rng = ChaCha8Rng::seed_from_u64(args.seed);
     let mut env = Multiwalker::new(params);
     env.reset(&mut rng);
@@ -141,10 +177,32 @@ fn main() {
                 compare(env.as_mut(), policy, episodes, args.seed, physics);
             }
         }
-        Cmd::Fidelity { episodes, resets } => {
+        Cmd::Fidelity {
+            episodes,
+            resets,
+            reference,
+        } => {
             let mut rapier = physics_env("rapier", &params, args.walkers);
-            let mut box2d = physics_env("box2d", &params, args.walkers);
-            fidelity(rapier.as_mut(), box2d.as_mut(), episodes, resets, args.seed);
+            let box2d = || physics_env("box2d", &params, args.walkers);
+            let size = (episodes, resets, args.seed);
+            fidelity(rapier.as_mut(), box2d, reference.as_deref(), size);
+        }
+        Cmd::Trace { sequence, steps } => {
+            let sequence = match (
+                fidelity::OpenLoop::parse(&sequence),
+                Scripted::parse(&sequence),
+            ) {
+                (Some(s), _) => Driver::OpenLoop(s),
+                (None, Some(p)) => Driver::Scripted(p),
+                (None, None) => {
+                    eprintln!("multiwalker trace: unknown sequence {sequence:?}: zero, hips-forward, knees-bend, hip-sine or a policy (random, hold, stiff, gait)");
+                    std::process::exit(2)
+                }
+            };
+            for physics in ["rapier", "box2d"] {
+                let mut env = physics_env(physics, &params, args.walkers);
+                trace(env.as_mut(), sequence, steps, args.seed, physics);
+            }
         }
         Cmd::Render {
             out,
@@ -317,51 +375,87 @@ fn compare(env: &mut dyn Environment, policy: Scripted, episodes: usize, seed: u
     );
 }
 
-/// The fidelity suite's two tables.
+/// The fidelity suite's tables: the port measured now, Box2D measured now or read from
+/// `reference` (written there when it does not hold this size and seed yet).
 fn fidelity(
     rapier: &mut dyn Environment,
-    box2d: &mut dyn Environment,
-    episodes: usize,
-    resets: usize,
-    seed: u64,
+    box2d: impl FnOnce() -> Box<dyn Environment>,
+    reference: Option<&std::path::Path>,
+    (episodes, resets, seed): (usize, usize, u64),
 ) {
-    println!("| policy | physics | mean length | median | KS distance | fall % | package % | full % | displacement m |");
-    println!("|---|---|---|---|---|---|---|---|---|");
-    for policy in Scripted::ALL {
-        let a = fidelity::run_episodes(rapier, policy, episodes, seed);
-        let b = fidelity::run_episodes(box2d, policy, episodes, seed);
-        let ks = fidelity::ks_distance(&a.lengths, &b.lengths);
-        for (physics, e) in [("rapier", &a), ("box2d", &b)] {
-            println!(
-                "| {} | {physics} | {:.1} | {:.0} | {ks:.3} | {:.1} | {:.1} | {:.1} | {:.2} |",
-                policy.name(),
-                e.mean_length(),
-                e.median_length(),
-                e.percent(e.falls),
-                e.percent(e.package),
-                e.percent(e.full),
-                e.displacement
-            );
+    let kept = reference.and_then(|path| {
+        let text = std::fs::read_to_string(path).ok()?;
+        match toml::from_str::<fidelity::Measurements>(&text) {
+            Ok(m) if (m.episodes, m.resets, m.seed) == (episodes, resets, seed) => Some(m),
+            Ok(_) => None,
+            Err(e) => {
+                eprintln!(
+                    "multiwalker: {} is not a fidelity reference ({e}); measuring Box2D again",
+                    path.display()
+                );
+                None
+            }
         }
-    }
-    println!();
-    println!(
-        "| open-loop sequence | hull angle RMS rad | joint angle RMS rad | steps both reached |"
-    );
-    println!("|---|---|---|---|");
-    for sequence in fidelity::OpenLoop::ALL {
-        let a = fidelity::open_loop_trace(rapier, sequence, 50, resets, seed);
-        let b = fidelity::open_loop_trace(box2d, sequence, 50, resets, seed);
-        let (hull, joints) = fidelity::trace_gaps(&a, &b);
-        let reached = a
-            .iter()
-            .zip(&b)
-            .filter(|(x, y)| x.iter().chain(y.iter()).all(|v| v.is_finite()))
-            .count();
+    });
+    let b = kept.unwrap_or_else(|| {
+        let m = fidelity::Measurements::measure(box2d().as_mut(), episodes, resets, seed);
+        if let Some(path) = reference {
+            let text = toml::to_string(&m).expect("measurements serialise");
+            let tmp = path.with_extension("tmp");
+            if let Err(e) = std::fs::write(&tmp, text).and_then(|()| std::fs::rename(&tmp, path)) {
+                eprintln!("multiwalker: cannot write {}: {e}", path.display());
+            }
+        }
+        m
+    });
+    let a = fidelity::Measurements::measure(rapier, episodes, resets, seed);
+    print!("{}", fidelity::report(&a, &b));
+}
+
+/// Walker 0's state at every step of `sequence` from one reset: hull position, angle
+/// and velocity, the four joint angles, the lower legs' contacts.
+#[derive(Clone, Copy)]
+enum Driver {
+    OpenLoop(fidelity::OpenLoop),
+    Scripted(Scripted),
+}
+
+fn trace(env: &mut dyn Environment, sequence: Driver, steps: u32, seed: u64, physics: &str) {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let walkers = env.n_agents();
+    let mut actions = vec![0.0f32; 4 * walkers];
+    let mut obs = [0.0f32; 17];
+    env.reset(&mut rng);
+    println!("physics t hull_x hull_y hull_angle vx vy hip1 knee1 hip2 knee2 contact1 contact2");
+    for t in 0..steps {
+        match sequence {
+            Driver::OpenLoop(s) => {
+                for w in 0..walkers {
+                    actions[4 * w..4 * w + 4].copy_from_slice(&s.actions(t));
+                }
+            }
+            Driver::Scripted(p) => p.act(env, t, &mut rng, &mut actions),
+        }
+        let (_, done) = env.step(&actions, &mut rng);
+        env.observe(0, &mut obs);
+        let p = env.payload(0);
         println!(
-            "| {} | {hull:.3} | {joints:.3} | {reached} |",
-            sequence.name()
+            "{physics} {t} {:.3} {:.3} {:.3} {:.3} {:.3} {:.3} {:.3} {:.3} {:.3} {} {}",
+            p[0],
+            p[1],
+            obs[0],
+            p[2],
+            p[3],
+            obs[4],
+            obs[6] - 1.0,
+            obs[9],
+            obs[11] - 1.0,
+            obs[8],
+            obs[13]
         );
+        if done {
+            break;
+        }
     }
 }
 

@@ -1,7 +1,7 @@
 //! The suite's statistics by hand, and the suite on both physics at a small size.
 
 use super::*;
-use crate::multiwalker::{Multiwalker, MultiwalkerParams};
+use crate::multiwalker::{Multiwalker, MultiwalkerParams, Spawn, SETTLED};
 use crate::multiwalker_box2d::{test_python, Box2dMultiwalker};
 
 #[test]
@@ -24,7 +24,7 @@ fn trace_gaps_take_the_rms_over_the_steps_both_reached() {
 }
 
 /// On the port: a fixed seed replays, the counts add up, and the policies differ as
-/// they should (the standing PD law outlasts random actions and the rigid spawn pose).
+/// they should (the standing PD law and the rigid spawn pose outlast random actions).
 #[test]
 fn the_port_replays_and_its_policies_differ() {
     let mut env = Multiwalker::new(MultiwalkerParams::paper(3));
@@ -35,7 +35,7 @@ fn the_port_replays_and_its_policies_differ() {
     let stiff = run_episodes(&mut env, Scripted::Stiff, 6, 3);
     assert!(
         hold.mean_length() > 2.0 * random.mean_length()
-            && hold.mean_length() > 2.0 * stiff.mean_length(),
+            && stiff.mean_length() > 1.5 * random.mean_length(),
         "hold {:?}, random {:?}, stiff {:?}",
         hold.lengths,
         random.lengths,
@@ -43,9 +43,9 @@ fn the_port_replays_and_its_policies_differ() {
     );
     let trace = open_loop_trace(&mut env, OpenLoop::Zero, 20, 2, 1);
     assert_eq!(trace.len(), 20);
-    // From the spawn pose: hull level, knees at their limit −0.1 (±0.05).
+    // From the settled spawn: hull level, knees bent as Box2D leaves them (±0.05).
     assert!(
-        trace[0][0].abs() < 0.05 && (trace[0][2] + 0.1).abs() < 0.05,
+        trace[0][0].abs() < 0.05 && (trace[0][2] - SETTLED.joints[1] as f64).abs() < 0.05,
         "{:?}",
         trace[0]
     );
@@ -72,8 +72,60 @@ fn the_suite_runs_on_both_physics() {
     let b = open_loop_trace(&mut box2d, OpenLoop::Sine, 15, 2, 1);
     for t in [&a, &b] {
         assert!(t[0].iter().all(|v| v.is_finite()), "{:?}", t[0]);
-        assert!((t[0][2] + 0.1).abs() < 0.05, "knee at spawn: {:?}", t[0]);
     }
+    // After one step: Box2D's knees near their limit (its position solver bends them in
+    // the next), the port's as Box2D leaves them after two.
+    assert!(
+        (b[0][2] + 0.1).abs() < 0.1,
+        "Box2D's knee after a step: {:?}",
+        b[0]
+    );
+    assert!(
+        (a[0][2] - SETTLED.joints[1] as f64).abs() < 0.1,
+        "the port's: {:?}",
+        a[0]
+    );
     let (hull, joints) = trace_gaps(&a, &b);
     assert!(hull.is_finite() && joints.is_finite(), "{hull} {joints}");
+}
+
+/// The calibration, held (issue 26): at a CI size — 40 episodes per scripted policy, 4
+/// resets per open-loop sequence, seed 1, Box2D measured live — the port's defaults stay
+/// as close to PettingZoo's Box2D as the calibration brought them
+/// (`results/fidelity/REPORT.md`: there 0.10–0.13 rad and a mean KS of 0.41 at this
+/// size), with room for the small sample. The port as it was before the calibration
+/// (lifted spawn, 4 × 4 solver passes: 0.23–0.45 rad, mean KS 0.55) fails both bounds,
+/// so the bounds hold something.
+#[test]
+fn the_calibrated_port_stays_near_box2d() {
+    let measure = |env: &mut dyn Environment| Measurements::measure(env, 40, 4, 1);
+    let mut box2d = Box2dMultiwalker::with_python(&test_python(), 3, 5.0).unwrap();
+    let box2d = measure(&mut box2d);
+    let mean_ks = |g: &Gaps| g.policies.iter().map(|p| p[0]).sum::<f64>() / g.policies.len() as f64;
+    let worst_joints = |g: &Gaps| g.traces.iter().map(|t| t.1).fold(0.0, f64::max);
+
+    let calibrated = Gaps::between(
+        &measure(&mut Multiwalker::new(MultiwalkerParams::paper(3))),
+        &box2d,
+    );
+    assert!(
+        worst_joints(&calibrated) < 0.2 && mean_ks(&calibrated) < 0.48,
+        "the port moved away from Box2D: joints {:.3} rad RMS, mean KS {:.3}\n{calibrated:?}",
+        worst_joints(&calibrated),
+        mean_ks(&calibrated)
+    );
+
+    let before = MultiwalkerParams {
+        spawn: Spawn::Lifted,
+        solver_iterations: 4,
+        pgs_iterations: 4,
+        ..MultiwalkerParams::paper(3)
+    };
+    let before = Gaps::between(&measure(&mut Multiwalker::new(before)), &box2d);
+    assert!(
+        worst_joints(&before) > 0.2 && mean_ks(&before) > 0.48,
+        "the uncalibrated port passes too: joints {:.3}, mean KS {:.3}",
+        worst_joints(&before),
+        mean_ks(&before)
+    );
 }

@@ -17,6 +17,13 @@ fn shared_groups() -> InteractionGroups {
     InteractionGroups::new(Group::GROUP_1, Group::ALL, InteractionTestMode::And)
 }
 
+/// Where a walker's hull starts, and its joints' angles from their references.
+struct WalkerPose {
+    hull: Vector,
+    hull_angle: f32,
+    joints: [f32; 4],
+}
+
 impl Multiwalker {
     /// PettingZoo's non-hardcore terrain: flat start pad, then a mean-reverting random
     /// walk held for one step every 5–9 steps. Random draws in PettingZoo's order.
@@ -67,6 +74,7 @@ impl Multiwalker {
         world.integration_parameters.num_solver_iterations = self.params.solver_iterations;
         world.integration_parameters.num_internal_pgs_iterations = self.params.pgs_iterations;
         world.integration_parameters.max_ccd_substeps = 0;
+        self.params.tuning.apply(&mut world.integration_parameters);
 
         let (xs, ys) = Self::generate_terrain(rng);
         let ground = world.bodies.insert(RigidBodyBuilder::fixed());
@@ -85,21 +93,22 @@ impl Multiwalker {
         );
 
         let n = self.params.n_walkers;
-        let init_y = TERRAIN_HEIGHT + 2.0 * LEG_H + SPAWN_LIFT;
         let mut walkers = Vec::with_capacity(n);
         let mean_x = Self::spawn_package_x(n);
         for i in 0..n {
-            let init_x = Self::spawn_hull_x(i);
             let push = rng.random_range(-5.0f32..5.0);
-            walkers.push(Self::build_walker(&mut world, i, init_x, init_y, push));
+            let pose = Self::spawn_pose(self.params.spawn, Self::spawn_hull_x(i));
+            let tuning = &self.params.tuning;
+            walkers.push(Self::build_walker(&mut world, i, &pose, tuning, push));
         }
+        let package_y = match self.params.spawn {
+            Spawn::Lifted => TERRAIN_HEIGHT + 3.0 * LEG_H + SPAWN_LIFT,
+            Spawn::Settled => TERRAIN_HEIGHT + SETTLED.package_dy,
+        };
         let half_len = 120.0 / SCALE * n as f32 / 1.75;
         let package = world
             .bodies
-            .insert(RigidBodyBuilder::dynamic().translation(Vector::new(
-                mean_x,
-                TERRAIN_HEIGHT + 3.0 * LEG_H + SPAWN_LIFT,
-            )));
+            .insert(RigidBodyBuilder::dynamic().translation(Vector::new(mean_x, package_y)));
         let package_collider = world.colliders.insert_with_parent(
             ColliderBuilder::cuboid(half_len, 5.0 / SCALE)
                 .density(1.0)
@@ -125,20 +134,21 @@ impl Multiwalker {
         }
     }
 
-    /// Walker i's hull at (x, y): PettingZoo's polygon, density 5, friction 0.1.
+    /// Walker i's hull at its spawn pose: PettingZoo's polygon, density 5, friction 0.1.
     fn build_hull(
         world: &mut PhysicsWorld,
         groups: InteractionGroups,
-        x: f32,
-        y: f32,
+        pose: &WalkerPose,
     ) -> (RigidBodyHandle, ColliderHandle) {
         let hull_points: Vec<Vector> = HULL_POLY
             .iter()
             .map(|&(x, y)| Vector::new(x / SCALE, y / SCALE))
             .collect();
-        let hull = world
-            .bodies
-            .insert(RigidBodyBuilder::dynamic().translation(Vector::new(x, y)));
+        let hull = world.bodies.insert(
+            RigidBodyBuilder::dynamic()
+                .translation(pose.hull)
+                .rotation(pose.hull_angle),
+        );
         // convex_hull, not convex_polyline: HULL_POLY is clockwise.
         let collider = world.colliders.insert_with_parent(
             ColliderBuilder::convex_hull(&hull_points)
@@ -154,38 +164,61 @@ impl Multiwalker {
         (hull, collider)
     }
 
-    /// Walker i: its hull, two legs of two segments each, hip and knee joints with
-    /// their motors (off until the first action).
+    /// A walker's spawn: its hull's pose and the four joint angles.
+    fn spawn_pose(spawn: Spawn, hull_x: f32) -> WalkerPose {
+        match spawn {
+            Spawn::Lifted => WalkerPose {
+                hull: Vector::new(hull_x, TERRAIN_HEIGHT + 2.0 * LEG_H + SPAWN_LIFT),
+                hull_angle: 0.0,
+                joints: [0.0; 4],
+            },
+            Spawn::Settled => WalkerPose {
+                hull: Vector::new(hull_x + SETTLED.hull_dx, TERRAIN_HEIGHT + SETTLED.hull_dy),
+                hull_angle: SETTLED.hull_angle,
+                joints: SETTLED.joints,
+            },
+        }
+    }
+
+    /// Walker i: its hull, two legs of two segments each placed by the joint angles
+    /// of `pose`, hip and knee joints with their motors (off until the first action).
     fn build_walker(
         world: &mut PhysicsWorld,
         i: usize,
-        init_x: f32,
-        init_y: f32,
+        pose: &WalkerPose,
+        tuning: &SolverTuning,
         push: f32,
     ) -> Walker {
         let groups = groups_of_walker(i);
-        let (hull, hull_collider) = Self::build_hull(world, groups, init_x, init_y);
+        let (hull, hull_collider) = Self::build_hull(world, groups, pose);
 
         let mut legs = [RigidBodyHandle::invalid(); 4];
         let mut leg_colliders = [ColliderHandle::invalid(); 4];
         let mut joints = [ImpulseJointHandle::invalid(); 4];
         let mut reference = [0.0f32; 4];
+        let hull_rot = Rotation::new(pose.hull_angle);
         for (side, s) in [(0usize, -1.0f32), (1, 1.0)] {
+            // Box2D's referenceAngle: PettingZoo creates the legs at ±0.05 rad.
             let angle = 0.05 * s;
-            let rot = Rotation::new(angle);
-            // The hip anchor, and the legs hanging from it at `angle` (joint-consistent).
-            let hip = Vector::new(init_x, init_y + LEG_DOWN);
-            let upper_c = hip - rot * Vector::new(0.0, LEG_H / 2.0);
-            let knee = upper_c + rot * Vector::new(0.0, -LEG_H / 2.0);
-            let lower_c = knee - rot * Vector::new(0.0, LEG_H / 2.0);
-            for (k, (centre, half_w)) in [(upper_c, LEG_W / 2.0), (lower_c, 0.8 * LEG_W / 2.0)]
-                .into_iter()
-                .enumerate()
+            let upper_angle = pose.hull_angle + angle + pose.joints[2 * side];
+            let lower_angle = upper_angle + pose.joints[2 * side + 1];
+            let (upper_rot, lower_rot) = (Rotation::new(upper_angle), Rotation::new(lower_angle));
+            // Down the chain from the hip anchor: joint-consistent, whatever the angles.
+            let hip = pose.hull + hull_rot * Vector::new(0.0, LEG_DOWN);
+            let upper_c = hip - upper_rot * Vector::new(0.0, LEG_H / 2.0);
+            let knee = upper_c + upper_rot * Vector::new(0.0, -LEG_H / 2.0);
+            let lower_c = knee - lower_rot * Vector::new(0.0, LEG_H / 2.0);
+            for (k, (centre, rotation, half_w)) in [
+                (upper_c, upper_angle, LEG_W / 2.0),
+                (lower_c, lower_angle, 0.8 * LEG_W / 2.0),
+            ]
+            .into_iter()
+            .enumerate()
             {
                 let body = world.bodies.insert(
                     RigidBodyBuilder::dynamic()
                         .translation(centre)
-                        .rotation(angle),
+                        .rotation(rotation),
                 );
                 leg_colliders[2 * side + k] = world.colliders.insert_with_parent(
                     ColliderBuilder::cuboid(half_w, LEG_H / 2.0)
@@ -208,13 +241,14 @@ impl Multiwalker {
                 .motor_max_force(0.0)
                 .contacts_enabled(false)
                 .build();
+            tuning.apply_to_joint(&mut hip_joint.data);
             // Box2D's referenceAngle: the joint reads 0 at the spawn angle.
             hip_joint.data.local_frame2.rotation = Rotation::new(-angle);
             joints[2 * side] = world
                 .impulse_joints
                 .insert(hull, legs[2 * side], hip_joint, true);
             reference[2 * side] = angle;
-            let knee_joint = RevoluteJointBuilder::new()
+            let mut knee_joint = RevoluteJointBuilder::new()
                 .local_anchor1(Vector::new(0.0, -LEG_H / 2.0))
                 .local_anchor2(Vector::new(0.0, LEG_H / 2.0))
                 .limits(KNEE_LIMITS)
@@ -223,6 +257,7 @@ impl Multiwalker {
                 .motor_max_force(0.0)
                 .contacts_enabled(false)
                 .build();
+            tuning.apply_to_joint(&mut knee_joint.data);
             joints[2 * side + 1] =
                 world
                     .impulse_joints

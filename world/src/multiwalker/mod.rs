@@ -31,17 +31,24 @@
 //!
 //! # Differences from PettingZoo that remain
 //!
-//! - Spawn pose: PettingZoo places each upper leg 0.53 m below its hip anchor and lets
-//!   Box2D pull the joint together; rapier would launch the walker. Here the legs are
-//!   where PettingZoo puts them and the hull sits at their hip anchors (0.53 m higher),
-//!   with the package raised by the same amount, so the drop onto the hulls is the same.
-//! - Solver: rapier's TGS solver with 4 substeps of 4 Gauss–Seidel passes, not Box2D's
-//!   180 velocity / 60 position iterations. With rapier's default single pass the joint
-//!   limits give way under the heavy hull (a 20:1 mass ratio to the legs): 14 % of
-//!   joint-steps under random actions end more than 0.05 rad past a limit, worst 0.86
-//!   rad; with 4 passes 0.25 %, worst 0.17 rad. Motors are velocity motors with a large
-//!   damping factor, their force capped at 80·|a| (checked: an unloaded joint reaches its
-//!   target speed in a few steps).
+//! - Spawn pose: PettingZoo creates each upper leg with its top 0.53 m above its hip
+//!   anchor and lets Box2D's position solver close the gap, which in its first two steps
+//!   pushes the feet into the ground and bends the knees; rapier would instead launch
+//!   the walker. The port starts from the pose Box2D reaches after those two steps
+//!   ([`Spawn::Settled`], [`SETTLED`]), at rest, so its episodes begin two Box2D steps
+//!   in; [`Spawn::Lifted`] is the former spawn (straight legs, hull raised 0.53 m).
+//! - Solver: rapier's TGS solver with 3 substeps of 8 Gauss–Seidel passes, not Box2D's
+//!   180 velocity / 60 position iterations, calibrated against PettingZoo with the
+//!   fidelity suite (`world::fidelity`, `results/fidelity/REPORT.md`): more passes let
+//!   the motors move the legs under the heavy hull (a 20:1 mass ratio to the legs) as
+//!   Box2D's do; with rapier's default single pass the joint limits give way (14 % of
+//!   joint-steps under random actions more than 0.05 rad past a limit). Motors are
+//!   velocity motors with a large damping factor, their force capped at 80·|a|
+//!   (checked: an unloaded joint reaches its target speed in a few steps). Box2D's
+//!   joint limits act only from the step after a joint reaches them, so its knees
+//!   overshoot theirs by up to 0.12 rad under the PD laws; rapier's hold
+//!   ([`SolverTuning::late_limits`] imitates Box2D's rule; it did not bring the
+//!   statistics closer).
 //! - The terrain is one polyline collider instead of 199 edge fixtures (same vertices).
 //! - No 1e-3 Gaussian noise on the package angle (the observation is deterministic).
 //! - Contacts are read from rapier's active contact pairs after each step (state), not
@@ -86,6 +93,28 @@ pub const HIP_LIMITS: [f32; 2] = [-0.8, 1.1];
 pub const KNEE_LIMITS: [f32; 2] = [-1.6, -0.1];
 /// Extra height of the joint-consistent spawn (see the module docs).
 const SPAWN_LIFT: f32 = -2.0 * LEG_DOWN;
+/// PettingZoo's spawn as Box2D leaves it after two steps of zero action (hull offset
+/// from its spawn x and above the terrain, m; hull angle; the four joint angles, rad;
+/// the package's height above the terrain, m), printed by
+/// `world/tests/pettingzoo_spawn.py` (the random push of ±5 N moves the figures by
+/// about a millimetre and a milliradian from run to run).
+pub const SETTLED: SettledPose = SettledPose {
+    hull_dx: -0.0179,
+    hull_dy: 2.3992,
+    hull_angle: -0.0052,
+    joints: [0.4352, -0.8849, 0.3380, -0.8834],
+    package_dy: 3.388,
+};
+
+/// See [`SETTLED`].
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SettledPose {
+    pub hull_dx: f32,
+    pub hull_dy: f32,
+    pub hull_angle: f32,
+    pub joints: [f32; 4],
+    pub package_dy: f32,
+}
 /// Velocity-motor damping factor: large, so the soft motor acts like Box2D's hard one.
 const MOTOR_FACTOR: f32 = 1.0e4;
 
@@ -97,11 +126,129 @@ pub struct MultiwalkerParams {
     pub forward_reward: f32,
     pub fall_reward: f32,
     pub terminate_reward: f32,
-    /// Solver iterations (substeps) per step (rapier's default 4).
+    /// Solver iterations (substeps) per step (rapier's default 4; calibrated 3).
     pub solver_iterations: usize,
-    /// Gauss–Seidel passes per solver iteration (rapier's default 1). 4 keeps the joint
-    /// limits hard under the 20:1 hull-to-leg mass ratio (see the tests).
+    /// Gauss–Seidel passes per solver iteration (rapier's default 1; calibrated 8). More
+    /// passes let a motor move a leg against the hull's weight (a 20:1 mass ratio) as
+    /// far as Box2D's 180 velocity iterations do; fewer than 4 let the joint limits give
+    /// way (see the tests).
     pub pgs_iterations: usize,
+    /// Where the walkers start (see [`Spawn`]).
+    pub spawn: Spawn,
+    /// Further solver settings, for calibration studies.
+    pub tuning: SolverTuning,
+}
+
+/// Rapier settings a calibration study varies (`multiwalker --solver key=value,...`);
+/// `None` keeps rapier's default. What each did to the fidelity suite:
+/// `results/fidelity/REPORT.md`.
+#[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct SolverTuning {
+    /// Contacts between moving bodies: natural frequency (Hz), damping ratio.
+    pub contact: Option<(f32, f32)>,
+    /// Contacts with the terrain.
+    pub static_contact: Option<(f32, f32)>,
+    /// The joints' positional constraints and limits.
+    pub joint: Option<(f32, f32)>,
+    pub warmstart_joints: Option<bool>,
+    pub stabilization_iterations: Option<usize>,
+    pub friction_in_bias_pass: Option<bool>,
+    pub contact_recycling: Option<bool>,
+    pub max_corrective_velocity: Option<f32>,
+    pub prediction_distance: Option<f32>,
+    /// Box2D's rule for joint limits, with this slop (rad): a limit acts in a step
+    /// only if the joint starts the step at or past it, so a fast joint overshoots.
+    pub late_limits: Option<f32>,
+}
+
+impl SolverTuning {
+    /// Sets one setting from `key=value` text, naming what is wrong.
+    pub fn set(&mut self, key: &str, value: &str) -> Result<(), String> {
+        let float = || {
+            value
+                .parse::<f32>()
+                .map_err(|_| format!("{key}: {value:?} is not a number"))
+        };
+        let pair = || -> Result<(f32, f32), String> {
+            let (a, b) = value
+                .split_once('/')
+                .ok_or_else(|| format!("{key}: {value:?} is not HZ/DAMPING"))?;
+            let parse = |x: &str| {
+                x.parse::<f32>()
+                    .map_err(|_| format!("{key}: {x:?} is not a number"))
+            };
+            Ok((parse(a)?, parse(b)?))
+        };
+        let flag = || match value {
+            "1" | "true" => Ok(true),
+            "0" | "false" => Ok(false),
+            _ => Err(format!("{key}: {value:?} is not true or false")),
+        };
+        match key {
+            "contact" => self.contact = Some(pair()?),
+            "static_contact" => self.static_contact = Some(pair()?),
+            "joint" => self.joint = Some(pair()?),
+            "warmstart_joints" => self.warmstart_joints = Some(flag()?),
+            "stabilization_iterations" => {
+                self.stabilization_iterations = Some(
+                    value
+                        .parse()
+                        .map_err(|_| format!("{key}: {value:?} is not a count"))?,
+                )
+            }
+            "friction_in_bias_pass" => self.friction_in_bias_pass = Some(flag()?),
+            "contact_recycling" => self.contact_recycling = Some(flag()?),
+            "max_corrective_velocity" => self.max_corrective_velocity = Some(float()?),
+            "prediction_distance" => self.prediction_distance = Some(float()?),
+            "late_limits" => self.late_limits = Some(float()?),
+            _ => return Err(format!("unknown solver setting {key:?}")),
+        }
+        Ok(())
+    }
+
+    fn apply(&self, p: &mut IntegrationParameters) {
+        if let Some((hz, damping)) = self.contact {
+            p.contact_softness = SpringCoefficients::new(hz, damping);
+        }
+        if let Some((hz, damping)) = self.static_contact {
+            p.static_contact_softness = SpringCoefficients::new(hz, damping);
+        }
+        if let Some(v) = self.warmstart_joints {
+            p.warmstart_joints = v;
+        }
+        if let Some(v) = self.stabilization_iterations {
+            p.num_internal_stabilization_iterations = v;
+        }
+        if let Some(v) = self.friction_in_bias_pass {
+            p.friction_in_bias_pass = v;
+        }
+        if let Some(v) = self.contact_recycling {
+            p.contact_recycling = v;
+        }
+        if let Some(v) = self.max_corrective_velocity {
+            p.normalized_max_corrective_velocity = v;
+        }
+        if let Some(v) = self.prediction_distance {
+            p.normalized_prediction_distance = v;
+        }
+    }
+
+    fn apply_to_joint(&self, joint: &mut GenericJoint) {
+        if let Some((hz, damping)) = self.joint {
+            joint.softness = SpringCoefficients::new(hz, damping);
+        }
+    }
+}
+
+/// Where the walkers start.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+pub enum Spawn {
+    /// Straight legs hanging from the hull, the hull raised to the hip anchors (the
+    /// legs where PettingZoo creates them): the walker drops 0.27 m onto its feet.
+    Lifted,
+    /// The pose Box2D's position solver makes of PettingZoo's spawn in its first two
+    /// steps ([`SETTLED`]): feet on the ground, knees bent, at rest.
+    Settled,
 }
 
 impl MultiwalkerParams {
@@ -111,8 +258,10 @@ impl MultiwalkerParams {
             forward_reward: 5.0,
             fall_reward: -10.0,
             terminate_reward: -100.0,
-            solver_iterations: 4,
-            pgs_iterations: 4,
+            solver_iterations: 3,
+            pgs_iterations: 8,
+            spawn: Spawn::Settled,
+            tuning: SolverTuning::default(),
         }
     }
 
@@ -213,8 +362,39 @@ impl Multiwalker {
         (angle, b2.angvel() - b1.angvel())
     }
 
+    /// Box2D's limit rule ([`SolverTuning::late_limits`]): a joint's limits hold during
+    /// a step only when the step starts with the joint at or past one of them.
+    fn arm_limits_late(&mut self, slop: f32) {
+        for w in 0..self.walkers.len() {
+            for j in 0..4 {
+                let (angle, _) = self.joint_state(w, j);
+                let [lo, hi] = if j.is_multiple_of(2) {
+                    HIP_LIMITS
+                } else {
+                    KNEE_LIMITS
+                };
+                let handle = self.walkers[w].joints[j];
+                let joint = self
+                    .world
+                    .impulse_joints
+                    .get_mut(handle, true)
+                    .expect("walker joint");
+                if angle <= lo || angle >= hi {
+                    joint
+                        .data
+                        .set_limits(JointAxis::AngX, [lo - slop, hi + slop]);
+                } else {
+                    joint.data.limit_axes.remove(JointAxesMask::ANG_X);
+                }
+            }
+        }
+    }
+
     /// Sets the motors of every walker from `actions` (N × 4).
     fn apply_actions(&mut self, actions: &[f32]) {
+        if let Some(slop) = self.params.tuning.late_limits {
+            self.arm_limits_late(slop);
+        }
         for (w, walker) in self.walkers.iter().enumerate() {
             for (j, &handle) in walker.joints.iter().enumerate() {
                 let a = actions[4 * w + j].clamp(-1.0, 1.0);

@@ -3,8 +3,15 @@ use crate::controllers::hold;
 use rand::{Rng, SeedableRng};
 
 fn env(seed: u64, n: usize) -> (Multiwalker, ChaCha8Rng) {
+    env_spawned(seed, n, MultiwalkerParams::paper(n).spawn)
+}
+
+fn env_spawned(seed: u64, n: usize, spawn: Spawn) -> (Multiwalker, ChaCha8Rng) {
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
-    let mut m = Multiwalker::new(MultiwalkerParams::paper(n));
+    let mut m = Multiwalker::new(MultiwalkerParams {
+        spawn,
+        ..MultiwalkerParams::paper(n)
+    });
     m.reset(&mut rng);
     (m, rng)
 }
@@ -62,9 +69,9 @@ fn joint_angles_stay_inside_their_limits_under_random_actions() {
 
 #[test]
 fn unloaded_joint_reaches_its_commanded_speed_within_a_few_steps() {
-    // At spawn the walkers hang in the air for about half a second: no load on the legs.
+    // Lifted, the walkers fall for a quarter of a second: no load on the legs.
     for (j, target) in [(0usize, SPEED_HIP), (1, -SPEED_KNEE), (3, -SPEED_KNEE)] {
-        let (mut m, _) = env(2, 3);
+        let (mut m, _) = env_spawned(2, 3, Spawn::Lifted);
         let mut a = vec![0.0f32; 12];
         a[j] = target.signum();
         let mut reached = None;
@@ -129,13 +136,72 @@ fn package_on_the_ground_ends_the_episode_with_minus_100_for_everyone() {
     }
 }
 
+/// The settled spawn is Box2D's pose after its first two steps ([`SETTLED`]): every
+/// walker's joints read its angles, the hull is at rest at its height and angle, the
+/// legs hang together (each joint's anchors coincide) and the feet stand on the terrain,
+/// none below it.
+#[test]
+fn settled_spawn_is_box2ds_pose_with_the_feet_on_the_ground() {
+    for n in [3, 6] {
+        let (m, _) = env_spawned(1, n, Spawn::Settled);
+        let mut obs = [f32::NAN; 17];
+        for w in 0..n {
+            m.observe(w, &mut obs);
+            let angles = [obs[4], obs[6] - 1.0, obs[9], obs[11] - 1.0];
+            for (j, (&a, &expected)) in angles.iter().zip(&SETTLED.joints).enumerate() {
+                assert!(
+                    (a - expected).abs() < 1e-4,
+                    "walker {w} joint {j}: {a} vs {expected}"
+                );
+            }
+            assert!(
+                (obs[0] - SETTLED.hull_angle).abs() < 1e-5,
+                "hull angle {}",
+                obs[0]
+            );
+            for i in [1, 2, 3, 5, 7, 10, 12] {
+                assert_eq!(obs[i], 0.0, "walker {w}: value {i} is a speed, at rest");
+            }
+            let (x, y, _) = m.hull_position(w);
+            assert!((y - TERRAIN_HEIGHT - SETTLED.hull_dy).abs() < 1e-5);
+            assert!((x - Multiwalker::spawn_hull_x(w) - SETTLED.hull_dx).abs() < 1e-5);
+            let walker = &m.walkers[w];
+            for (j, &handle) in walker.joints.iter().enumerate() {
+                let joint = m.world.impulse_joints.get(handle).unwrap();
+                let (b1, b2) = (
+                    &m.world.bodies[joint.body1()],
+                    &m.world.bodies[joint.body2()],
+                );
+                let a1 = b1.position() * joint.data.local_frame1.translation;
+                let a2 = b2.position() * joint.data.local_frame2.translation;
+                assert!(
+                    (a1 - a2).length() < 1e-5,
+                    "walker {w} joint {j}: anchors {a1:?} {a2:?}"
+                );
+            }
+            let lowest = [1usize, 3]
+                .iter()
+                .map(|&leg| {
+                    let c = &m.world.colliders[walker.leg_colliders[leg]];
+                    c.compute_aabb().mins.y
+                })
+                .fold(f32::MAX, f32::min);
+            let above = lowest - TERRAIN_HEIGHT;
+            assert!(
+                (0.0..0.08).contains(&above),
+                "walker {w}: lowest foot {above} m above the terrain"
+            );
+        }
+    }
+}
+
 /// The 17 values at spawn, as PettingZoo's `multiwalker_v9` gives them with its sensor
 /// noise off (`world/tests/pettingzoo_spawn.py`, pettingzoo 1.24.3 on box2d-py 2.3.5,
 /// its 31 values less lidar and neighbours): at rest, hips at their reference angle,
 /// knees at 0 (so + 1), no ground contact, the package's centre over the middle
 /// walker at a height of 0.0826 (N = 3) / 0.0413 (N = 6) package lengths.
 #[test]
-fn spawn_observation_is_pettingzoos() {
+fn lifted_spawn_observation_is_pettingzoos() {
     let pettingzoo: [(usize, &[f32]); 2] = [
         (3, &[0.340278, 0.0, -0.340278]),
         (
@@ -148,7 +214,7 @@ fn spawn_observation_is_pettingzoos() {
     let package_y = [0.082639f32, 0.041319];
     for (k, (n, package_x)) in pettingzoo.into_iter().enumerate() {
         for seed in [1, 2] {
-            let (m, _) = env(seed, n);
+            let (m, _) = env_spawned(seed, n, Spawn::Lifted);
             let mut obs = [f32::NAN; 17];
             for (w, px) in package_x.iter().enumerate() {
                 m.observe(w, &mut obs);
@@ -411,13 +477,16 @@ fn same_seed_same_actions_same_trajectory() {
     assert_eq!(run(), run());
 }
 
+/// The standing PD law keeps the walkers up with the package for 150 steps, as on
+/// PettingZoo's Box2D, where 95 % of its episodes last longer (the median 330 steps;
+/// `results/fidelity/REPORT.md`).
 #[test]
-fn pd_hold_keeps_three_walkers_standing_with_the_package_for_300_steps() {
+fn pd_hold_keeps_three_walkers_standing_with_the_package_for_150_steps() {
     for seed in 1..=5 {
         let (mut m, _) = env(seed, 3);
         let mut obs = [0.0f32; 17];
         let mut a = [0.0f32; 12];
-        for t in 0..300 {
+        for t in 0..150 {
             for w in 0..3 {
                 m.observe(w, &mut obs);
                 a[4 * w..4 * w + 4].copy_from_slice(&hold(&obs));
@@ -474,4 +543,48 @@ fn snapshot_restore_continues_identically() {
     a.observe(1, &mut oa);
     b.observe(1, &mut ob);
     assert_eq!(oa, ob);
+}
+
+#[test]
+fn solver_settings_parse_and_name_what_is_wrong() {
+    let mut t = SolverTuning::default();
+    t.set("static_contact", "120/1").unwrap();
+    t.set("warmstart_joints", "true").unwrap();
+    t.set("late_limits", "0.035").unwrap();
+    assert_eq!(t.static_contact, Some((120.0, 1.0)));
+    assert_eq!(t.warmstart_joints, Some(true));
+    assert_eq!(t.late_limits, Some(0.035));
+    let err = |k: &str, v: &str| SolverTuning::default().set(k, v).unwrap_err();
+    assert!(err("contact", "30").contains("HZ/DAMPING"));
+    assert!(err("warmstart_joints", "yes").contains("true or false"));
+    assert!(err("gravity", "1").contains("unknown solver setting \"gravity\""));
+}
+
+/// Box2D's limit rule lets a joint driven fast into its limit overshoot within a step
+/// and holds it back from the next; rapier's own limits never let it past.
+#[test]
+fn late_limits_let_a_fast_knee_overshoot_as_box2d_does() {
+    let overshoot = |late: Option<f32>| {
+        let mut m = Multiwalker::new(MultiwalkerParams {
+            spawn: Spawn::Lifted,
+            tuning: SolverTuning {
+                late_limits: late,
+                ..SolverTuning::default()
+            },
+            ..MultiwalkerParams::paper(3)
+        });
+        m.reset(&mut ChaCha8Rng::seed_from_u64(1));
+        let mut a = [0.0f32; 12];
+        let mut worst = f32::MIN;
+        for t in 0..12 {
+            // In the air: bend the left knee for 4 steps, then straighten it at full torque.
+            a[1] = if t < 4 { -1.0 } else { 1.0 };
+            m.step_detailed(&a);
+            worst = worst.max(m.joint_state(0, 1).0 - KNEE_LIMITS[1]);
+        }
+        worst
+    };
+    let (hard, late) = (overshoot(None), overshoot(Some(0.0)));
+    assert!(hard < 0.02, "rapier's limit let the knee {hard} rad past");
+    assert!(late > 0.04, "late limits held the knee within {late} rad");
 }
