@@ -554,7 +554,7 @@ fn solver_settings_parse_and_name_what_is_wrong() {
     assert_eq!(t.static_contact, Some((120.0, 1.0)));
     assert_eq!(t.warmstart_joints, Some(true));
     assert_eq!(t.late_limits, Some(0.035));
-    let err = |k: &str, v: &str| SolverTuning::default().set(k, v).unwrap_err();
+    let err = |k: &str, v: &str| SolverTuning::default().set(k, v).unwrap_err().to_string();
     assert!(err("contact", "30").contains("HZ/DAMPING"));
     assert!(err("warmstart_joints", "yes").contains("true or false"));
     assert!(err("gravity", "1").contains("unknown solver setting \"gravity\""));
