@@ -25,43 +25,9 @@ use protocol::services::{create_node, Ipc, PortCounts, Services};
 use zenoh::Wait;
 
 use crate::inbound::{Inbound, InboundThread};
-use crate::plan::{config_hash, Key, Keys, Kind, Plan};
+use crate::plan::{config_hash, zenoh_config, Key, Keys, Kind, Plan};
 use crate::wire::encode;
 use crate::{Failure, LinkStats, Shared, STATS_HEADER};
-
-/// The Zenoh config of host `plan.host`: peer mode, no multicast scouting (only the
-/// configured endpoints), and a lease past `peer_silence_s`, so that a partition the
-/// processes would survive does not end the link first.
-fn zenoh_config(config: &protocol::Config, plan: &Plan) -> Result<zenoh::Config, Failure> {
-    let host = &config.hosts[&plan.host];
-    let list = |v: &[String]| {
-        format!(
-            "[{}]",
-            v.iter()
-                .map(|e| format!("{e:?}"))
-                .collect::<Vec<_>>()
-                .join(",")
-        )
-    };
-    let lease_ms = ((config.timeouts.peer_silence_s + 5.0) * 1000.0) as u64;
-    let mut z = zenoh::Config::default();
-    for (key, value) in [
-        ("mode", "\"peer\"".to_string()),
-        ("listen/endpoints", list(&host.listen)),
-        ("connect/endpoints", list(&host.connect)),
-        ("scouting/multicast/enabled", "false".into()),
-        ("transport/link/tx/lease", lease_ms.to_string()),
-        // Retry quickly: the other host may start a moment later.
-        (
-            "connect/retry",
-            "{period_init_ms: 100, period_max_ms: 500, period_increase_factor: 2}".into(),
-        ),
-    ] {
-        z.insert_json5(key, &value)
-            .map_err(|e| Failure::zenoh(&format!("config {key} = {value}"), e))?;
-    }
-    Ok(z)
-}
 
 /// The stand-in ports that read: one subscriber per remote reader of each service.
 #[derive(Default)]

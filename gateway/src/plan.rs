@@ -1,5 +1,6 @@
 //! What one host's gateway mirrors, decided from the config alone (no IPC): which roles
-//! are here and which are remote, which samples leave this host, and the Zenoh keys.
+//! are here and which are remote, which samples leave this host, the Zenoh keys and the
+//! Zenoh session's config.
 //!
 //! Every remote role gets a stand-in on this host: the ports that role would open (the
 //! table in `protocol::ports`), so that the local processes see a whole deployment, and
@@ -9,6 +10,8 @@
 use protocol::config::ConfigError;
 use protocol::peers::Role;
 use protocol::Config;
+
+use crate::Failure;
 
 /// A service whose samples cross hosts.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord)]
@@ -227,6 +230,40 @@ pub fn config_hash(config: &Config) -> String {
         "{:016x}",
         protocol::services::fnv1a(config.to_toml().as_bytes())
     )
+}
+
+/// The Zenoh config of host `plan.host`: peer mode, no multicast scouting (only the
+/// configured endpoints), and a lease past `peer_silence_s`, so that a partition the
+/// processes would survive does not end the link first.
+pub(crate) fn zenoh_config(config: &Config, plan: &Plan) -> Result<zenoh::Config, Failure> {
+    let host = &config.hosts[&plan.host];
+    let list = |v: &[String]| {
+        format!(
+            "[{}]",
+            v.iter()
+                .map(|e| format!("{e:?}"))
+                .collect::<Vec<_>>()
+                .join(",")
+        )
+    };
+    let lease_ms = ((config.timeouts.peer_silence_s + 5.0) * 1000.0) as u64;
+    let mut z = zenoh::Config::default();
+    for (key, value) in [
+        ("mode", "\"peer\"".to_string()),
+        ("listen/endpoints", list(&host.listen)),
+        ("connect/endpoints", list(&host.connect)),
+        ("scouting/multicast/enabled", "false".into()),
+        ("transport/link/tx/lease", lease_ms.to_string()),
+        // Retry quickly: the other host may start a moment later.
+        (
+            "connect/retry",
+            "{period_init_ms: 100, period_max_ms: 500, period_increase_factor: 2}".into(),
+        ),
+    ] {
+        z.insert_json5(key, &value)
+            .map_err(|e| Failure::zenoh(&format!("config {key} = {value}"), e))?;
+    }
+    Ok(z)
 }
 
 #[cfg(test)]
