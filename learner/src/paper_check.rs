@@ -92,7 +92,6 @@ fn floats(t: &Tensor) -> Vec<f32> {
 fn compare(switched_back: &[&str]) -> Deviation {
     tch::set_num_threads(1);
     let f = fixture();
-    let get = |k: &str| f.get(k).unwrap_or_else(|| panic!("fixture lacks {k}"));
     let cfg = paper_config(switched_back);
     let shape = Shape {
         n_envs: E,
@@ -103,33 +102,55 @@ fn compare(switched_back: &[&str]) -> Deviation {
     let mut learner = Learner::new(&cfg, shape, 1_000, 1, 0).expect("learner");
     load_weights(&learner, &f);
     if let Some(vn) = &mut learner.value_norm {
-        tch::no_grad(|| vn.stats.copy_(get("before/value_norm")));
+        tch::no_grad(|| vn.stats.copy_(get(&f, "before/value_norm")));
     }
-    let mut dev = Deviation::default();
-    let net = &learner.net;
+    let acting = acting_deviation(&learner, &f);
+    let chunks = chunks_deviation(&learner, &f);
+    let returns = load_rollout(&mut learner, &f);
+    Deviation {
+        acting,
+        chunks,
+        returns,
+        update: update_deviation(&mut learner, &f),
+    }
+}
 
-    // Acting: step by step from the stored states.
-    let obs = get("rollout/obs");
-    let (h_actor, h_critic) = (get("rollout/h_actor"), get("rollout/h_critic"));
+/// The fixture's tensor `key`.
+fn get<'a>(f: &'a HashMap<String, Tensor>, key: &str) -> &'a Tensor {
+    f.get(key).unwrap_or_else(|| panic!("fixture lacks {key}"))
+}
+
+/// Acting, step by step from the stored recurrent states: means, log-stds, values and
+/// the next states of actor and critic.
+fn acting_deviation(learner: &Learner, f: &HashMap<String, Tensor>) -> f64 {
+    let net = &learner.net;
+    let obs = get(f, "rollout/obs");
+    let (h_actor, h_critic) = (get(f, "rollout/h_actor"), get(f, "rollout/h_critic"));
+    let mut worst = 0.0f64;
     tch::no_grad(|| {
         for t in 0..T as i64 {
             let x = obs.get(t);
             let (policy, next_actor) = net.policy_step(&x, &h_actor.get(t));
             let (value, next_critic) = net.value_step(&x, &h_critic.get(t));
             for (mine, theirs) in [
-                (&policy.mean, get("step/mean").get(t)),
-                (&policy.log_std_rows(), get("step/log_std").get(t)),
-                (&value, get("step/value").get(t)),
-                (&next_actor, get("step/h_actor").get(t)),
-                (&next_critic, get("step/h_critic").get(t)),
+                (&policy.mean, get(f, "step/mean").get(t)),
+                (&policy.log_std_rows(), get(f, "step/log_std").get(t)),
+                (&value, get(f, "step/value").get(t)),
+                (&next_actor, get(f, "step/h_actor").get(t)),
+                (&next_critic, get(f, "step/h_critic").get(t)),
             ] {
-                dev.acting = dev.acting.max(max_abs(mine, &theirs));
+                worst = worst.max(max_abs(mine, &theirs));
             }
         }
     });
+    worst
+}
 
-    // Chunks: unit s·E + e holds steps s·L.. of instance e, step-major.
-    let masks = get("rollout/masks");
+/// The rollout cut into chunks of L steps (unit s·E + e holds steps s·L.. of instance
+/// e, step-major): log-probabilities of the taken actions, entropy and values over the
+/// chunks, from each chunk's stored first state.
+fn chunks_deviation(learner: &Learner, f: &HashMap<String, Tensor>) -> f64 {
+    let net = &learner.net;
     let units: Vec<(i64, i64)> = (0..(T / L) as i64)
         .flat_map(|s| (0..E as i64).map(move |e| (s, e)))
         .collect();
@@ -147,30 +168,36 @@ fn compare(switched_back: &[&str]) -> Deviation {
             .collect();
         Tensor::stack(&parts, 0)
     };
-    let actions = get("rollout/actions");
     tch::no_grad(|| {
-        let x = chunked(&obs.narrow(0, 0, T as i64));
-        let keep = chunked(&masks.narrow(0, 0, T as i64));
-        let policy = net.policy_sequences(&x, &starts(h_actor), &keep);
-        let values = net.value_sequences(&x, &starts(h_critic), &keep);
-        let taken = chunked(actions).reshape([-1, A as i64]);
+        let x = chunked(&get(f, "rollout/obs").narrow(0, 0, T as i64));
+        let keep = chunked(&get(f, "rollout/masks").narrow(0, 0, T as i64));
+        let policy = net.policy_sequences(&x, &starts(get(f, "rollout/h_actor")), &keep);
+        let values = net.value_sequences(&x, &starts(get(f, "rollout/h_critic")), &keep);
+        let taken = chunked(get(f, "rollout/actions")).reshape([-1, A as i64]);
         let lp = crate::distribution::gaussian_log_prob(&taken, &policy.mean, &policy.log_std);
-        dev.chunks = max_abs(&lp, get("chunks/log_probs"))
-            .max(max_abs(&policy.entropy(), get("chunks/entropy")))
-            .max(max_abs(&values, get("chunks/values")));
-    });
+        max_abs(&lp, get(f, "chunks/log_probs"))
+            .max(max_abs(&policy.entropy(), get(f, "chunks/entropy")))
+            .max(max_abs(&values, get(f, "chunks/values")))
+    })
+}
 
-    // The rollout as the paper's buffer held it, then one update.
+/// Puts the rollout into the learner as the paper's buffer held it (inputs, actions,
+/// log-probabilities, values, rewards, dones, recurrent states) with the paper code's
+/// chunk order of each epoch; returns how far this learner's returns are from the
+/// fixture's (0 for a learner without recurrence, which the fixture does not check).
+fn load_rollout(learner: &mut Learner, f: &HashMap<String, Tensor>) -> f64 {
+    let obs = get(f, "rollout/obs");
+    let (h_actor, h_critic) = (get(f, "rollout/h_actor"), get(f, "rollout/h_critic"));
     let r = &mut learner.rollout;
     r.inputs = floats(&obs.narrow(0, 0, T as i64));
-    r.actions = floats(actions);
-    r.log_probs = floats(&get("rollout/log_probs").sum_dim_intlist(-1, false, Kind::Float));
+    r.actions = floats(get(f, "rollout/actions"));
+    r.log_probs = floats(&get(f, "rollout/log_probs").sum_dim_intlist(-1, false, Kind::Float));
     if !r.log_probs_dims.is_empty() {
-        r.log_probs_dims = floats(get("rollout/log_probs"));
+        r.log_probs_dims = floats(get(f, "rollout/log_probs"));
     }
-    r.values = floats(get("rollout/values"));
-    r.rewards = floats(get("rollout/rewards"));
-    r.dones = floats(&masks.narrow(0, 1, T as i64))
+    r.values = floats(get(f, "rollout/values"));
+    r.rewards = floats(get(f, "rollout/rewards"));
+    r.dones = floats(&get(f, "rollout/masks").narrow(0, 1, T as i64))
         .iter()
         .map(|&m| m == 0.0)
         .collect();
@@ -178,21 +205,22 @@ fn compare(switched_back: &[&str]) -> Deviation {
     learner.memory.rollout_actor = floats(&h_actor.narrow(0, 0, T as i64));
     learner.memory.rollout_critic = floats(&h_critic.narrow(0, 0, T as i64));
     learner.memory.critic = floats(&h_critic.get(T as i64));
+    let mut returns_deviation = 0.0;
     if learner.net.recurrent() {
         let mut values = learner.rollout.values.clone();
-        let mut last = floats(get("rollout/next_value"));
+        let mut last = floats(get(f, "rollout/next_value"));
         if let Some(vn) = &learner.value_norm {
             vn.denormalize(&mut values);
             vn.denormalize(&mut last);
         }
         let r = &learner.rollout;
         let (_, returns) = gae(&r.rewards, &values, &r.dones, &last, 0.99, 0.95);
-        dev.returns = max_abs(&Tensor::from_slice(&returns), get("rollout/returns"));
+        returns_deviation = max_abs(&Tensor::from_slice(&returns), get(f, "rollout/returns"));
     }
     // The paper code's chunk order of each epoch: its chunk c (instances end to end) is
     // step c mod S of instance c / S, this learner's unit (c mod S)·E + c / S.
     let s = (T / L) as i64;
-    let orders = get("update/chunk_orders");
+    let orders = get(f, "update/chunk_orders");
     learner.replay_orders = (0..orders.size()[0])
         .map(|epoch| {
             Vec::<i64>::try_from(orders.get(epoch))
@@ -202,14 +230,18 @@ fn compare(switched_back: &[&str]) -> Deviation {
                 .collect()
         })
         .collect();
-    let next_x = obs.get(T as i64).to_kind(Kind::Float);
+    returns_deviation
+}
+
+/// One update on the loaded rollout: how far every parameter and the value
+/// normaliser's state end from the fixture's `after/` (infinite for a learner without
+/// a normaliser, the fixture's having moved).
+fn update_deviation(learner: &mut Learner, f: &HashMap<String, Tensor>) -> f64 {
+    let next_x = get(f, "rollout/obs").get(T as i64).to_kind(Kind::Float);
     learner.update(&next_x);
-    for (prefix, vs) in [
-        ("actor", &learner.net.actor_vs),
-        ("critic", &learner.net.critic_vs),
-    ] {
+    let mut worst = 0.0f64;
+    for vs in [&learner.net.actor_vs, &learner.net.critic_vs] {
         for (name, t) in vs.variables() {
-            let _ = prefix;
             if let Some(theirs) = f.get(&format!("after/{}", name.replace('.', "/"))) {
                 let d = max_abs(&t.detach(), theirs);
                 if std::env::var("PAPER_CHECK_DEBUG").is_ok() {
@@ -220,16 +252,14 @@ fn compare(switched_back: &[&str]) -> Deviation {
                         max_abs(&t.detach(), &f[&key])
                     );
                 }
-                dev.update = dev.update.max(d);
+                worst = worst.max(d);
             }
         }
     }
-    if let Some(vn) = &learner.value_norm {
-        dev.update = dev.update.max(max_abs(&vn.stats, get("after/value_norm")));
-    } else {
-        dev.update = f64::INFINITY; // the fixture's normaliser moved; this one has none
+    match &learner.value_norm {
+        Some(vn) => worst.max(max_abs(&vn.stats, get(f, "after/value_norm"))),
+        None => f64::INFINITY,
     }
-    dev
 }
 
 /// Copies the fixture's `before/` weights into the learner's variables of the same
