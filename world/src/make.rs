@@ -6,6 +6,7 @@ use protocol::config::{Config, EnvKind, Physics};
 use crate::coverage::Coverage;
 use crate::env::{EnvError, Environment};
 use crate::formation::Formation;
+use crate::multiwalker::{Multiwalker, MultiwalkerParams};
 
 /// Builds one instance of the configured environment. Only `physics = "box2d"` can
 /// fail (its Python server may not start); the message says why.
@@ -13,12 +14,16 @@ pub fn make_env(config: &Config) -> Result<Box<dyn Environment>, EnvError> {
     Ok(match (config.env, config.physics) {
         (EnvKind::Coverage, _) => Box::new(Coverage::new(config.n_agents, config.n_landmarks())),
         (EnvKind::Formation, _) => Box::new(Formation::new(config.n_agents)),
-        (EnvKind::Multiwalker, Physics::Rapier) => Box::new(crate::multiwalker::Multiwalker::new(
-            crate::multiwalker::MultiwalkerParams {
+        (EnvKind::Multiwalker, Physics::Rapier) => Box::new(Multiwalker::new(MultiwalkerParams {
+            forward_reward: config.forward_reward as f32,
+            ..MultiwalkerParams::paper(config.n_agents)
+        })),
+        (EnvKind::Multiwalker, Physics::RapierUncalibrated) => {
+            Box::new(Multiwalker::new(MultiwalkerParams {
                 forward_reward: config.forward_reward as f32,
-                ..crate::multiwalker::MultiwalkerParams::paper(config.n_agents)
-            },
-        )),
+                ..MultiwalkerParams::uncalibrated(config.n_agents)
+            }))
+        }
         (EnvKind::Multiwalker, Physics::Box2d) => Box::new(
             crate::multiwalker_box2d::Box2dMultiwalker::new(
                 config.n_agents,
@@ -61,6 +66,31 @@ mod tests {
             let mut obs = vec![f32::NAN; d.obs];
             instance.observe(1, &mut obs);
             assert!(obs.iter().all(|v| v.is_finite()), "{env}: {obs:?}");
+        }
+    }
+
+    /// `physics` picks the port's settings: the calibrated one starts from Box2D's
+    /// settled pose (knees bent), the uncalibrated one with straight legs (knees at 0,
+    /// the observation's +1).
+    #[test]
+    fn physics_picks_the_calibrated_or_the_uncalibrated_port() {
+        for (physics, knee) in [
+            ("rapier", crate::multiwalker::SETTLED.joints[1]),
+            ("rapier_uncalibrated", 0.0),
+        ] {
+            let toml = format!(
+                "env = \"multiwalker\"\nn_agents = 3\nn_envs = 1\nsteps = 10\nmethod = \"priority\"\nslots = 1\nphysics = \"{physics}\"\n[policy]\nkind = \"random\"\n"
+            );
+            let config = Config::from_toml(&toml, "t", &[]).unwrap();
+            let mut instance = make_env(&config).unwrap();
+            instance.reset(&mut ChaCha8Rng::seed_from_u64(3));
+            let mut obs = vec![f32::NAN; dims(&config).obs];
+            instance.observe(0, &mut obs);
+            assert!(
+                (obs[6] - 1.0 - knee).abs() < 1e-4,
+                "{physics}: knee {}",
+                obs[6] - 1.0
+            );
         }
     }
 }

@@ -187,3 +187,21 @@ fn progress_line_reads_like_a_sentence() {
     assert_eq!(human_duration(42.0), "42 s");
     assert_eq!(human_duration(601.0), "11 min");
 }
+
+/// Every experiment file the project ships loads: its configs exist, its overrides and
+/// its learning set are valid for each of them.
+#[test]
+fn every_shipped_experiment_file_loads() {
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("experiments");
+    let root = temp("shipped");
+    let mut n = 0;
+    for entry in std::fs::read_dir(&dir).unwrap() {
+        let path = entry.unwrap().path();
+        if path.extension().is_some_and(|e| e == "toml") {
+            let e = load(&path, &root, &[]).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+            assert!(!e.runs.is_empty(), "{}", path.display());
+            n += 1;
+        }
+    }
+    assert!(n >= 20, "{n} experiment files");
+}

@@ -62,9 +62,13 @@ impl EnvKind {
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum Physics {
-    /// This project's port on rapier2d, in the world process.
+    /// This project's port on rapier2d, in the world process, calibrated against
+    /// PettingZoo's Box2D (the settled spawn, 3 × 8 solver passes).
     #[default]
     Rapier,
+    /// The port as it was before its calibration (straight legs lifted to the hip
+    /// anchors, 4 × 4 solver passes): the physics of the studies made before it.
+    RapierUncalibrated,
     /// PettingZoo's multiwalker_v9 on Box2D 2.3.10, a Python process per instance.
     Box2d,
 }
@@ -72,6 +76,15 @@ pub enum Physics {
 impl Physics {
     fn is_rapier(&self) -> bool {
         *self == Physics::Rapier
+    }
+
+    /// The config's spelling.
+    pub fn name(&self) -> &'static str {
+        match self {
+            Physics::Rapier => "rapier",
+            Physics::RapierUncalibrated => "rapier_uncalibrated",
+            Physics::Box2d => "box2d",
+        }
     }
 }
 
@@ -226,8 +239,9 @@ pub struct Config {
     #[serde(default = "default_forward_reward")]
     pub forward_reward: f64,
     /// Multiwalker only: the physics engine. `rapier` (default): this project's port on
-    /// rapier2d. `box2d`: PettingZoo's own multiwalker_v9 on pybox2d, one Python process
-    /// per instance (`launch/setup-box2d.sh` installs it), to tell the two physics apart.
+    /// rapier2d, calibrated against Box2D; `rapier_uncalibrated`: the port before that.
+    /// `box2d`: PettingZoo's own multiwalker_v9 on pybox2d, one Python process per
+    /// instance (`launch/setup-box2d.sh` installs it), to tell the two physics apart.
     #[serde(default, skip_serializing_if = "Physics::is_rapier")]
     pub physics: Physics,
     /// Threads the world steps its E instances on; 0 (default) picks: Multiwalker uses

@@ -96,6 +96,10 @@ fn every_documented_key_refuses_a_bad_value_naming_it() {
             &["physics=\"box2d\""],
             "physics = \"box2d\" with env = \"coverage\": only multiwalker has another physics engine",
         ),
+        (
+            &["physics=\"rapier_uncalibrated\""],
+            "physics = \"rapier_uncalibrated\" with env = \"coverage\"",
+        ),
         (&["landmarks=0"], "landmarks"),
         (&["policy.kind=\"oracle\""], "unknown variant `oracle`"),
         (&["learn.hidden=0"], "learn.hidden = 0"),

@@ -79,9 +79,10 @@ impl Config {
                 self.forward_reward
             ));
         }
-        if self.physics == Physics::Box2d && self.env != EnvKind::Multiwalker {
+        if self.physics != Physics::Rapier && self.env != EnvKind::Multiwalker {
             return bad(format!(
-                "physics = \"box2d\" with env = \"{}\": only multiwalker has another physics engine",
+                "physics = \"{}\" with env = \"{}\": only multiwalker has another physics engine",
+                self.physics.name(),
                 self.env.name()
             ));
         }

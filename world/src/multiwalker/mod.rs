@@ -57,7 +57,7 @@
 use rand_chacha::ChaCha8Rng;
 use rapier2d::prelude::*;
 
-use crate::env::{Dims, Environment, EpisodeFacts};
+use crate::env::{Dims, EnvError, Environment, EpisodeFacts};
 
 mod build;
 pub mod render;
@@ -96,6 +96,9 @@ pub const HIP_LIMITS: [f32; 2] = [-0.8, 1.1];
 pub const KNEE_LIMITS: [f32; 2] = [-1.6, -0.1];
 /// Extra height of the joint-consistent spawn (see the module docs).
 const SPAWN_LIFT: f32 = -2.0 * LEG_DOWN;
+/// The first value of a snapshot: bumped when the state's layout changes. Snapshots
+/// before the calibration began with the walker count (2 to 16), never this.
+const SNAPSHOT_FORMAT: u32 = 1_000_002;
 /// Velocity-motor damping factor: large, so the soft motor acts like Box2D's hard one.
 const MOTOR_FACTOR: f32 = 1.0e4;
 
@@ -131,6 +134,17 @@ impl MultiwalkerParams {
             pgs_iterations: 8,
             spawn: Spawn::Settled,
             tuning: SolverTuning::default(),
+        }
+    }
+
+    /// The port before its calibration against Box2D (`physics = "rapier_uncalibrated"`):
+    /// the lifted spawn and 4 × 4 solver passes.
+    pub fn uncalibrated(n_walkers: usize) -> Self {
+        Self {
+            solver_iterations: 4,
+            pgs_iterations: 4,
+            spawn: Spawn::Lifted,
+            ..Self::paper(n_walkers)
         }
     }
 
@@ -495,7 +509,32 @@ impl Environment for Multiwalker {
         let (p, v) = (hull.translation(), hull.linvel());
         [p.x, p.y, v.x, v.y]
     }
-    crate::postcard_state!();
+    fn snapshot(&self) -> Vec<u8> {
+        postcard::to_allocvec(&(SNAPSHOT_FORMAT, self)).expect("environment state serialises")
+    }
+    /// Refuses a state of another format (a snapshot of the port before its
+    /// calibration starts with its walker count) or of other settings than this
+    /// instance's (a checkpoint made under another `physics`).
+    fn restore(&mut self, bytes: &[u8]) -> Result<(), EnvError> {
+        let undecodable =
+            |what: String| EnvError::Undecodable(format!("Multiwalker state: {what}"));
+        let (format, rest) =
+            postcard::take_from_bytes::<u32>(bytes).map_err(|e| undecodable(e.to_string()))?;
+        if format != SNAPSHOT_FORMAT {
+            return Err(undecodable(format!(
+                "made by another version of the port (format {format}, this build reads {SNAPSHOT_FORMAT}); start the run afresh"
+            )));
+        }
+        let restored: Self = postcard::from_bytes(rest).map_err(|e| undecodable(e.to_string()))?;
+        if restored.params != self.params {
+            return Err(undecodable(format!(
+                "made with other settings ({:?}) than this run's ({:?})",
+                restored.params, self.params
+            )));
+        }
+        *self = restored;
+        Ok(())
+    }
     fn episode_facts(&self) -> EpisodeFacts {
         EpisodeFacts {
             displacement: self.package_position().0 - Self::spawn_package_x(self.params.n_walkers),

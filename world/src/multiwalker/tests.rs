@@ -588,3 +588,20 @@ fn late_limits_let_a_fast_knee_overshoot_as_box2d_does() {
     assert!(hard < 0.02, "rapier's limit let the knee {hard} rad past");
     assert!(late > 0.04, "late limits held the knee within {late} rad");
 }
+
+/// A snapshot restores only into an instance of the same settings and format: one of
+/// the uncalibrated port (or another `physics`) is refused with a message, as is a
+/// snapshot in the layout before the format number (it began with the walker count).
+#[test]
+fn a_snapshot_of_other_settings_or_format_is_refused() {
+    let (calibrated, _) = env(1, 3);
+    let snap = calibrated.snapshot();
+    let mut other = Multiwalker::new(MultiwalkerParams::uncalibrated(3));
+    let err = other.restore(&snap).unwrap_err().to_string();
+    assert!(err.contains("other settings"), "{err}");
+    let mut same = Multiwalker::new(MultiwalkerParams::paper(3));
+    same.restore(&snap).unwrap();
+    let old_layout = postcard::to_allocvec(&calibrated).unwrap();
+    let err = same.restore(&old_layout).unwrap_err().to_string();
+    assert!(err.contains("another version of the port"), "{err}");
+}
