@@ -239,6 +239,10 @@ impl ActorCritic {
         device: Device,
         seed: u64,
     ) -> Self {
+        // libtorch's generator is one per process: two learners built at once on two
+        // threads (tests do) would interleave their draws, so building holds a lock.
+        static INIT: std::sync::Mutex<()> = std::sync::Mutex::new(());
+        let _init = INIT.lock().unwrap_or_else(|poisoned| poisoned.into_inner());
         tch::manual_seed(seed as i64);
         let actor_vs = nn::VarStore::new(device);
         let critic_vs = nn::VarStore::new(device);
