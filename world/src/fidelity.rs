@@ -132,6 +132,17 @@ impl Episodes {
 /// `n` episodes of `policy` on `env` from the random stream `seed` (of at most
 /// [`EPISODE_LIMIT`] steps).
 pub fn run_episodes(env: &mut dyn Environment, policy: Scripted, n: usize, seed: u64) -> Episodes {
+    run_episodes_with_gait(env, policy, &GAIT, n, seed)
+}
+
+/// [`run_episodes`] with another gait for [`Scripted::Gait`] (a tuning aid).
+pub fn run_episodes_with_gait(
+    env: &mut dyn Environment,
+    policy: Scripted,
+    gait: &Gait,
+    n: usize,
+    seed: u64,
+) -> Episodes {
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let mut actions = vec![0.0f32; 4 * env.n_agents()];
     let mut out = Episodes::default();
@@ -139,7 +150,7 @@ pub fn run_episodes(env: &mut dyn Environment, policy: Scripted, n: usize, seed:
         env.reset(&mut rng);
         let (mut t, mut ret) = (0u32, 0.0f64);
         loop {
-            policy.act(env, t, &mut rng, &mut actions);
+            policy.act_with_gait(gait, env, t, &mut rng, &mut actions);
             let (r, done) = env.step(&actions, &mut rng);
             ret += r as f64;
             t += 1;

@@ -361,7 +361,7 @@ fn physics_env(physics: &str, params: &MultiwalkerParams, walkers: usize) -> Box
 /// `episodes` episodes of `policy` on `env`: one line of how long they lasted, how
 /// they ended, how far the package went.
 fn compare(env: &mut dyn Environment, policy: Scripted, episodes: usize, seed: u64, physics: &str) {
-    let e = fidelity::run_episodes(env, policy, episodes, seed);
+    let e = fidelity::run_episodes_with_gait(env, policy, &gait(), episodes, seed);
     println!(
         "{physics:>6}, {}, {episodes} episodes: length mean {:.1}, median {}; ended by a fall {}, by the package {}, full length {}; package displacement mean {:.2} m; return mean {:.1}",
         policy.name(),
