@@ -1,7 +1,7 @@
 //! The suite's statistics by hand, and the suite on both physics at a small size.
 
 use super::*;
-use crate::multiwalker::{Multiwalker, MultiwalkerParams, Spawn, SETTLED};
+use crate::multiwalker::{Multiwalker, MultiwalkerParams, SETTLED};
 use crate::multiwalker_box2d::{test_python, Box2dMultiwalker};
 
 #[test]
@@ -115,13 +115,8 @@ fn the_calibrated_port_stays_near_box2d() {
         mean_ks(&calibrated)
     );
 
-    let before = MultiwalkerParams {
-        spawn: Spawn::Lifted,
-        solver_iterations: 4,
-        pgs_iterations: 4,
-        ..MultiwalkerParams::paper(3)
-    };
-    let before = Gaps::between(&measure(&mut Multiwalker::new(before)), &box2d);
+    let mut before = Multiwalker::new(MultiwalkerParams::uncalibrated(3));
+    let before = Gaps::between(&measure(&mut before), &box2d);
     assert!(
         worst_joints(&before) > 0.2 && mean_ks(&before) > 0.48,
         "the uncalibrated port passes too: joints {:.3}, mean KS {:.3}",
