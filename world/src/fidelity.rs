@@ -12,7 +12,7 @@
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
-use crate::controllers::{hold, pd, Gait, SPAWN_POSE};
+use crate::controllers::{hold, pd, Gait, Stepper, StepperSettings, SPAWN_POSE, STEPPER};
 use crate::env::Environment;
 
 /// An episode's step limit, as the world's (`episode_steps` of the paper settings).
@@ -29,6 +29,8 @@ pub enum Scripted {
     Stiff,
     /// A second of holding, then the open-loop [`GAIT`] tracked by the PD law.
     Gait,
+    /// The closed-loop [`Stepper`] on every walker: walks the package forward.
+    Walk,
 }
 
 /// The gait of [`Scripted::Gait`].
@@ -41,11 +43,12 @@ pub const GAIT: Gait = Gait {
 };
 
 impl Scripted {
-    pub const ALL: [Scripted; 4] = [
+    pub const ALL: [Scripted; 5] = [
         Scripted::Random,
         Scripted::Hold,
         Scripted::Stiff,
         Scripted::Gait,
+        Scripted::Walk,
     ];
 
     pub fn name(self) -> &'static str {
@@ -54,6 +57,7 @@ impl Scripted {
             Scripted::Hold => "hold",
             Scripted::Stiff => "stiff",
             Scripted::Gait => "gait",
+            Scripted::Walk => "walk",
         }
     }
 
@@ -61,31 +65,50 @@ impl Scripted {
         Self::ALL.into_iter().find(|p| p.name() == name)
     }
 
-    /// Every walker's four actions at step `t` of an episode, into `out`.
-    pub fn act(self, env: &dyn Environment, t: u32, rng: &mut ChaCha8Rng, out: &mut [f32]) {
-        self.act_with_gait(&GAIT, env, t, rng, out)
+    /// The policy ready to play, with the suite's gait and stepper.
+    pub fn play(self) -> Play {
+        Play::new(self, GAIT, STEPPER)
+    }
+}
+
+/// A scripted policy in play: its open-loop gait, and each walker's [`Stepper`] (the
+/// one policy with memory; reset at every episode's step 0).
+#[derive(Debug, Clone)]
+pub struct Play {
+    pub policy: Scripted,
+    gait: Gait,
+    stepper: StepperSettings,
+    steppers: Vec<Stepper>,
+}
+
+impl Play {
+    /// `policy` with another gait and stepper than the suite's (tuning aids).
+    pub fn new(policy: Scripted, gait: Gait, stepper: StepperSettings) -> Self {
+        Self {
+            policy,
+            gait,
+            stepper,
+            steppers: Vec::new(),
+        }
     }
 
-    /// [`Scripted::act`] with another gait for [`Scripted::Gait`] (a tuning aid).
-    pub fn act_with_gait(
-        self,
-        gait: &Gait,
-        env: &dyn Environment,
-        t: u32,
-        rng: &mut ChaCha8Rng,
-        out: &mut [f32],
-    ) {
+    /// Every walker's four actions at step `t` of an episode, into `out`.
+    pub fn act(&mut self, env: &dyn Environment, t: u32, rng: &mut ChaCha8Rng, out: &mut [f32]) {
+        if t == 0 {
+            self.steppers = vec![Stepper::new(self.stepper); env.n_agents()];
+        }
         let mut obs = [0.0f32; 17];
         for w in 0..env.n_agents() {
-            let a = match self {
+            let a = match self.policy {
                 Scripted::Random => [(); 4].map(|_| rng.random_range(-1.0f32..1.0)),
-                _ => {
+                policy => {
                     env.observe(w, &mut obs);
-                    match self {
+                    match policy {
                         Scripted::Hold => hold(&obs),
                         Scripted::Stiff => pd(&obs, SPAWN_POSE),
+                        Scripted::Walk => self.steppers[w].act(&obs),
                         _ if t < 50 => hold(&obs),
-                        _ => pd(&obs, gait.targets(t - 50)),
+                        _ => pd(&obs, self.gait.targets(t - 50)),
                     }
                 }
             };
@@ -132,17 +155,11 @@ impl Episodes {
 /// `n` episodes of `policy` on `env` from the random stream `seed` (of at most
 /// [`EPISODE_LIMIT`] steps).
 pub fn run_episodes(env: &mut dyn Environment, policy: Scripted, n: usize, seed: u64) -> Episodes {
-    run_episodes_with_gait(env, policy, &GAIT, n, seed)
+    run_play(env, &mut policy.play(), n, seed)
 }
 
-/// [`run_episodes`] with another gait for [`Scripted::Gait`] (a tuning aid).
-pub fn run_episodes_with_gait(
-    env: &mut dyn Environment,
-    policy: Scripted,
-    gait: &Gait,
-    n: usize,
-    seed: u64,
-) -> Episodes {
+/// [`run_episodes`] of a policy in play (another gait or stepper: tuning aids).
+pub fn run_play(env: &mut dyn Environment, play: &mut Play, n: usize, seed: u64) -> Episodes {
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let mut actions = vec![0.0f32; 4 * env.n_agents()];
     let mut out = Episodes::default();
@@ -150,7 +167,7 @@ pub fn run_episodes_with_gait(
         env.reset(&mut rng);
         let (mut t, mut ret) = (0u32, 0.0f64);
         loop {
-            policy.act_with_gait(gait, env, t, &mut rng, &mut actions);
+            play.act(env, t, &mut rng, &mut actions);
             let (r, done) = env.step(&actions, &mut rng);
             ret += r as f64;
             t += 1;
@@ -341,6 +358,17 @@ impl Measurements {
                 .map(|&s| open_loop_trace(env, s, TRACE_STEPS, resets, seed))
                 .collect(),
         }
+    }
+
+    /// Measures the policies a kept reference lacks (those added to [`Scripted::ALL`]
+    /// after it was written, always at its end); whether any were.
+    pub fn complete(&mut self, env: &mut dyn Environment) -> bool {
+        let missing = &Scripted::ALL[self.policies.len().min(Scripted::ALL.len())..];
+        for &p in missing {
+            self.policies
+                .push(run_episodes(env, p, self.episodes, self.seed));
+        }
+        !missing.is_empty()
     }
 }
 

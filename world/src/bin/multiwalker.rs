@@ -1,25 +1,29 @@
 //! `multiwalker`: benchmarks, episode statistics, controller checks and pictures of the
-//! rapier2d Multiwalker.
+//! rapier2d Multiwalker. Scripted policies: random, hold, stiff, gait (open loop) and
+//! walk (the closed-loop `controllers::Stepper`, the one that carries the package
+//! forward).
 //!
 //! - `multiwalker bench [--walkers 3] [--steps 200000]`: env steps/s on one core,
 //!   random actions, resets included.
 //! - `multiwalker lengths [--episodes 1000]`: random-action episode lengths.
-//! - `multiwalker control hold|gait [--steps 500]`: run a scripted controller; prints
+//! - `multiwalker control hold|gait|walk [--steps 500]`: run a scripted controller; prints
 //!   how far the package got and whether anyone fell.
-//! - `multiwalker render --out DIR [--policy gait|hold|random] [--every 10]`: SVG frames.
-//! - `multiwalker compare random|hold|stiff|gait [--episodes 100]`: the same policy on
+//! - `multiwalker render --out DIR [--policy walk|gait|hold|random] [--every 10]`: SVG frames.
+//! - `multiwalker compare random|hold|stiff|gait|walk [--episodes 100]`: the same policy on
 //!   this port and on PettingZoo's own Box2D (`physics = "box2d"`; `PDC_BOX2D_PYTHON`):
 //!   episode lengths, how each ended, package displacement and return, per physics.
 //! - `multiwalker fidelity [--episodes 1000] [--resets 20]`: the fidelity suite
 //!   (`world::fidelity`) as two Markdown tables: per scripted policy both physics' episode
 //!   statistics and the KS distance of their lengths; per open-loop sequence the RMS
 //!   differences of hull and joint angles over the first 50 steps. `--reference FILE`
-//!   keeps Box2D's side (TOML) for the next run of the same size and seed.
+//!   keeps Box2D's side (TOML) for the next run of the same size and seed; a kept side
+//!   that lacks a policy added since is completed and kept again.
 //!
 //! - `multiwalker trace [zero|hips-forward|knees-bend|hip-sine] [--steps 50]`: walker
 //!   0's state at every step of an open-loop sequence from one reset, on both physics.
 //!
-//! Tuning aids: `MW_GAIT="period,amplitude,bend,lean[,backswing]"` overrides the gait;
+//! Tuning aids: `MW_GAIT="period,amplitude,bend,lean[,backswing]"` overrides the gait,
+//! `MW_WALK="speed,swing_hip,..."` the stepper (`StepperSettings`' fields in order);
 //! `MW_TRACE=1` prints every walker's hull pose and joint angles every 10 steps of
 //! `control`.
 
@@ -29,8 +33,8 @@ use std::time::Instant;
 use clap::{Parser, Subcommand};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
-use world::controllers::Gait;
-use world::fidelity::{self, Scripted};
+use world::controllers::{Gait, StepperSettings, STEPPER};
+use world::fidelity::{self, Play, Scripted};
 use world::multiwalker::{Multiwalker, MultiwalkerParams, Spawn};
 use world::multiwalker_box2d::Box2dMultiwalker;
 use world::Environment;
@@ -105,32 +109,78 @@ enum Cmd {
     },
 }
 
-/// Actions for all walkers at step t under a named policy.
-fn act(env: &dyn Environment, policy: &str, t: u32, rng: &mut ChaCha8Rng, out: &mut [f32]) {
+/// A named scripted policy in play, with the tool's gait and stepper (exit 2 for an
+/// unknown name).
+fn play(policy: &str) -> Play {
     let Some(scripted) = Scripted::parse(policy) else {
-        eprintln!("multiwalker: unknown policy {policy:?}: random, hold, stiff or gait");
+        eprintln!("multiwalker: unknown policy {policy:?}: {}", policy_names());
         std::process::exit(2)
     };
-    scripted.act_with_gait(&gait(), env, t, rng, out);
+    Play::new(scripted, gait(), stepper())
+}
+
+fn policy_names() -> String {
+    let names: Vec<_> = Scripted::ALL.iter().map(|p| p.name()).collect();
+    names.join(", ")
+}
+
+/// Numbers from a tuning variable, `name`: exit 2 naming it if one is not a number.
+fn tuning_numbers(name: &str) -> Option<Vec<f32>> {
+    let v = std::env::var(name).ok()?;
+    let numbers: Result<Vec<f32>, _> = v.split(',').map(|x| x.trim().parse()).collect();
+    match numbers {
+        Ok(n) => Some(n),
+        Err(_) => {
+            eprintln!("multiwalker: {name}={v:?}: comma-separated numbers expected");
+            std::process::exit(2)
+        }
+    }
 }
 
 /// The gait the tool runs (overridable for tuning: MW_GAIT="period,amplitude,bend,lean[,backswing]").
 fn gait() -> Gait {
-    let mut g = fidelity::GAIT;
-    if let Ok(v) = std::env::var("MW_GAIT") {
-        let p: Vec<f32> = v
-            .split(',')
-            .map(|x| x.parse().expect("MW_GAIT: numbers"))
-            .collect();
-        g = Gait {
+    match tuning_numbers("MW_GAIT") {
+        Some(p) if p.len() >= 4 => Gait {
             period: p[0] as u32,
             hip_amplitude: p[1],
             knee_bend: p[2],
             lean: p[3],
             bend_on_backswing: p.get(4).is_some_and(|&f| f != 0.0),
-        };
+        },
+        Some(_) => {
+            eprintln!("multiwalker: MW_GAIT: four or five numbers expected");
+            std::process::exit(2)
+        }
+        None => fidelity::GAIT,
     }
-    g
+}
+
+/// The stepper the tool runs (overridable for tuning: MW_WALK="speed,swing_hip,
+/// swing_knee,support_knee,swing_ends,plant_hip,hip_p,knee_p,joint_d,hull_p,hull_d,
+/// bounce_d,scale", any prefix).
+fn stepper() -> StepperSettings {
+    let mut s = STEPPER;
+    if let Some(p) = tuning_numbers("MW_WALK") {
+        let fields = [
+            &mut s.speed,
+            &mut s.swing_hip,
+            &mut s.swing_knee,
+            &mut s.support_knee,
+            &mut s.swing_ends,
+            &mut s.plant_hip,
+            &mut s.hip_p,
+            &mut s.knee_p,
+            &mut s.joint_d,
+            &mut s.hull_p,
+            &mut s.hull_d,
+            &mut s.bounce_d,
+            &mut s.scale,
+        ];
+        for (field, value) in fields.into_iter().zip(p) {
+            *field = value;
+        }
+    }
+    s
 }
 
 fn main() {
@@ -166,15 +216,10 @@ fn main() {
         Cmd::Lengths { episodes } => lengths(&mut env, episodes, &mut rng),
         Cmd::Control { policy, steps } => control(&mut env, &policy, steps, &mut rng),
         Cmd::Compare { policy, episodes } => {
-            let Some(policy) = Scripted::parse(&policy) else {
-                eprintln!(
-                    "multiwalker compare: unknown policy {policy:?}: random, hold, stiff or gait"
-                );
-                std::process::exit(2)
-            };
+            let policy = play(&policy);
             for physics in ["rapier", "box2d"] {
                 let mut env = physics_env(physics, &params, args.walkers);
-                compare(env.as_mut(), policy, episodes, args.seed, physics);
+                compare(env.as_mut(), &policy, episodes, args.seed, physics);
             }
         }
         Cmd::Fidelity {
@@ -193,15 +238,15 @@ fn main() {
                 Scripted::parse(&sequence),
             ) {
                 (Some(s), _) => Driver::OpenLoop(s),
-                (None, Some(p)) => Driver::Scripted(p),
+                (None, Some(_)) => Driver::Scripted(play(&sequence)),
                 (None, None) => {
-                    eprintln!("multiwalker trace: unknown sequence {sequence:?}: zero, hips-forward, knees-bend, hip-sine or a policy (random, hold, stiff, gait)");
+                    eprintln!("multiwalker trace: unknown sequence {sequence:?}: zero, hips-forward, knees-bend, hip-sine or a policy ({})", policy_names());
                     std::process::exit(2)
                 }
             };
             for physics in ["rapier", "box2d"] {
                 let mut env = physics_env(physics, &params, args.walkers);
-                trace(env.as_mut(), sequence, steps, args.seed, physics);
+                trace(env.as_mut(), sequence.clone(), steps, args.seed, physics);
             }
         }
         Cmd::Render {
@@ -219,9 +264,10 @@ fn bench(env: &mut Multiwalker, steps: u64, rng: &mut ChaCha8Rng) {
     let mut actions = vec![0.0f32; 4 * walkers];
     let mut obs = [0.0f32; 17];
     let (mut episodes, mut len) = (0u64, 0u32);
+    let mut random = Scripted::Random.play();
     let start = Instant::now();
     for _ in 0..steps {
-        act(env, "random", 0, rng, &mut actions);
+        random.act(env, len, rng, &mut actions);
         let (_, done) = env.step(&actions, rng);
         for w in 0..walkers {
             env.observe(w, &mut obs);
@@ -243,11 +289,12 @@ fn lengths(env: &mut Multiwalker, episodes: usize, rng: &mut ChaCha8Rng) {
     let mut actions = vec![0.0f32; 4 * walkers];
     let mut lengths = Vec::with_capacity(episodes);
     let (mut falls, mut drops) = (0, 0);
+    let mut random = Scripted::Random.play();
     for _ in 0..episodes {
         env.reset(rng);
         let mut t = 0u32;
         loop {
-            act(env, "random", t, rng, &mut actions);
+            random.act(env, t, rng, &mut actions);
             let (_, done) = env.step(&actions, rng);
             t += 1;
             if done || t >= 500 {
@@ -278,11 +325,12 @@ fn control(env: &mut Multiwalker, policy: &str, steps: u32, rng: &mut ChaCha8Rng
     let mut actions = vec![0.0f32; 4 * walkers];
     let x0 = env.package_position().0;
     let mut ended = None;
+    let mut scripted = play(policy);
     for t in 0..steps {
         if std::env::var_os("MW_TRACE").is_some() && t % 10 == 0 {
             debug_trace(env, t);
         }
-        act(env, policy, t, rng, &mut actions);
+        scripted.act(env, t, rng, &mut actions);
         let (_, done) = env.step(&actions, rng);
         if done {
             ended = Some(t + 1);
@@ -316,6 +364,7 @@ fn render(
     let mut actions = vec![0.0f32; 4 * env.n_agents()];
     std::fs::create_dir_all(out).expect("output folder");
     let mut frames = 0;
+    let mut scripted = play(policy);
     for t in 0..=steps {
         if t % every == 0 {
             let path = out.join(format!("frame-{t:04}.svg"));
@@ -329,7 +378,7 @@ fn render(
         if t == steps {
             break;
         }
-        act(env, policy, t, rng, &mut actions);
+        scripted.act(env, t, rng, &mut actions);
         if env.step(&actions, rng).1 {
             std::fs::write(
                 out.join(format!("frame-{:04}.svg", t + 1)),
@@ -360,11 +409,11 @@ fn physics_env(physics: &str, params: &MultiwalkerParams, walkers: usize) -> Box
 
 /// `episodes` episodes of `policy` on `env`: one line of how long they lasted, how
 /// they ended, how far the package went.
-fn compare(env: &mut dyn Environment, policy: Scripted, episodes: usize, seed: u64, physics: &str) {
-    let e = fidelity::run_episodes_with_gait(env, policy, &gait(), episodes, seed);
+fn compare(env: &mut dyn Environment, policy: &Play, episodes: usize, seed: u64, physics: &str) {
+    let e = fidelity::run_play(env, &mut policy.clone(), episodes, seed);
     println!(
         "{physics:>6}, {}, {episodes} episodes: length mean {:.1}, median {}; ended by a fall {}, by the package {}, full length {}; package displacement mean {:.2} m; return mean {:.1}",
-        policy.name(),
+        policy.policy.name(),
         e.mean_length(),
         e.median_length(),
         e.falls,
@@ -397,30 +446,42 @@ fn fidelity(
             }
         }
     });
-    let b = kept.unwrap_or_else(|| {
-        let m = fidelity::Measurements::measure(box2d().as_mut(), episodes, resets, seed);
-        if let Some(path) = reference {
-            let text = toml::to_string(&m).expect("measurements serialise");
-            let tmp = path.with_extension("tmp");
-            if let Err(e) = std::fs::write(&tmp, text).and_then(|()| std::fs::rename(&tmp, path)) {
-                eprintln!("multiwalker: cannot write {}: {e}", path.display());
+    let b = match kept {
+        Some(mut m) => {
+            if m.complete(box2d().as_mut()) {
+                write_reference(&m, reference);
             }
+            m
         }
-        m
-    });
+        None => {
+            let m = fidelity::Measurements::measure(box2d().as_mut(), episodes, resets, seed);
+            write_reference(&m, reference);
+            m
+        }
+    };
     let a = fidelity::Measurements::measure(rapier, episodes, resets, seed);
     print!("{}", fidelity::report(&a, &b));
 }
 
-/// Walker 0's state at every step of `sequence` from one reset: hull position, angle
-/// and velocity, the four joint angles, the lower legs' contacts.
-#[derive(Clone, Copy)]
-enum Driver {
-    OpenLoop(fidelity::OpenLoop),
-    Scripted(Scripted),
+/// Keeps Box2D's measurements at `path`, atomically (a note on stderr if it cannot).
+fn write_reference(m: &fidelity::Measurements, path: Option<&std::path::Path>) {
+    let Some(path) = path else { return };
+    let text = toml::to_string(m).expect("measurements serialise");
+    let tmp = path.with_extension("tmp");
+    if let Err(e) = std::fs::write(&tmp, text).and_then(|()| std::fs::rename(&tmp, path)) {
+        eprintln!("multiwalker: cannot write {}: {e}", path.display());
+    }
 }
 
-fn trace(env: &mut dyn Environment, sequence: Driver, steps: u32, seed: u64, physics: &str) {
+/// Walker 0's state at every step of `sequence` from one reset: hull position, angle
+/// and velocity, the four joint angles, the lower legs' contacts.
+#[derive(Clone)]
+enum Driver {
+    OpenLoop(fidelity::OpenLoop),
+    Scripted(Play),
+}
+
+fn trace(env: &mut dyn Environment, mut sequence: Driver, steps: u32, seed: u64, physics: &str) {
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let walkers = env.n_agents();
     let mut actions = vec![0.0f32; 4 * walkers];
@@ -428,7 +489,7 @@ fn trace(env: &mut dyn Environment, sequence: Driver, steps: u32, seed: u64, phy
     env.reset(&mut rng);
     println!("physics t hull_x hull_y hull_angle vx vy hip1 knee1 hip2 knee2 contact1 contact2");
     for t in 0..steps {
-        match sequence {
+        match &mut sequence {
             Driver::OpenLoop(s) => {
                 for w in 0..walkers {
                     actions[4 * w..4 * w + 4].copy_from_slice(&s.actions(t));

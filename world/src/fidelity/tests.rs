@@ -89,12 +89,33 @@ fn the_suite_runs_on_both_physics() {
     assert!(hull.is_finite() && joints.is_finite(), "{hull} {joints}");
 }
 
+/// The closed-loop stepper walks the package forward on both physics, which no other
+/// scripted policy does (over 1 000 episodes: 3.4 m on the port, 9.2 m on Box2D), and
+/// a fixed seed replays on the port.
+#[test]
+fn the_stepper_walks_the_package_forward_on_both_physics() {
+    let mut rapier = Multiwalker::new(MultiwalkerParams::paper(3));
+    let walk = run_episodes(&mut rapier, Scripted::Walk, 8, 2);
+    assert_eq!(walk, run_episodes(&mut rapier, Scripted::Walk, 8, 2));
+    let hold = run_episodes(&mut rapier, Scripted::Hold, 8, 2);
+    assert!(
+        walk.displacement > 1.5 && walk.displacement > hold.displacement + 1.5,
+        "the port: walk {:.2} m, hold {:.2} m",
+        walk.displacement,
+        hold.displacement
+    );
+    let mut box2d = Box2dMultiwalker::with_python(&test_python(), 3, 5.0).unwrap();
+    let walk = run_episodes(&mut box2d, Scripted::Walk, 8, 2);
+    assert!(walk.displacement > 3.0, "Box2D: walk {:?}", walk);
+}
+
 /// The calibration, held (issue 26): at a CI size — 40 episodes per scripted policy, 4
 /// resets per open-loop sequence, seed 1, Box2D measured live — the port's defaults stay
 /// as close to PettingZoo's Box2D as the calibration brought them
-/// (`results/fidelity/REPORT.md`: there 0.10–0.13 rad and a mean KS of 0.41 at this
-/// size), with room for the small sample. The port as it was before the calibration
-/// (lifted spawn, 4 × 4 solver passes: 0.23–0.45 rad, mean KS 0.55) fails both bounds,
+/// (`results/fidelity/REPORT.md`: there 0.10–0.16 rad and a mean KS of 0.39 over the
+/// five policies at this size), with room for the small sample. The port as it was
+/// before the calibration (lifted spawn, 4 × 4 solver passes: 0.23–0.45 rad, mean KS
+/// 0.64) fails both bounds,
 /// so the bounds hold something.
 #[test]
 fn the_calibrated_port_stays_near_box2d() {
