@@ -2,7 +2,8 @@
 # Reproduces the paper's results from one command: trains the Figure 4 grid (four
 # settings x priority and round-robin x seeds 1-3), evaluates every run's final
 # checkpoint, and writes results/NAME/: Figure 4 (both quantities), Figure 5 and the
-# animation of a trained Multiwalker episode, the bandwidth table, the evaluations.
+# animation of a trained Multiwalker episode, the bandwidth table, the evaluations,
+# finals.csv (per run) and paired.csv (per setting: priority - round-robin, 95 %).
 #
 #   launch/reproduce.sh [--budget short|full] [--jobs J]
 #   launch/reproduce.sh --budget full --slurm     write Slurm scripts and submit.sh
@@ -98,6 +99,9 @@ mkdir -p "$RESULTS"
 plots=$PDC_BIN_DIR/pdc-plots
 "$plots" figure4 "$RUNS" --out "$RESULTS" --name figure4
 "$plots" bandwidth "$RUNS" --out "$RESULTS"
+# Per run its finals (paper's quantity, returns, evaluation, bits per round) and per
+# setting the same-seed differences priority - round-robin with their 95 % interval.
+"$plots" finals "$RUNS" --out "$RESULTS" >"$RESULTS/paired.txt"
 for setting in multiwalker-3 multiwalker-6; do
     run=$RUNS/$setting-priority-s1
     eval_dir=$(compgen -G "$run/eval-*/eval.csv" | head -1 || true)

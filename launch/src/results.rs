@@ -304,10 +304,18 @@ pub struct RunFinals {
     pub log_std_priority: f64,
     /// Share of each 3-bit level among the priorities chosen (NaN for the baseline).
     pub levels: [f64; 8],
+    /// The run's latest evaluation (`eval-STEP/eval.csv`): mean return and mean package
+    /// displacement (NaN where there is none, or not Multiwalker).
+    pub eval_return: f64,
+    pub eval_displacement: f64,
+    /// Bits on air per network round over the whole run (its arbiter's summary; NaN
+    /// until the run finished).
+    pub bits_per_round: f64,
 }
 
-/// Column names of a finals row ([`RunFinals`], serialised).
-pub const FINALS_HEADER: [&str; 20] = [
+/// Column names of a finals row ([`RunFinals`], serialised). Finals files written before
+/// the last three columns existed hold the first 20 and still read ([`read_finals`]).
+pub const FINALS_HEADER: [&str; 23] = [
     "setting",
     "method",
     "seed",
@@ -328,7 +336,14 @@ pub const FINALS_HEADER: [&str; 20] = [
     "level5",
     "level6",
     "level7",
+    "eval_return",
+    "eval_displacement",
+    "bits_per_round",
 ];
+
+/// The columns of the finals files written before the evaluation and the bandwidth
+/// joined them.
+const FINALS_HEADER_BEFORE_EVALUATIONS: usize = 20;
 
 /// A finals row flat (the levels one column each, four decimals), as [`FINALS_HEADER`]
 /// names them: what `finals.csv` holds and [`read_finals`] reads back.
@@ -352,6 +367,7 @@ pub fn finals_record(f: &RunFinals) -> Vec<String> {
         ]
         .iter()
         .chain(&f.levels)
+        .chain(&[f.eval_return, f.eval_displacement, f.bits_per_round])
         .map(|v| format!("{v:.4}")),
     );
     row
@@ -362,7 +378,11 @@ pub fn finals_record(f: &RunFinals) -> Vec<String> {
 /// study's table and its paired differences.
 pub fn read_finals(path: &Path) -> Result<Vec<RunFinals>, ProcessError> {
     let (header, rows) = protocol::tables::read_csv(path)?;
-    if header.iter().collect::<Vec<_>>() != FINALS_HEADER {
+    let header: Vec<&str> = header.iter().collect();
+    let columns = header.len();
+    if ![FINALS_HEADER_BEFORE_EVALUATIONS, FINALS_HEADER.len()].contains(&columns)
+        || header != FINALS_HEADER[..columns]
+    {
         return Err(ProcessError::undecodable(
             path,
             "not a finals.csv (its header is not FINALS_HEADER)",
@@ -380,6 +400,10 @@ pub fn read_finals(path: &Path) -> Result<Vec<RunFinals>, ProcessError> {
             for (k, level) in levels.iter_mut().enumerate() {
                 *level = number(12 + k)?;
             }
+            let later = |i: usize| match columns > i {
+                true => number(i),
+                false => Ok(f64::NAN),
+            };
             Ok(RunFinals {
                 setting: r.get(0).ok_or_else(|| bad("setting"))?.to_string(),
                 method: r.get(1).ok_or_else(|| bad("method"))?.to_string(),
@@ -403,6 +427,9 @@ pub fn read_finals(path: &Path) -> Result<Vec<RunFinals>, ProcessError> {
                 log_std_max: number(10)?,
                 log_std_priority: number(11)?,
                 levels,
+                eval_return: later(20)?,
+                eval_displacement: later(21)?,
+                bits_per_round: later(22)?,
             })
         })
         .collect()
@@ -456,6 +483,7 @@ pub fn run_finals(dir: &Path, fraction: f64) -> Result<RunFinals, ProcessError> 
         .collect();
     let total: f64 = counts.iter().sum();
     let with_priority = !values("log_std_priority").is_empty();
+    let evaluation = read_evaluation(dir).unwrap_or((f64::NAN, f64::NAN));
     let mut levels = [f64::NAN; 8];
     if with_priority && total > 0.0 {
         for (share, count) in levels.iter_mut().zip(&counts) {
@@ -484,6 +512,9 @@ pub fn run_finals(dir: &Path, fraction: f64) -> Result<RunFinals, ProcessError> 
         log_std_max: control.iter().copied().fold(f64::NEG_INFINITY, f64::max),
         log_std_priority: mean(values("log_std_priority")),
         levels,
+        eval_return: evaluation.0,
+        eval_displacement: evaluation.1,
+        bits_per_round: read_bandwidth(dir).map_or(f64::NAN, |b| 8.0 * b.bytes_per_round),
     })
 }
 

@@ -118,6 +118,23 @@ fn finals_summarise_the_last_tenth_and_pairs_take_a_t_interval() {
     assert_eq!(f.approx_kl_median, 0.2); // of 0.19 and 0.20, the upper
     assert_eq!((f.log_std_min, f.log_std_max), (-0.5, 0.5));
     assert_eq!(f.levels[0], 0.75);
+    // No evaluation and not finished: NaN; then an evaluation and the arbiter's summary.
+    assert!(f.eval_return.is_nan() && f.bits_per_round.is_nan());
+    std::fs::create_dir_all(run.join("eval-20")).unwrap();
+    std::fs::write(
+        run.join("eval-20/eval.csv"),
+        "episode,env,env_episode,length,return,control_return,ended,displacement,fallen\n\
+         0,0,0,500,10.0,11.0,time_limit,2.0,0\n1,1,0,300,20.0,21.0,terminated,4.0,1\n",
+    )
+    .unwrap();
+    std::fs::write(
+        run.join("arbiter_summary.toml"),
+        "bytes_per_round = 19.25\nfull_bytes_per_round = 102.0\nsaving_vs_full = 0.81\n",
+    )
+    .unwrap();
+    let f = run_finals(&run, 0.1).unwrap();
+    assert_eq!((f.eval_return, f.eval_displacement), (15.0, 3.0));
+    assert_eq!(f.bits_per_round, 154.0);
     std::fs::remove_dir_all(&dir).unwrap();
 
     let mk = |method: &str, seed: u64, paper: f64| RunFinals {
@@ -188,6 +205,9 @@ fn finals_read_back_what_finals_record_wrote() {
         log_std_max: 2.0,
         log_std_priority: f64::NAN,
         levels: [0.9293, 0.0021, 0.0021, 0.002, 0.0019, 0.002, 0.0019, 0.0586],
+        eval_return: 131.25,
+        eval_displacement: 7.5,
+        bits_per_round: 154.0,
     };
     let dir = std::env::temp_dir().join(format!("pdc-finals-read-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
@@ -197,6 +217,13 @@ fn finals_read_back_what_finals_record_wrote() {
     let back = read_finals(&path).unwrap();
     assert_eq!(back.len(), 1);
     assert_eq!(finals_record(&back[0]), finals_record(&f));
+    // A file of before the evaluation and bandwidth columns reads, those NaN.
+    let old = protocol::tables::csv_bytes(&FINALS_HEADER[..20], [finals_record(&f)[..20].to_vec()])
+        .unwrap();
+    std::fs::write(&path, old).unwrap();
+    let back = read_finals(&path).unwrap();
+    assert_eq!(back[0].paper, f.paper);
+    assert!(back[0].eval_return.is_nan() && back[0].bits_per_round.is_nan());
     // Another file is refused, naming it.
     std::fs::write(&path, "a,b\n1,2\n").unwrap();
     let e = read_finals(&path).unwrap_err().to_string();
