@@ -9,7 +9,7 @@
 use std::cell::{Cell, RefCell};
 use std::time::Instant;
 
-use learner::{UpdateStats, METRICS_HEADER};
+use learner::{metrics_header, UpdateStats};
 use protocol::config::{LearnConfig, Method};
 use protocol::limits::{MAX_CONTROL_DIM, PAYLOAD_DIM, PRIORITY_LEVELS};
 use protocol::messages::{ActionRecord, DeliveryRecord, Dims, ObsRecord};
@@ -250,7 +250,7 @@ impl Agent {
         let metrics = match work.policy.learns() {
             true => Some(CsvWriter::resume(
                 run.file(&format!("metrics-{role}.csv")),
-                &METRICS_HEADER,
+                metrics_header(),
                 // Rows of updates before the checkpoint stay; later ones are redone.
                 "steps",
                 |steps| steps < first_step,

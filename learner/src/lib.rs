@@ -44,5 +44,5 @@ mod update;
 #[cfg(test)]
 mod paper_check;
 
-pub use metrics::{UpdateStats, METRICS_HEADER};
+pub use metrics::{metrics_header, UpdateStats};
 pub use ppo::{LearnError, Learner, Shape};

@@ -1,12 +1,14 @@
 //! What an update reports: one row of an agent's metrics CSV, the diagnostics of a
 //! minibatch step, and the health check of an update.
 
+use std::sync::LazyLock;
+
 use protocol::config::LearnConfig;
 use protocol::limits::MAX_CONTROL_DIM;
 use tch::{Device, Kind, Tensor};
 
 /// One update's figures: a row of the agent's `metrics-agent-I.csv`, its fields in the
-/// order of [`METRICS_HEADER`] (arrays give one column per element).
+/// order of [`metrics_header`] (arrays give one column per element).
 #[derive(Debug, Clone, Default, PartialEq, serde::Serialize)]
 pub struct UpdateStats {
     pub update: u64,
@@ -55,44 +57,53 @@ pub struct UpdateStats {
     pub update_s: f64,
 }
 
-/// Column names of a metrics row ([`UpdateStats`], serialised): `levelK` per 3-bit
-/// level, `log_std_cK` per control dimension up to `MAX_CONTROL_DIM`.
-pub const METRICS_HEADER: [&str; 34] = [
-    "update",
-    "steps",
-    "env_steps",
-    "episodes",
-    "mean_return",
-    "mean_return_control",
-    "policy_loss",
-    "value_loss",
-    "entropy",
-    "approx_kl",
-    "clip_frac",
-    "mean_priority",
-    "level0",
-    "level1",
-    "level2",
-    "level3",
-    "level4",
-    "level5",
-    "level6",
-    "level7",
-    "step_reward",
-    "step_reward_control",
-    "log_std_c0",
-    "log_std_c1",
-    "log_std_c2",
-    "log_std_c3",
-    "log_std_priority",
-    "ratio_mean",
-    "ratio_max",
-    "epochs_run",
-    "explained_variance",
-    "lr_actor",
-    "rollout_s",
-    "update_s",
-];
+/// Column names of a metrics row: [`UpdateStats`]' fields in order, read from its
+/// serde shape, an array field giving one column per element (`levelK` per 3-bit
+/// level, `log_std_cK` per control dimension up to `MAX_CONTROL_DIM`).
+pub fn metrics_header() -> &'static [String] {
+    static HEADER: LazyLock<Vec<String>> = LazyLock::new(|| {
+        header_of(&UpdateStats::default(), &ARRAY_COLUMNS).expect("UpdateStats traces")
+    });
+    &HEADER
+}
+
+/// The column stem of each array field: `levels[k]` is the column `level{k}`.
+const ARRAY_COLUMNS: [(&str, &str); 2] = [("levels", "level"), ("log_std_control", "log_std_c")];
+
+/// The flat column names of a struct's serialised row: its fields in order, an array
+/// field `name` as `{stem}{k}` per element (the stem from `stems`, the field's name
+/// where none is given).
+fn header_of<T: serde::Serialize>(
+    value: &T,
+    stems: &[(&str, &str)],
+) -> Result<Vec<String>, String> {
+    use serde_reflection::{ContainerFormat, Format, Samples, Tracer, TracerConfig};
+    let mut tracer = Tracer::new(TracerConfig::default());
+    let (format, _) = tracer
+        .trace_value(&mut Samples::new(), value)
+        .map_err(|e| e.to_string())?;
+    let Format::TypeName(name) = format else {
+        return Err("not a named struct".into());
+    };
+    let registry = tracer.registry().map_err(|e| e.to_string())?;
+    let Some(ContainerFormat::Struct(fields)) = registry.get(&name) else {
+        return Err(format!("{name} is not a struct with named fields"));
+    };
+    let mut header = Vec::new();
+    for field in fields {
+        match &field.value {
+            Format::TupleArray { size, .. } => {
+                let stem = stems
+                    .iter()
+                    .find(|(f, _)| *f == field.name)
+                    .map_or(field.name.as_str(), |(_, s)| s);
+                header.extend((0..*size).map(|k| format!("{stem}{k}")));
+            }
+            _ => header.push(field.name.clone()),
+        }
+    }
+    Ok(header)
+}
 
 impl UpdateStats {
     /// Why this update looks unhealthy, if it does: an approximate KL or clip fraction
@@ -200,5 +211,46 @@ impl Diagnostics {
             ratio_mean: mean(|d| d.ratio_mean),
             ratio_max: all.iter().map(|d| d.ratio_max).fold(f64::MIN, f64::max),
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The metrics CSV's columns, as every committed run and `pdc-plots` read them: a
+    /// field added to `UpdateStats` adds its column where it stands, a renamed one
+    /// fails here first.
+    #[test]
+    fn the_header_is_the_structs_fields_with_arrays_spread() {
+        let expected = "update steps env_steps episodes mean_return mean_return_control \
+            policy_loss value_loss entropy approx_kl clip_frac mean_priority level0 level1 \
+            level2 level3 level4 level5 level6 level7 step_reward step_reward_control \
+            log_std_c0 log_std_c1 log_std_c2 log_std_c3 log_std_priority ratio_mean \
+            ratio_max epochs_run explained_variance lr_actor rollout_s update_s";
+        let expected: Vec<&str> = expected.split_whitespace().collect();
+        assert_eq!(metrics_header(), expected.as_slice());
+    }
+
+    /// A stem the struct has no array for names nothing; a plain struct's fields come
+    /// through as they are, an array without a stem under its field's name.
+    #[test]
+    fn header_of_spreads_only_arrays() {
+        #[derive(serde::Serialize)]
+        struct Row {
+            a: u32,
+            xs: [f32; 2],
+            b: f64,
+        }
+        let row = Row {
+            a: 1,
+            xs: [0.0; 2],
+            b: 0.5,
+        };
+        assert_eq!(
+            header_of(&row, &[("none", "n")]).unwrap(),
+            ["a", "xs0", "xs1", "b"]
+        );
+        assert!(header_of(&3u32, &[]).is_err());
     }
 }

@@ -3,7 +3,7 @@
 
 use learner::losses::{explained_variance, normalize_advantages, surrogate, OldLogProbs};
 use learner::metrics::Diagnostics;
-use learner::{Learner, Shape, UpdateStats, METRICS_HEADER};
+use learner::{metrics_header, Learner, Shape, UpdateStats};
 use protocol::config::{LearnConfig, PriorityRatio, PrioritySquash};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -183,7 +183,7 @@ fn the_priority_head_can_start_at_its_own_log_std() {
 #[test]
 fn metrics_rows_carry_every_column() {
     let (_, stats) = train(&config(), 2, precise);
-    let header = METRICS_HEADER;
+    let header = metrics_header();
     for name in [
         "step_reward",
         "step_reward_control",
@@ -196,10 +196,10 @@ fn metrics_rows_carry_every_column() {
         "explained_variance",
         "lr_actor",
     ] {
-        assert!(header.contains(&name), "{name}");
+        assert!(header.iter().any(|h| h == name), "{name}");
     }
     // The csv writer refuses a row whose field count differs from the header's.
-    let bytes = protocol::tables::csv_bytes(&header, &stats).unwrap();
+    let bytes = protocol::tables::csv_bytes(header, &stats).unwrap();
     let lines = String::from_utf8(bytes).unwrap().lines().count();
     assert_eq!(lines, 1 + stats.len());
 }
