@@ -3,6 +3,8 @@
 //! checkpoints that do not fit.
 
 use learner::normalize::RewardScaler;
+mod common;
+
 use learner::{Learner, Shape};
 use protocol::config::LearnConfig;
 use rand::{Rng, SeedableRng};
@@ -19,12 +21,7 @@ fn config() -> LearnConfig {
     }
 }
 
-const SHAPE: Shape = Shape {
-    n_envs: 4,
-    input_dim: 3,
-    control_dim: 2,
-    with_priority: true,
-};
+const SHAPE: Shape = common::SMALL;
 
 /// Steps `l` through `updates` updates of one-step episodes with reward −|u₀ − x₀|.
 fn run(l: &mut Learner, updates: u64) -> Vec<learner::UpdateStats> {

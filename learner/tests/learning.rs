@@ -1,6 +1,8 @@
 //! The learner on its own: PPO's invariants, a small task it must solve, and exact
 //! checkpoint round trips.
 
+mod common;
+
 use learner::losses::{policy_loss, value_loss};
 use learner::{Learner, Shape};
 use protocol::config::{LearnConfig, UpdateEngine};
@@ -53,12 +55,7 @@ impl Target {
 #[test]
 fn first_epoch_probability_ratio_is_one() {
     tch::set_num_threads(1);
-    let shape = Shape {
-        n_envs: 4,
-        input_dim: 3,
-        control_dim: 2,
-        with_priority: true,
-    };
+    let shape = common::SMALL;
     let mut l = Learner::new(&small_config(), shape, 1000, 1, 0).unwrap();
     let (mut c, mut p) = (vec![0.0; 8], vec![0.0; 4]);
     for t in 0..16 {
@@ -164,12 +161,7 @@ fn checkpoint_round_trip_gives_bit_identical_actions() {
 
 fn round_trip(engine: UpdateEngine) {
     tch::set_num_threads(1);
-    let shape = Shape {
-        n_envs: 4,
-        input_dim: 3,
-        control_dim: 2,
-        with_priority: true,
-    };
+    let shape = common::SMALL;
     let cfg = LearnConfig {
         update_engine: engine,
         ..small_config()

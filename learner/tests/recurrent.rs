@@ -2,6 +2,8 @@
 //! exactly what it collected, it remembers what a feed-forward learner cannot, its
 //! memory is reset at episode ends, and its checkpoints resume bit for bit.
 
+mod common;
+
 use learner::{Learner, Shape};
 use protocol::config::LearnConfig;
 use rand::{Rng, SeedableRng};
@@ -19,12 +21,7 @@ fn recurrent_config() -> LearnConfig {
     }
 }
 
-const SHAPE: Shape = Shape {
-    n_envs: 4,
-    input_dim: 3,
-    control_dim: 2,
-    with_priority: true,
-};
+const SHAPE: Shape = common::SMALL;
 
 fn inputs(t: usize) -> Vec<f32> {
     (0..12).map(|i| ((i * 7 + t) as f32 * 0.37).sin()).collect()
