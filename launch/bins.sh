@@ -5,7 +5,7 @@ if [ -z "${PDC_BIN_DIR:-}" ]; then
     _pdc_root=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
     # shellcheck source=launch/env.sh
     source "$_pdc_root/launch/env.sh"
-    (cd "$_pdc_root" && cargo build --release --quiet -p world -p arbiter -p agent -p launch -p gateway) || {
+    (cd "$_pdc_root" && cargo build --release --quiet -p world -p arbiter -p agent -p launch -p plots -p gateway) || {
         echo "${1:-launch}: build failed" >&2
         exit 1
     }

@@ -13,7 +13,7 @@ pub(crate) fn animation(
     width: u32,
     every: usize,
 ) -> Result<(), String> {
-    use launch::animation::{self, AnimationOptions};
+    use plots::animation::{self, AnimationOptions};
     let frames = animation::frames(eval_dir).map_err(|e| e.to_string())?;
     let rows = read_trace(&eval_dir.join("trace.csv"))?;
     let mut captions: BTreeMap<u64, (Vec<String>, Vec<usize>)> = BTreeMap::new();

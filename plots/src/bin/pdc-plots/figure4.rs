@@ -433,7 +433,8 @@ mod tests {
             .iter()
             .map(|s| s.to_string())
             .collect();
-        let base = Path::new(env!("CARGO_MANIFEST_DIR")).join("configs/coverage-3-priority.toml");
+        let base = Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("../launch/configs/coverage-3-priority.toml");
         let paper = Config::load(&base, &sets).unwrap().learn;
         assert_eq!(learner_label(&paper), "the paper code's learner");
     }
