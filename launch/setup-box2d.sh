@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Creates the venv that `physics = "box2d"` runs PettingZoo's own Multiwalker in
-# (.venv-box2d: PettingZoo 1.25.0 and Box2D 2.3.10, the versions ENVIRONMENTS.md's
-# reference figures were measured with; Box2D from its manylinux wheel, so no swig or
+# (.venv-box2d: PettingZoo 1.25.0 and Box2D 2.3.10, the versions the project's
+# reference figures of multiwalker_v9 were measured with; Box2D from its manylinux wheel, so no swig or
 # compiler is needed), only if it is missing. Prints the interpreter to put in
 # PDC_BOX2D_PYTHON.
 set -euo pipefail

@@ -1,4 +1,4 @@
-//! Property tests of the network model's invariants (see DESIGN.md, "Network semantics").
+//! Property tests of the network model's invariants (the README's "Network model").
 
 use arbiter::{NetworkModel, RoundInput};
 use proptest::prelude::*;

@@ -1,4 +1,4 @@
-//! The samples of one time step (see DESIGN.md, "One time step"). Each is a header plus
+//! The samples of one time step (the README's "One time step"). Each is a header plus
 //! a slice sized for the deployment's N agents and E instances, heap-free and
 //! `#[repr(C)]`, so it lives in shared memory as is.
 //!

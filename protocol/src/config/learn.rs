@@ -44,7 +44,7 @@ impl PriorityRatio {
 #[serde(rename_all = "snake_case")]
 pub enum PrioritySquash {
     /// `a_p = σ(z)`, in (0, 1), with the density's Jacobian accounted for
-    /// (EXPERIMENTS.md's requirement): every level costs some penalty, none is free.
+    /// (the paper's method needs it): every level costs some penalty, none is free.
     #[default]
     Logistic,
     /// `a_p = clamp(z, 0, 1)`, as the paper's code did: half-lines of `z` map to exactly
