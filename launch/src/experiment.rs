@@ -175,6 +175,16 @@ fn summary_files(n_agents: usize) -> Vec<String> {
         .collect()
 }
 
+fn summaries_written(dir: &Path, n_agents: usize) -> bool {
+    summary_files(n_agents).iter().all(|f| dir.join(f).exists())
+}
+
+/// Whether the run folder `dir` holds a finished deployment (every process wrote its
+/// summary), read from the folder alone.
+pub fn is_finished(dir: &Path) -> bool {
+    Config::load(&dir.join(CONFIG_FILE), &[]).is_ok_and(|c| summaries_written(dir, c.n_agents))
+}
+
 /// Reads a run's state; refuses a folder that holds another config (the experiment
 /// file changed under it), naming the first key that differs.
 pub fn state(run: &RunSpec) -> Result<RunState, ProcessError> {
@@ -190,10 +200,7 @@ pub fn state(run: &RunSpec) -> Result<RunState, ProcessError> {
             first_difference(&have.to_toml(), &run.config.to_toml())
         ))));
     }
-    if summary_files(have.n_agents)
-        .iter()
-        .all(|f| run.dir.join(f).exists())
-    {
+    if summaries_written(&run.dir, have.n_agents) {
         return Ok(RunState::Finished);
     }
     Ok(match crate::prepare::resume_step(&run.dir) {

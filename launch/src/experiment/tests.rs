@@ -114,10 +114,15 @@ fn state_is_read_from_the_folder() {
         "update,steps,env_steps\n1,100,200\n2,200,400\n",
     );
     assert_eq!(env_steps_done(run, &RunState::Resumable(200)), 400);
+    assert!(!is_finished(&run.dir));
     for f in summary_files(3) {
         write(&run.dir, &f, "");
     }
     assert_eq!(state(run).unwrap(), RunState::Finished);
+    assert!(
+        is_finished(&run.dir) && !is_finished(&d),
+        "from the folder alone"
+    );
     assert_eq!(env_steps_done(run, &RunState::Finished), 800);
 
     // The experiment changed under the folder: refused, naming the difference.

@@ -107,7 +107,22 @@ type Facts = BTreeMap<(String, String), RunFacts>;
 fn load_curves_and_facts(exp_dir: &Path, bins: usize) -> Result<(Curves, Facts), String> {
     let mut curves = Curves::new();
     let mut facts = Facts::new();
-    for (key, dirs) in results::group_runs(exp_dir).map_err(|e| e.to_string())? {
+    for (key, mut dirs) in results::group_runs(exp_dir).map_err(|e| e.to_string())? {
+        // Seeds still running would cut the common grid short at their last step: where
+        // a setting and method has finished runs, only those are drawn.
+        let finished = dirs
+            .iter()
+            .filter(|d| launch::experiment::is_finished(d))
+            .count();
+        if finished > 0 && finished < dirs.len() {
+            eprintln!(
+                "pdc-plots: {} {}: {} unfinished run(s) left out, {finished} finished drawn",
+                key.0,
+                key.1,
+                dirs.len() - finished
+            );
+            dirs.retain(|d| launch::experiment::is_finished(d));
+        }
         if let Some(f) = dirs.iter().find_map(|d| run_facts(d)) {
             facts.insert(key.clone(), f);
         }
