@@ -278,3 +278,17 @@ impl OutputWithin for Command {
         }
     }
 }
+
+/// The newest step every process of a three-agent run in `dir` (world, arbiter,
+/// agents 0–2) has a checkpoint of.
+pub fn newest_common_checkpoint(dir: &Path) -> Option<u64> {
+    let steps: Vec<Vec<u64>> = ["world", "arbiter", "agent-0", "agent-1", "agent-2"]
+        .iter()
+        .map(|r| protocol::runtime::checkpoint_steps(dir, r))
+        .collect();
+    steps[0]
+        .iter()
+        .copied()
+        .filter(|s| steps.iter().all(|v| v.contains(s)))
+        .max()
+}

@@ -65,26 +65,9 @@ fn run_to_end(mut cmd: Command) -> Output {
     finish(child, Duration::from_secs(400))
 }
 
-fn roles() -> [&'static str; 5] {
-    ["world", "arbiter", "agent-0", "agent-1", "agent-2"]
-}
-
 /// Whether every process of the run in `dir` has a checkpoint at one common step.
 fn has_common_checkpoint(dir: &Path) -> bool {
     newest_common_checkpoint(dir).is_some()
-}
-
-/// The newest step every role has a checkpoint of.
-fn newest_common_checkpoint(dir: &Path) -> Option<u64> {
-    let steps: Vec<Vec<u64>> = roles()
-        .iter()
-        .map(|r| protocol::runtime::checkpoint_steps(dir, r))
-        .collect();
-    steps[0]
-        .iter()
-        .copied()
-        .filter(|s| steps.iter().all(|v| v.contains(s)))
-        .max()
 }
 
 #[test]

@@ -19,20 +19,6 @@ const SETS: &[&str] = &[
     "steps=20000",
     "seed=11",
 ];
-const ROLES: [&str; 5] = ["world", "arbiter", "agent-0", "agent-1", "agent-2"];
-
-/// The newest step every process has a checkpoint of.
-fn common_checkpoint(out: &Path) -> Option<u64> {
-    let steps: Vec<Vec<u64>> = ROLES
-        .iter()
-        .map(|r| protocol::runtime::checkpoint_steps(out, r))
-        .collect();
-    steps[0]
-        .iter()
-        .copied()
-        .filter(|s| steps.iter().all(|v| v.contains(s)))
-        .max()
-}
 
 /// The pid of the newest `name` process (restarts append to `pids`).
 fn newest_pid(out: &Path, name: &str) -> u32 {
@@ -76,7 +62,7 @@ fn an_agent_killed_twice_is_restarted_from_checkpoints_and_the_run_ends_as_if_un
             );
             let restarted =
                 kill == 0 || pids(&out).iter().filter(|(n, _)| n == "agent-1").count() > kill;
-            if restarted && common_checkpoint(&out).is_some_and(|s| s >= after + 200) {
+            if restarted && newest_common_checkpoint(&out).is_some_and(|s| s >= after + 200) {
                 break;
             }
             std::thread::sleep(Duration::from_millis(5));
@@ -87,7 +73,7 @@ fn an_agent_killed_twice_is_restarted_from_checkpoints_and_the_run_ends_as_if_un
             .status()
             .unwrap()
             .success());
-        after = common_checkpoint(&out).unwrap();
+        after = newest_common_checkpoint(&out).unwrap();
         seen.push(after);
     }
     let o = wait_for_end(child, &out, Duration::from_secs(300));
