@@ -390,3 +390,35 @@ fn exit_7_a_run_folder_that_cannot_be_written() {
         "{stderr}"
     );
 }
+
+/// Every binary the workspace builds starts on its own and answers `--help` with exit 0:
+/// each finds its shared libraries (libtorch through its RUNPATH, no LD_LIBRARY_PATH).
+#[test]
+fn every_binary_starts_and_answers_help() {
+    let dir = bin_dir();
+    for bin in [
+        "world",
+        "arbiter",
+        "agent",
+        "deployctl",
+        "pdc-experiment",
+        "pdc-curves",
+        "pdc-plots",
+        "pdc-bench",
+        "pdc-train-bench",
+        "multiwalker",
+        "gateway",
+    ] {
+        let o = Command::new(dir.join(bin))
+            .arg("--help")
+            .env_remove("LD_LIBRARY_PATH")
+            .output()
+            .unwrap_or_else(|e| panic!("{bin}: {e}"));
+        assert!(
+            o.status.success(),
+            "{bin} --help: {:?}\n{}",
+            o.status,
+            String::from_utf8_lossy(&o.stderr)
+        );
+    }
+}
