@@ -7,6 +7,7 @@
 //!   finished; [`CsvWriter::resume`] continues one of an interrupted run.
 //! - [`csv_bytes`]: a whole small file at once (then [`crate::runtime::atomic_write`]).
 //! - [`append_csv_row`]: one row appended to a log-like file (a supervisor's records).
+//! - [`markdown`]: a Markdown table (with the `tabled` crate), for the reports.
 
 use std::fs::{self, File, OpenOptions};
 use std::io::{BufWriter, Write};
@@ -225,6 +226,19 @@ pub fn append_csv_row<S: AsRef<str>>(
         .map_err(|e| ProcessError::write(path, e))
 }
 
+/// A Markdown table of `header` and `rows` (GitHub's pipe table, columns padded to their
+/// widest cell), ending in a newline.
+pub fn markdown<S: AsRef<str>>(header: &[S], rows: &[Vec<String>]) -> String {
+    let mut builder = tabled::builder::Builder::default();
+    builder.push_record(header.iter().map(|h| h.as_ref().to_string()));
+    for row in rows {
+        builder.push_record(row.iter().cloned());
+    }
+    let mut table = builder.build();
+    table.with(tabled::settings::Style::markdown());
+    format!("{table}\n")
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -315,5 +329,23 @@ mod tests {
         assert_eq!(column(&header, &rows, "code"), Some(vec![0.0, 3.0]));
         assert!(append_csv_row(&p, &["name", "code"], &("x", 1u8, 2u8)).is_err());
         fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn markdown_tables_pad_columns_under_one_separator_line() {
+        let rows = vec![
+            vec!["multiwalker-3".to_string(), "1.5".to_string()],
+            vec!["x".to_string(), "12.25".to_string()],
+        ];
+        let t = markdown(&["setting", "value"], &rows);
+        let lines: Vec<&str> = t.lines().collect();
+        assert_eq!(lines.len(), 4, "{t}");
+        assert!(
+            lines[0].starts_with("| setting ") && lines[0].ends_with(" |"),
+            "{t}"
+        );
+        assert!(lines[1].starts_with("|-") && !lines[1].contains(' '), "{t}");
+        assert!(lines[2].contains("| multiwalker-3 | 1.5 "), "{t}");
+        assert!(lines.iter().all(|l| l.len() == lines[0].len()), "{t}");
     }
 }

@@ -440,36 +440,62 @@ pub const TARGETS: [f64; 4] = [0.1, 5.0, 0.3, 0.05];
 /// The suite's two Markdown tables for the port (`a`) against Box2D (`b`), and a line of
 /// the worst gaps against the targets.
 pub fn report(a: &Measurements, b: &Measurements) -> String {
+    use protocol::tables::markdown;
     use std::fmt::Write;
     let gaps = Gaps::between(a, b);
-    let mut out = String::new();
-    out.push_str("| policy | physics | mean length | median | KS distance | fall % | package % | full % | displacement m |\n");
-    out.push_str("|---|---|---|---|---|---|---|---|---|\n");
+    let mut policies = Vec::new();
     for (k, policy) in Scripted::ALL.iter().enumerate() {
         let ks = gaps.policies[k][0];
         for (physics, e) in [("rapier", &a.policies[k]), ("box2d", &b.policies[k])] {
-            let _ = writeln!(
-                out,
-                "| {} | {physics} | {:.1} | {:.0} | {ks:.3} | {:.1} | {:.1} | {:.1} | {:.2} |",
-                policy.name(),
-                e.mean_length(),
-                e.median_length(),
-                e.percent(e.falls),
-                e.percent(e.package),
-                e.percent(e.full),
-                e.displacement
-            );
+            policies.push(vec![
+                policy.name().to_string(),
+                physics.to_string(),
+                format!("{:.1}", e.mean_length()),
+                format!("{:.0}", e.median_length()),
+                format!("{ks:.3}"),
+                format!("{:.1}", e.percent(e.falls)),
+                format!("{:.1}", e.percent(e.package)),
+                format!("{:.1}", e.percent(e.full)),
+                format!("{:.2}", e.displacement),
+            ]);
         }
     }
-    out.push_str("\n| open-loop sequence | hull angle RMS rad | joint angle RMS rad | steps both reached |\n");
-    out.push_str("|---|---|---|---|\n");
-    for (sequence, (hull, joints, reached)) in OpenLoop::ALL.iter().zip(&gaps.traces) {
-        let _ = writeln!(
-            out,
-            "| {} | {hull:.3} | {joints:.3} | {reached} |",
-            sequence.name()
-        );
-    }
+    let sequences: Vec<Vec<String>> = OpenLoop::ALL
+        .iter()
+        .zip(&gaps.traces)
+        .map(|(sequence, (hull, joints, reached))| {
+            vec![
+                sequence.name().to_string(),
+                format!("{hull:.3}"),
+                format!("{joints:.3}"),
+                reached.to_string(),
+            ]
+        })
+        .collect();
+    let mut out = markdown(
+        &[
+            "policy",
+            "physics",
+            "mean length",
+            "median",
+            "KS distance",
+            "fall %",
+            "package %",
+            "full %",
+            "displacement m",
+        ],
+        &policies,
+    );
+    out.push('\n');
+    out.push_str(&markdown(
+        &[
+            "open-loop sequence",
+            "hull angle RMS rad",
+            "joint angle RMS rad",
+            "steps both reached",
+        ],
+        &sequences,
+    ));
     let [ks, ends, displacement, joints] = gaps.worst();
     let _ = writeln!(
         out,

@@ -145,3 +145,23 @@ fn the_calibrated_port_stays_near_box2d() {
         mean_ks(&before)
     );
 }
+
+/// The report: a row per policy and physics, a row per open-loop sequence, and the worst
+/// gaps; a physics against itself is 0 apart everywhere.
+#[test]
+fn the_report_tables_every_policy_and_sequence() {
+    let mut env = Multiwalker::new(MultiwalkerParams::paper(3));
+    let m = Measurements::measure(&mut env, 2, 1, 1);
+    let text = report(&m, &m);
+    let rows = |first: &str| text.lines().filter(|l| l.starts_with(first)).count();
+    for p in Scripted::ALL {
+        assert_eq!(rows(&format!("| {} ", p.name())), 2, "{text}");
+    }
+    for s in OpenLoop::ALL {
+        assert_eq!(rows(&format!("| {} ", s.name())), 1, "{text}");
+    }
+    assert!(
+        text.contains("worst: KS 0.000") && text.contains("joint angles 0.000 rad"),
+        "{text}"
+    );
+}

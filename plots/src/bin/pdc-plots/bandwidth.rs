@@ -1,7 +1,6 @@
 //! `pdc-plots bandwidth`: bits on air per round and the saving against full
 //! communication, per setting and method, as CSV and Markdown.
 
-use std::fmt::Write as _;
 use std::path::Path;
 
 use launch::results::{self, Quantity};
@@ -14,9 +13,19 @@ pub(crate) fn bandwidth(exp_dir: &Path, out: &Path) -> Result<(), String> {
     let groups = results::group_runs(exp_dir).map_err(|e| e.to_string())?;
     std::fs::create_dir_all(out).map_err(|e| format!("{}: {e}", out.display()))?;
     let mut rows = Vec::new();
-    let mut md = String::from(
-        "| setting | method | seeds | bits on air per round | full communication | saving | final, paper's quantity | final mean episode return | evaluation return | package displacement |\n|---|---|---|---|---|---|---|---|---|---|\n",
-    );
+    let md_header = [
+        "setting",
+        "method",
+        "seeds",
+        "bits on air per round",
+        "full communication",
+        "saving",
+        "final, paper's quantity",
+        "final mean episode return",
+        "evaluation return",
+        "package displacement",
+    ];
+    let mut md_rows: Vec<Vec<String>> = Vec::new();
     let mut keys: Vec<&(String, String)> = groups.keys().collect();
     keys.sort_by_key(|(s, m)| (setting_order(s), m.clone()));
     for key in keys {
@@ -73,17 +82,20 @@ pub(crate) fn bandwidth(exp_dir: &Path, out: &Path) -> Result<(), String> {
                 format!("{ed:.3}"),
             ],
         ));
-        let _ = writeln!(
-            md,
-            "| {} | {} | {} | {bits:.1} | {full:.1} | {:.1} % | {p:.1} ± {ps:.1} | {r:.1} ± {rs:.1} | {} | {} |",
-            key.0,
-            key.1,
-            radio.len(),
-            100.0 * saving,
+        md_rows.push(vec![
+            key.0.clone(),
+            key.1.clone(),
+            radio.len().to_string(),
+            format!("{bits:.1}"),
+            format!("{full:.1}"),
+            format!("{:.1} %", 100.0 * saving),
+            format!("{p:.1} ± {ps:.1}"),
+            format!("{r:.1} ± {rs:.1}"),
             shown(er, ""),
-            shown(ed, " m")
-        );
+            shown(ed, " m"),
+        ]);
     }
+    let mut md = protocol::tables::markdown(&md_header, &md_rows);
     md.push_str(
         "\nBits on air per round: the 3N-bit priority aggregate (priority method) plus 136 bits per observation frame sent (postcard: sender id + 4 × f32). Final values: the mean over each run's last tenth of updates, then mean ± std over seeds. Evaluation: each run's latest `eval-STEP/eval.csv` (launch/evaluate.sh), mean over episodes, then over seeds.\n",
     );
