@@ -97,11 +97,16 @@ done
 
 mkdir -p "$RESULTS"
 plots=$PDC_BIN_DIR/pdc-plots
-"$plots" figure4 "$RUNS" --out "$RESULTS" --name figure4
+# Runs drawn or tabled earlier into $RESULTS whose folders are gone (another machine,
+# a runs root that did not survive) are kept from its committed files.
+keep_curves=() keep_finals=()
+[ -f "$RESULTS/figure4-seeds.csv" ] && keep_curves=(--keep "$RESULTS")
+[ -f "$RESULTS/finals.csv" ] && keep_finals=(--keep "$RESULTS/finals.csv")
+"$plots" figure4 "$RUNS" --out "$RESULTS" --name figure4 "${keep_curves[@]}"
 "$plots" bandwidth "$RUNS" --out "$RESULTS"
 # Per run its finals (paper's quantity, returns, evaluation, bits per round) and per
 # setting the same-seed differences priority - round-robin with their 95 % interval.
-"$plots" finals "$RUNS" --out "$RESULTS" >"$RESULTS/paired.txt"
+"$plots" finals "$RUNS" --out "$RESULTS" "${keep_finals[@]}" >"$RESULTS/paired.txt"
 for setting in multiwalker-3 multiwalker-6; do
     run=$RUNS/$setting-priority-s1
     eval_dir=$(compgen -G "$run/eval-*/eval.csv" | head -1 || true)

@@ -28,6 +28,18 @@ pub enum Quantity {
 }
 
 impl Quantity {
+    pub const ALL: [Quantity; 4] = [
+        Quantity::Paper,
+        Quantity::PaperControl,
+        Quantity::EpisodeReturn,
+        Quantity::EpisodeReturnControl,
+    ];
+
+    /// The quantity a CSV names ([`Quantity::name`]).
+    pub fn from_name(name: &str) -> Option<Quantity> {
+        Quantity::ALL.into_iter().find(|q| q.name() == name)
+    }
+
     pub fn name(self) -> &'static str {
         match self {
             Quantity::Paper => "paper",

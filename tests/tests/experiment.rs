@@ -398,6 +398,45 @@ fn pdc_plots_reads_a_tiny_experiment_as_its_runs_wrote_it() {
     }
     let (_, paired) = read_csv(&out.join("paired.csv"));
     assert_eq!(paired.len(), 3, "two seeds and their mean: {paired:?}");
+    if !has_font {
+        return;
+    }
+
+    // A run whose folder is lost (another machine, a runs root that did not survive) is
+    // drawn from the per-seed curves of the earlier output with `--keep`, and only then.
+    let (_, kept_runs) = read_csv(&out.join("tiny-runs.csv"));
+    assert_eq!(kept_runs.len(), 4, "{kept_runs:?}");
+    assert!(out.join("tiny-seeds.csv").exists());
+    std::fs::rename(exp_dir.join("tiny-priority-s2"), base.join("lost")).unwrap();
+    let priority_seeds = |keep: bool| -> Vec<String> {
+        let again = base.join(format!("again-{keep}"));
+        let mut cmd = Command::new(bin_dir().join("pdc-plots"));
+        cmd.args(["figure4", "--name", "tiny", "--bins", "5"])
+            .arg(&exp_dir)
+            .arg("--out")
+            .arg(&again);
+        if keep {
+            cmd.arg("--keep").arg(&out);
+        }
+        let o = cmd.output_within(COMMAND_LIMIT);
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        let (header, rows) = read_csv(&again.join("tiny.csv"));
+        let col = |name: &str| header.iter().position(|h| h == name).unwrap();
+        rows.iter()
+            .filter(|r| r[col("method")] == "priority" && r[col("quantity")] == "paper")
+            .map(|r| r[col("seeds")].clone())
+            .collect()
+    };
+    let without = priority_seeds(false);
+    assert!(
+        !without.is_empty() && without.iter().all(|n| n == "1"),
+        "{without:?}"
+    );
+    let with = priority_seeds(true);
+    assert!(
+        !with.is_empty() && with.iter().all(|n| n == "2"),
+        "{with:?}"
+    );
 }
 
 /// `launch/reproduce.sh --experiment` on a tiny real grid (two settings, both methods,

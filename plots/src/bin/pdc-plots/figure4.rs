@@ -10,8 +10,8 @@ use plotters::coord::Shift;
 use plotters::element::DashedPathElement;
 use plotters::prelude::*;
 use protocol::config::{LearnConfig, LogStdHead, UpdateEngine};
-use protocol::Config;
 
+use crate::seeds::{self, RunCurves};
 use crate::{register_font, write_csv};
 
 /// The settings in the paper's order; others after them, alphabetically.
@@ -61,15 +61,6 @@ pub(crate) fn learner_label(learn: &LearnConfig) -> String {
     }
 }
 
-fn run_facts(dir: &Path) -> Option<RunFacts> {
-    let config = Config::load(&dir.join("config.toml"), &[]).ok()?;
-    Some(RunFacts {
-        slots: config.slots,
-        budget: config.steps * config.n_envs as u64,
-        learner: learner_label(&config.learn),
-    })
-}
-
 /// Environment steps in millions, without spurious decimals: "2 M", "0.5 M".
 pub(crate) fn millions(steps: f64) -> String {
     let s = format!("{:.2}", steps / 1e6);
@@ -99,42 +90,46 @@ fn setting_title(setting: &str) -> String {
 }
 
 pub(crate) fn load_curves(exp_dir: &Path, bins: usize) -> Result<Curves, String> {
-    Ok(load_curves_and_facts(exp_dir, bins)?.0)
+    let runs = seeds::from_run_folders(exp_dir)?;
+    let (curves, _) =
+        curves_and_facts(runs, bins).map_err(|e| format!("{}: {e}", exp_dir.display()))?;
+    Ok(curves)
 }
 
 type Facts = BTreeMap<(String, String), RunFacts>;
 
-fn load_curves_and_facts(exp_dir: &Path, bins: usize) -> Result<(Curves, Facts), String> {
+/// Groups runs by (setting, method) and aggregates each quantity over seeds.
+fn curves_and_facts(runs: Vec<RunCurves>, bins: usize) -> Result<(Curves, Facts), String> {
+    let mut groups: BTreeMap<(String, String), Vec<RunCurves>> = BTreeMap::new();
+    for run in runs {
+        groups
+            .entry((run.setting.clone(), run.method.clone()))
+            .or_default()
+            .push(run);
+    }
     let mut curves = Curves::new();
     let mut facts = Facts::new();
-    for (key, mut dirs) in results::group_runs(exp_dir).map_err(|e| e.to_string())? {
+    for (key, mut runs) in groups {
         // Seeds still running would cut the common grid short at their last step: where
         // a setting and method has finished runs, only those are drawn.
-        let finished = dirs
-            .iter()
-            .filter(|d| launch::experiment::is_finished(d))
-            .count();
-        if finished > 0 && finished < dirs.len() {
+        let finished = runs.iter().filter(|r| r.finished).count();
+        if finished > 0 && finished < runs.len() {
             eprintln!(
                 "pdc-plots: {} {}: {} unfinished run(s) left out, {finished} finished drawn",
                 key.0,
                 key.1,
-                dirs.len() - finished
+                runs.len() - finished
             );
-            dirs.retain(|d| launch::experiment::is_finished(d));
+            runs.retain(|r| r.finished);
         }
-        if let Some(f) = dirs.iter().find_map(|d| run_facts(d)) {
+        runs.sort_by_key(|r| r.seed);
+        if let Some(f) = runs.iter().find_map(|r| r.facts.clone()) {
             facts.insert(key.clone(), f);
         }
         let mut per_q: BTreeMap<Quantity, Vec<Series>> = BTreeMap::new();
-        for dir in &dirs {
-            match results::read_run(dir) {
-                Ok(r) => {
-                    for (q, s) in r {
-                        per_q.entry(q).or_default().push(s);
-                    }
-                }
-                Err(e) => eprintln!("pdc-plots: skipping {}: {e}", dir.display()),
+        for run in runs {
+            for (q, s) in run.series {
+                per_q.entry(q).or_default().push(s);
             }
         }
         let entry = curves.entry(key).or_default();
@@ -144,14 +139,35 @@ fn load_curves_and_facts(exp_dir: &Path, bins: usize) -> Result<(Curves, Facts),
         }
     }
     if curves.is_empty() {
-        return Err(format!("{}: no runs with metrics", exp_dir.display()));
+        return Err("no runs with metrics".to_string());
     }
     Ok((curves, facts))
 }
 
-pub(crate) fn figure4(exp_dir: &Path, out: &Path, name: &str, bins: usize) -> Result<(), String> {
-    let (curves, facts) = load_curves_and_facts(exp_dir, bins)?;
+/// Draws Figure 4 from an experiment's run folders and, with `keep`, the runs of an
+/// earlier output of the same name whose folders are not here; writes every run's
+/// curves beside the figure (`NAME-seeds.csv`, `NAME-runs.csv`) so that a later call can
+/// keep them.
+pub(crate) fn figure4(
+    exp_dir: &Path,
+    out: &Path,
+    name: &str,
+    bins: usize,
+    keep: Option<&Path>,
+) -> Result<(), String> {
+    let mut runs = seeds::from_run_folders(exp_dir)?;
+    if let Some(keep) = keep {
+        let kept = seeds::keep_earlier(&mut runs, keep, name)?;
+        eprintln!(
+            "pdc-plots: {kept} run(s) kept from {} that have no folder in {}",
+            keep.display(),
+            exp_dir.display()
+        );
+    }
     std::fs::create_dir_all(out).map_err(|e| format!("{}: {e}", out.display()))?;
+    seeds::write(&runs, out, name)?;
+    let (curves, facts) =
+        curves_and_facts(runs, bins).map_err(|e| format!("{}: {e}", exp_dir.display()))?;
     register_font()?;
     let mut rows = Vec::new();
     for ((setting, method), qs) in &curves {
@@ -424,6 +440,7 @@ fn draw_method<'a, DB: DrawingBackend + 'a>(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use protocol::Config;
 
     #[test]
     fn titles_name_setting_budget_and_learner_without_spurious_decimals() {

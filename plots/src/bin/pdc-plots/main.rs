@@ -5,7 +5,8 @@
 //!   method against round-robin, mean ± 1 std over seeds against environment steps, the
 //!   priority method's control reward alone dashed; drawn in the paper's quantity
 //!   (`NAME.svg/png`) and as the mean episode return (`NAME-return.svg/png`); every
-//!   curve in `NAME.csv`.
+//!   curve in `NAME.csv`, every run's in `NAME-seeds.csv` and `NAME-runs.csv`
+//!   (`--keep DIR` draws the runs of such files that have no folder here).
 //! - `pdc-plots figure5 RUN/eval-STEP/trace.csv --out results/`: one evaluation
 //!   episode: each agent's 3-bit level over time, the slot winner marked, and (Multiwalker)
 //!   the hulls' and the package's x below.
@@ -30,6 +31,7 @@ mod bandwidth;
 mod figure4;
 mod figure5;
 mod finals;
+mod seeds;
 
 use animation::animation;
 use bandwidth::bandwidth;
@@ -57,6 +59,11 @@ enum Cmd {
         /// Points per curve.
         #[arg(long, default_value_t = 50)]
         bins: usize,
+        /// A folder with an earlier output of the same NAME (its NAME-seeds.csv and
+        /// NAME-runs.csv): its runs that have no folder in EXP_DIR (lost with another
+        /// machine, or run in another stretch of work) are drawn from there.
+        #[arg(long)]
+        keep: Option<PathBuf>,
     },
     /// Figure 5: one evaluation episode's priorities (trace.csv of launch/evaluate.sh).
     Figure5 {
@@ -123,7 +130,8 @@ fn run(args: Args) -> Result<(), String> {
             out,
             name,
             bins,
-        } => figure4(&exp_dir, &out, &name, bins),
+            keep,
+        } => figure4(&exp_dir, &out, &name, bins, keep.as_deref()),
         Cmd::Bandwidth { exp_dir, out } => bandwidth(&exp_dir, &out),
         Cmd::Finals {
             exp_dir,
