@@ -103,10 +103,11 @@ keep_curves=() keep_finals=()
 [ -f "$RESULTS/figure4-seeds.csv" ] && keep_curves=(--keep "$RESULTS")
 [ -f "$RESULTS/finals.csv" ] && keep_finals=(--keep "$RESULTS/finals.csv")
 "$plots" figure4 "$RUNS" --out "$RESULTS" --name figure4 "${keep_curves[@]}"
-"$plots" bandwidth "$RUNS" --out "$RESULTS"
 # Per run its finals (paper's quantity, returns, evaluation, bits per round) and per
-# setting the same-seed differences priority - round-robin with their 95 % interval.
+# setting the same-seed differences priority - round-robin with their 95 % interval;
+# the bandwidth table from those finals.
 "$plots" finals "$RUNS" --out "$RESULTS" "${keep_finals[@]}" >"$RESULTS/paired.txt"
+"$plots" bandwidth "$RUNS" --out "$RESULTS" --keep "$RESULTS/finals.csv"
 for setting in multiwalker-3 multiwalker-6; do
     run=$RUNS/$setting-priority-s1
     eval_dir=$(compgen -G "$run/eval-*/eval.csv" | head -1 || true)

@@ -175,24 +175,17 @@ pub fn aggregate(series: &[Series], bins: usize) -> Band {
     band
 }
 
-/// The last `fraction` of each series' updates, averaged, then mean ± std over seeds:
-/// a run's final value.
-pub fn final_value(series: &[Series], fraction: f64) -> (f64, f64, usize) {
-    let finals: Vec<f64> = series
-        .iter()
-        .filter(|s| !s.is_empty())
-        .map(|s| {
-            let k = ((s.len() as f64 * fraction).ceil() as usize).clamp(1, s.len());
-            s[s.len() - k..].iter().map(|p| p.1).sum::<f64>() / k as f64
-        })
-        .collect();
-    let n = finals.len();
+/// Mean and sample std (0 for one value) of the finite values, and how many there were;
+/// NaNs and 0 for none.
+pub fn mean_std(values: &[f64]) -> (f64, f64, usize) {
+    let finite: Vec<f64> = values.iter().copied().filter(|v| v.is_finite()).collect();
+    let n = finite.len();
     if n == 0 {
         return (f64::NAN, f64::NAN, 0);
     }
-    let mean = finals.iter().sum::<f64>() / n as f64;
+    let mean = finite.iter().sum::<f64>() / n as f64;
     let std = if n > 1 {
-        (finals.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / (n - 1) as f64).sqrt()
+        (finite.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / (n - 1) as f64).sqrt()
     } else {
         0.0
     };

@@ -437,6 +437,25 @@ fn pdc_plots_reads_a_tiny_experiment_as_its_runs_wrote_it() {
         !with.is_empty() && with.iter().all(|n| n == "2"),
         "{with:?}"
     );
+    // The bandwidth table counts the lost run from the earlier finals.csv, and only then.
+    for (keep, seeds) in [(false, "1"), (true, "2")] {
+        let again = base.join(format!("bandwidth-{keep}"));
+        let mut cmd = Command::new(bin_dir().join("pdc-plots"));
+        cmd.arg("bandwidth").arg(&exp_dir).arg("--out").arg(&again);
+        if keep {
+            cmd.arg("--keep").arg(out.join("finals.csv"));
+        }
+        let o = cmd.output_within(COMMAND_LIMIT);
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        let (header, rows) = read_csv(&again.join("bandwidth.csv"));
+        let col = |name: &str| header.iter().position(|h| h == name).unwrap();
+        let priority: Vec<&Vec<String>> = rows
+            .iter()
+            .filter(|r| r[col("method")] == "priority")
+            .collect();
+        assert_eq!(priority.len(), 1, "{rows:?}");
+        assert_eq!(priority[0][col("seeds")], seeds, "keep {keep}: {rows:?}");
+    }
 }
 
 /// `launch/reproduce.sh --experiment` on a tiny real grid (two settings, both methods,

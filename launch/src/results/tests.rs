@@ -28,14 +28,14 @@ fn aggregation_aligns_runs_whose_updates_fall_at_different_steps() {
 }
 
 #[test]
-fn final_value_is_the_mean_over_seeds_of_each_last_fraction() {
-    let a: Series = (1..=10).map(|k| (k as f64, k as f64)).collect();
-    let b: Series = (1..=10).map(|k| (k as f64, 2.0 * k as f64)).collect();
-    let (m, s, n) = final_value(&[a, b], 0.2);
-    // a: mean(9, 10) = 9.5; b: mean(18, 20) = 19.
+fn mean_std_is_over_the_finite_values_with_the_sample_std() {
+    let (m, s, n) = mean_std(&[9.5, f64::NAN, 19.0]);
     assert!((m - 14.25).abs() < 1e-12);
     assert!((s - (2.0f64 * 4.75f64.powi(2)).sqrt()).abs() < 1e-12);
     assert_eq!(n, 2);
+    assert_eq!(mean_std(&[3.0]), (3.0, 0.0, 1));
+    let (m, _, n) = mean_std(&[f64::NAN]);
+    assert!(m.is_nan() && n == 0);
 }
 
 #[test]

@@ -1,16 +1,51 @@
 //! `pdc-plots bandwidth`: bits on air per round and the saving against full
-//! communication, per setting and method, as CSV and Markdown.
+//! communication, per setting and method, as CSV and Markdown, from each finished run's
+//! finals (its folder's, or an earlier `finals.csv`'s for a run whose folder is gone).
 
+use std::collections::BTreeMap;
 use std::path::Path;
 
-use launch::results::{self, Quantity};
+use launch::results::{self, mean_std, RunFinals};
 
-use crate::figure4::{load_curves, setting_order};
+use crate::figure4::setting_order;
 use crate::{write_atomic, write_csv};
 
-pub(crate) fn bandwidth(exp_dir: &Path, out: &Path) -> Result<(), String> {
-    let curves = load_curves(exp_dir, 1)?;
+pub(crate) fn bandwidth(exp_dir: &Path, out: &Path, keep: Option<&Path>) -> Result<(), String> {
     let groups = results::group_runs(exp_dir).map_err(|e| e.to_string())?;
+    // Full communication (every agent's frame every round) is a setting's, whichever
+    // method ran: read from any finished run of the setting that has its folder here.
+    let mut full_bits: BTreeMap<String, f64> = BTreeMap::new();
+    let mut runs: Vec<RunFinals> = Vec::new();
+    for ((setting, _), dirs) in &groups {
+        for dir in dirs {
+            if let Ok(radio) = results::read_bandwidth(dir) {
+                full_bits.insert(setting.clone(), 8.0 * radio.full_bytes_per_round);
+            }
+            match results::run_finals(dir, 0.1) {
+                Ok(f) => runs.push(f),
+                Err(e) => eprintln!("pdc-plots bandwidth: skipping {e}"),
+            }
+        }
+    }
+    if let Some(keep) = keep {
+        for f in results::read_finals(keep).map_err(|e| e.to_string())? {
+            if !runs
+                .iter()
+                .any(|r| (&r.setting, &r.method, r.seed) == (&f.setting, &f.method, f.seed))
+            {
+                runs.push(f);
+            }
+        }
+    }
+    // A run counts once it finished: its arbiter's summary gave it its bits per round.
+    let mut by_key: BTreeMap<(String, String), Vec<&RunFinals>> = BTreeMap::new();
+    for f in &runs {
+        let key = (f.setting.clone(), f.method.clone());
+        let entry = by_key.entry(key).or_default();
+        if f.bits_per_round.is_finite() {
+            entry.push(f);
+        }
+    }
     std::fs::create_dir_all(out).map_err(|e| format!("{}: {e}", out.display()))?;
     let mut rows = Vec::new();
     let md_header = [
@@ -26,37 +61,26 @@ pub(crate) fn bandwidth(exp_dir: &Path, out: &Path) -> Result<(), String> {
         "package displacement",
     ];
     let mut md_rows: Vec<Vec<String>> = Vec::new();
-    let mut keys: Vec<&(String, String)> = groups.keys().collect();
+    let mut keys: Vec<&(String, String)> = by_key.keys().collect();
     keys.sort_by_key(|(s, m)| (setting_order(s), m.clone()));
     for key in keys {
-        let dirs = &groups[key];
-        let radio: Vec<results::Bandwidth> = dirs
-            .iter()
-            .filter_map(|d| results::read_bandwidth(d).ok())
-            .collect();
-        if radio.is_empty() {
+        let finished = &by_key[key];
+        if finished.is_empty() {
             eprintln!(
                 "pdc-plots: {} {}: no finished run (no arbiter summary)",
                 key.0, key.1
             );
             continue;
         }
-        let mean = |f: fn(&results::Bandwidth) -> f64| {
-            radio.iter().map(f).sum::<f64>() / radio.len() as f64
-        };
-        let (bits, full, saving) = (
-            8.0 * mean(|b| b.bytes_per_round),
-            8.0 * mean(|b| b.full_bytes_per_round),
-            mean(|b| b.saving),
-        );
-        let last = |q: Quantity| {
-            curves
-                .get(key)
-                .and_then(|c| c.get(&q))
-                .map(|(s, _)| results::final_value(s, 0.1))
-                .unwrap_or((f64::NAN, f64::NAN, 0))
-        };
-        let (er, ed) = mean_evaluation(dirs);
+        let over =
+            |f: fn(&RunFinals) -> f64| mean_std(&finished.iter().map(|r| f(r)).collect::<Vec<_>>());
+        let (bits, _, seeds) = over(|r| r.bits_per_round);
+        let full = full_bits.get(&key.0).copied().unwrap_or(f64::NAN);
+        let saving = 1.0 - bits / full;
+        let (p, ps, _) = over(|r| r.paper);
+        let (r, rs, _) = over(|r| r.episode_return);
+        let (er, _, _) = over(|r| r.eval_return);
+        let (ed, _, _) = over(|r| r.eval_displacement);
         let shown = |v: f64, unit: &str| {
             if v.is_finite() {
                 format!("{v:.1}{unit}")
@@ -64,12 +88,10 @@ pub(crate) fn bandwidth(exp_dir: &Path, out: &Path) -> Result<(), String> {
                 "—".to_string()
             }
         };
-        let (p, ps, _) = last(Quantity::Paper);
-        let (r, rs, _) = last(Quantity::EpisodeReturn);
         rows.push((
             key.0.clone(),
             key.1.clone(),
-            radio.len(),
+            seeds,
             [
                 format!("{bits:.1}"),
                 format!("{full:.1}"),
@@ -85,10 +107,10 @@ pub(crate) fn bandwidth(exp_dir: &Path, out: &Path) -> Result<(), String> {
         md_rows.push(vec![
             key.0.clone(),
             key.1.clone(),
-            radio.len().to_string(),
+            seeds.to_string(),
             format!("{bits:.1}"),
-            format!("{full:.1}"),
-            format!("{:.1} %", 100.0 * saving),
+            shown(full, ""),
+            shown(100.0 * saving, " %"),
             format!("{p:.1} ± {ps:.1}"),
             format!("{r:.1} ± {rs:.1}"),
             shown(er, ""),
@@ -97,7 +119,7 @@ pub(crate) fn bandwidth(exp_dir: &Path, out: &Path) -> Result<(), String> {
     }
     let mut md = protocol::tables::markdown(&md_header, &md_rows);
     md.push_str(
-        "\nBits on air per round: the 3N-bit priority aggregate (priority method) plus 136 bits per observation frame sent (postcard: sender id + 4 × f32). Final values: the mean over each run's last tenth of updates, then mean ± std over seeds. Evaluation: each run's latest `eval-STEP/eval.csv` (launch/evaluate.sh), mean over episodes, then over seeds.\n",
+        "\nBits on air per round: the 3N-bit priority aggregate (priority method) plus 136 bits per observation frame sent (postcard: sender id + 4 × f32). Final values: the mean over each finished run's last tenth of updates, then mean ± std over seeds. Evaluation: each run's latest `eval-STEP/eval.csv` (launch/evaluate.sh), mean over episodes, then over seeds.\n",
     );
     let header = [
         "setting",
@@ -117,21 +139,4 @@ pub(crate) fn bandwidth(exp_dir: &Path, out: &Path) -> Result<(), String> {
     write_atomic(&out.join("bandwidth.md"), md.as_bytes())?;
     println!("{}", out.join("bandwidth.md").display());
     Ok(())
-}
-
-/// The mean over runs of each run's latest evaluation: return and package displacement
-/// (NaN where no run was evaluated).
-fn mean_evaluation(dirs: &[std::path::PathBuf]) -> (f64, f64) {
-    let evals: Vec<(f64, f64)> = dirs
-        .iter()
-        .filter_map(|d| results::read_evaluation(d))
-        .collect();
-    if evals.is_empty() {
-        return (f64::NAN, f64::NAN);
-    }
-    let k = evals.len() as f64;
-    (
-        evals.iter().map(|e| e.0).sum::<f64>() / k,
-        evals.iter().map(|e| e.1).sum::<f64>() / k,
-    )
 }

@@ -89,13 +89,6 @@ fn setting_title(setting: &str) -> String {
     }
 }
 
-pub(crate) fn load_curves(exp_dir: &Path, bins: usize) -> Result<Curves, String> {
-    let runs = seeds::from_run_folders(exp_dir)?;
-    let (curves, _) =
-        curves_and_facts(runs, bins).map_err(|e| format!("{}: {e}", exp_dir.display()))?;
-    Ok(curves)
-}
-
 type Facts = BTreeMap<(String, String), RunFacts>;
 
 /// Groups runs by (setting, method) and aggregates each quantity over seeds.

@@ -92,6 +92,9 @@ enum Cmd {
         exp_dir: PathBuf,
         #[arg(long, default_value = "results")]
         out: PathBuf,
+        /// An earlier finals.csv: its finished runs that have no folder in EXP_DIR count.
+        #[arg(long)]
+        keep: Option<PathBuf>,
     },
     /// Each run's finals (last tenth of agent 0's updates: the paper's quantity, episode
     /// return, KL, clip fraction, log-std range, priority levels) and the same-seed
@@ -132,7 +135,7 @@ fn run(args: Args) -> Result<(), String> {
             bins,
             keep,
         } => figure4(&exp_dir, &out, &name, bins, keep.as_deref()),
-        Cmd::Bandwidth { exp_dir, out } => bandwidth(&exp_dir, &out),
+        Cmd::Bandwidth { exp_dir, out, keep } => bandwidth(&exp_dir, &out, keep.as_deref()),
         Cmd::Finals {
             exp_dir,
             out,
