@@ -456,6 +456,43 @@ fn pdc_plots_reads_a_tiny_experiment_as_its_runs_wrote_it() {
         assert_eq!(priority.len(), 1, "{rows:?}");
         assert_eq!(priority[0][col("seeds")], seeds, "keep {keep}: {rows:?}");
     }
+    // With --finished-only, a run that has not finished (no arbiter summary yet) is in
+    // neither file, and its seed is not paired; the kept, finished run still is.
+    std::fs::rename(
+        exp_dir.join("tiny-roundrobin-s1/arbiter_summary.toml"),
+        base.join("summary-away.toml"),
+    )
+    .unwrap();
+    let again = base.join("finished-only");
+    let o = Command::new(bin_dir().join("pdc-plots"))
+        .arg("finals")
+        .arg(&exp_dir)
+        .arg("--out")
+        .arg(&again)
+        .arg("--keep")
+        .arg(out.join("finals.csv"))
+        .arg("--finished-only")
+        .output_within(COMMAND_LIMIT);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let (header, rows) = read_csv(&again.join("finals.csv"));
+    let col = |name: &str| header.iter().position(|h| h == name).unwrap();
+    let mut runs: Vec<String> = rows
+        .iter()
+        .map(|r| format!("{}-s{}", r[col("method")], r[col("seed")]))
+        .collect();
+    runs.sort();
+    assert_eq!(
+        runs,
+        ["priority-s1", "priority-s2", "roundrobin-s2"],
+        "{rows:?}"
+    );
+    let (header, paired) = read_csv(&again.join("paired.csv"));
+    let col = |name: &str| header.iter().position(|h| h == name).unwrap();
+    assert!(
+        paired.iter().all(|r| r[col("seed")] != "1"),
+        "seed 1 is unpaired: {paired:?}"
+    );
+    assert!(paired.iter().any(|r| r[col("seed")] == "2"), "{paired:?}");
 }
 
 /// `launch/reproduce.sh --experiment` on a tiny real grid (two settings, both methods,

@@ -43,6 +43,14 @@ pub struct RunFinals {
     pub bits_per_round: f64,
 }
 
+impl RunFinals {
+    /// Whether the run finished: only a finished run's arbiter wrote the summary that
+    /// gives its bits per round (so a kept finals row says it too).
+    pub fn finished(&self) -> bool {
+        self.bits_per_round.is_finite()
+    }
+}
+
 /// Column names of a finals row ([`RunFinals`], serialised). Finals files written before
 /// the last three columns existed hold the first 20 and still read ([`read_finals`]).
 pub const FINALS_HEADER: [&str; 23] = [

@@ -27,22 +27,13 @@ pub(crate) fn bandwidth(exp_dir: &Path, out: &Path, keep: Option<&Path>) -> Resu
             }
         }
     }
-    if let Some(keep) = keep {
-        for f in results::read_finals(keep).map_err(|e| e.to_string())? {
-            if !runs
-                .iter()
-                .any(|r| (&r.setting, &r.method, r.seed) == (&f.setting, &f.method, f.seed))
-            {
-                runs.push(f);
-            }
-        }
-    }
-    // A run counts once it finished: its arbiter's summary gave it its bits per round.
+    let runs = crate::finals::with_kept(runs, keep)?;
+    // A run counts once it finished.
     let mut by_key: BTreeMap<(String, String), Vec<&RunFinals>> = BTreeMap::new();
     for f in &runs {
         let key = (f.setting.clone(), f.method.clone());
         let entry = by_key.entry(key).or_default();
-        if f.bits_per_round.is_finite() {
+        if f.finished() {
             entry.push(f);
         }
     }

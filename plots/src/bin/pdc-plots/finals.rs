@@ -3,14 +3,34 @@
 
 use std::path::Path;
 
-use launch::results;
+use launch::results::{self, RunFinals};
 
 use crate::write_csv;
+
+/// Each run folder's finals, then those runs of an earlier finals.csv (`keep`) that have
+/// no folder here (lost with another machine, or run in another stretch of work).
+pub(crate) fn with_kept(
+    mut rows: Vec<RunFinals>,
+    keep: Option<&Path>,
+) -> Result<Vec<RunFinals>, String> {
+    if let Some(keep) = keep {
+        for f in results::read_finals(keep).map_err(|e| e.to_string())? {
+            let here = rows
+                .iter()
+                .any(|r| (&r.setting, &r.method, r.seed) == (&f.setting, &f.method, f.seed));
+            if !here {
+                rows.push(f);
+            }
+        }
+    }
+    Ok(rows)
+}
 
 pub(crate) fn finals(
     exp_dir: &Path,
     out: &Path,
     keep: Option<&Path>,
+    finished_only: bool,
     (first, second): (&str, &str),
 ) -> Result<(), String> {
     std::fs::create_dir_all(out).map_err(|e| format!("{}: {e}", out.display()))?;
@@ -26,17 +46,9 @@ pub(crate) fn finals(
             }
         }
     }
-    // The runs of an earlier finals.csv whose folders are not here any more.
-    if let Some(keep) = keep {
-        let earlier = results::read_finals(keep).map_err(|e| e.to_string())?;
-        for f in earlier {
-            let here = rows
-                .iter()
-                .any(|r| (&r.setting, &r.method, r.seed) == (&f.setting, &f.method, f.seed));
-            if !here {
-                rows.push(f);
-            }
-        }
+    let mut rows = with_kept(rows, keep)?;
+    if finished_only {
+        rows.retain(RunFinals::finished);
     }
     rows.sort_by(|a, b| (&a.setting, a.seed, &a.method).cmp(&(&b.setting, b.seed, &b.method)));
     let paired = results::paired_by(&rows, first, second);

@@ -99,7 +99,8 @@ enum Cmd {
     /// Each run's finals (last tenth of agent 0's updates: the paper's quantity, episode
     /// return, KL, clip fraction, log-std range, priority levels) and the same-seed
     /// differences of the paper's quantity with their 95 % interval: `finals.csv` and
-    /// `paired.csv`. Unfinished runs count as far as they got (their env steps say).
+    /// `paired.csv`. Unfinished runs count as far as they got (their env steps say),
+    /// unless --finished-only.
     Finals {
         exp_dir: PathBuf,
         #[arg(long, default_value = "results")]
@@ -113,6 +114,10 @@ enum Cmd {
         /// method names of the run folders, e.g. two variants run under their own names.
         #[arg(long, default_value = "priority,roundrobin")]
         pair: String,
+        /// Only runs that finished (whose arbiter wrote its summary), in both files: the
+        /// differences of a grid still running, from its finished seeds.
+        #[arg(long)]
+        finished_only: bool,
     },
 }
 
@@ -141,8 +146,15 @@ fn run(args: Args) -> Result<(), String> {
             out,
             keep,
             pair,
+            finished_only,
         } => match pair.split_once(',') {
-            Some((first, second)) => finals(&exp_dir, &out, keep.as_deref(), (first, second)),
+            Some((first, second)) => finals(
+                &exp_dir,
+                &out,
+                keep.as_deref(),
+                finished_only,
+                (first, second),
+            ),
             None => Err(format!("--pair {pair}: two method names, FIRST,SECOND")),
         },
         Cmd::Figure5 { trace, out, name } => figure5(&trace, &out, &name),

@@ -1,6 +1,6 @@
 //! Each run's curves as `pdc-plots figure4` draws them, written beside the figure
-//! (`NAME-seeds.csv`: every update's value of every quantity; `NAME-runs.csv`: what each
-//! run was and how far it got) and read back with `--keep`, so that a run whose folder
+//! (`NAME-seeds.csv`: every quantity at most [`KEPT_POINTS`] times per run; `NAME-runs.csv`:
+//! what each run was and how far it got) and read back with `--keep`, so that a run whose folder
 //! is lost (another machine, a runs root that did not survive) still draws from the
 //! committed files, and a lost folder costs compute, never a result.
 
@@ -48,6 +48,48 @@ const RUNS_HEADER: [&str; 8] = [
     "budget",
     "learner",
 ];
+
+/// The most points per run and quantity `NAME-seeds.csv` holds: four times the figure's
+/// 50 bins, so that a redrawn figure matches one drawn from the folders to well within a
+/// line's width, while the 24 runs of Figure 4 at 10 M (7 142 updates each) stay under a
+/// megabyte instead of 14.
+pub(crate) const KEPT_POINTS: usize = 200;
+
+/// A series of at most `max` points: consecutive runs of `ceil(len / max)` updates
+/// averaged, in env steps and in value (so the curve keeps its extent and its mean).
+fn thin(series: &Series, max: usize) -> Series {
+    if series.len() <= max || max == 0 {
+        return series.clone();
+    }
+    let group = series.len().div_ceil(max);
+    series
+        .chunks(group)
+        .map(|c| {
+            let n = c.len() as f64;
+            (
+                c.iter().map(|p| p.0).sum::<f64>() / n,
+                c.iter().map(|p| p.1).sum::<f64>() / n,
+            )
+        })
+        .collect()
+}
+
+/// Refuses a file whose header is not `expected`, naming the file and what it should be.
+fn check_header(
+    path: &Path,
+    header: &protocol::tables::CsvRecord,
+    expected: &[&str],
+    what: &str,
+) -> Result<(), String> {
+    if header.iter().ne(expected.iter().copied()) {
+        return Err(format!(
+            "{}: not {what} of pdc-plots figure4 (its header is not {})",
+            path.display(),
+            expected.join(",")
+        ));
+    }
+    Ok(())
+}
 
 fn seeds_file(dir: &Path, name: &str) -> PathBuf {
     dir.join(format!("{name}-seeds.csv"))
@@ -112,13 +154,14 @@ pub(crate) fn keep_earlier(
     Ok(runs.len() - before)
 }
 
-/// Writes `NAME-seeds.csv` and `NAME-runs.csv` into `out`.
+/// Writes `NAME-seeds.csv` (each series thinned to [`KEPT_POINTS`]) and `NAME-runs.csv`
+/// into `out`.
 pub(crate) fn write(runs: &[RunCurves], out: &Path, name: &str) -> Result<(), String> {
     let mut sorted: Vec<&RunCurves> = runs.iter().collect();
     sorted.sort_by(|a, b| a.key().cmp(&b.key()));
     let rows = sorted.iter().flat_map(|r| {
         r.series.iter().flat_map(move |(q, s)| {
-            s.iter().map(move |(x, y)| {
+            thin(s, KEPT_POINTS).into_iter().map(move |(x, y)| {
                 (
                     &r.setting,
                     &r.method,
@@ -156,13 +199,7 @@ pub(crate) fn write(runs: &[RunCurves], out: &Path, name: &str) -> Result<(), St
 pub(crate) fn read(dir: &Path, name: &str) -> Result<Vec<RunCurves>, String> {
     let runs_path = runs_file(dir, name);
     let (header, rows) = protocol::tables::read_csv(&runs_path).map_err(|e| e.to_string())?;
-    if header.iter().ne(RUNS_HEADER) {
-        return Err(format!(
-            "{}: not a runs file of pdc-plots figure4 (its header is not {})",
-            runs_path.display(),
-            RUNS_HEADER.join(",")
-        ));
-    }
+    check_header(&runs_path, &header, &RUNS_HEADER, "a runs file")?;
     let bad = |path: &Path, line: usize, what: &str| {
         format!("{}: row {line}: a bad {what}", path.display())
     };
@@ -194,13 +231,12 @@ pub(crate) fn read(dir: &Path, name: &str) -> Result<Vec<RunCurves>, String> {
     }
     let seeds_path = seeds_file(dir, name);
     let (header, rows) = protocol::tables::read_csv(&seeds_path).map_err(|e| e.to_string())?;
-    if header.iter().ne(SEEDS_HEADER) {
-        return Err(format!(
-            "{}: not a per-seed curves file of pdc-plots figure4 (its header is not {})",
-            seeds_path.display(),
-            SEEDS_HEADER.join(",")
-        ));
-    }
+    check_header(
+        &seeds_path,
+        &header,
+        &SEEDS_HEADER,
+        "a per-seed curves file",
+    )?;
     for (i, r) in rows.iter().enumerate() {
         let field = |k: usize| r.get(k).unwrap_or_default();
         let line = i + 2;
@@ -285,5 +321,27 @@ mod tests {
             "{e}"
         );
         std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn thinning_averages_consecutive_updates_and_keeps_short_series() {
+        let short: Series = (1..=3).map(|i| (i as f64, i as f64)).collect();
+        assert_eq!(thin(&short, 3), short);
+        // 7 updates into at most 3 points: groups of 3, 3 and 1.
+        let long: Series = (1..=7).map(|i| (i as f64 * 100.0, i as f64)).collect();
+        assert_eq!(
+            thin(&long, 3),
+            vec![(200.0, 2.0), (500.0, 5.0), (700.0, 7.0)]
+        );
+        // A 10 M run's 7 142 updates come to at most KEPT_POINTS, the mean kept.
+        let run: Series = (1..=7142)
+            .map(|i| (i as f64 * 1400.0, (i % 10) as f64))
+            .collect();
+        let kept = thin(&run, KEPT_POINTS);
+        // Groups of ceil(7142 / 200) = 36: 198 whole ones and the last 14 updates.
+        assert_eq!(kept.len(), 199);
+        assert_eq!(kept[0].0, 18.5 * 1400.0);
+        assert!((kept[0].1 - 156.0 / 36.0).abs() < 1e-12, "{:?}", kept[0]);
+        assert_eq!(kept.last().unwrap().0, 7135.5 * 1400.0);
     }
 }
