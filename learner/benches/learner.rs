@@ -44,6 +44,12 @@ fn main() {
         "{:<28} {:>8} {:>10} {:>10} {:>12} {:>14}",
         "case", "samples", "act us", "update s", "us/sample", "env-steps/s/1"
     );
+    // The paper code's learner with its update by the recurrent fused engine.
+    let paper_code_fused: Vec<&str> = PAPER_LEARN_OVERRIDES
+        .iter()
+        .copied()
+        .chain(["learn.update_engine=\"fused\""])
+        .collect();
     for (env, file) in [
         ("coverage N=3", "coverage-3-priority.toml"),
         ("formation N=8", "formation-8-priority.toml"),
@@ -55,6 +61,7 @@ fn main() {
             ("defaults GRU", &["learn.recurrent=true"][..]),
             ("paper-256", PAPER_256_LEARN_OVERRIDES),
             ("paper code", PAPER_LEARN_OVERRIDES),
+            ("paper code fused", &paper_code_fused[..]),
         ] {
             let name = format!("{env} {label}");
             if !name.contains(&filter) || (exact && name != filter) {

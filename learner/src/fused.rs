@@ -35,11 +35,16 @@ struct Dense {
 
 impl Dense {
     fn find(adam: &Adam, prefix: &str) -> Result<Self, String> {
-        let span = |part: &str| {
-            adam.span(&format!("{prefix}.{part}"))
-                .ok_or_else(|| format!("the network has no {prefix}.{part}"))
+        Self::at(adam, &format!("{prefix}.weight"), &format!("{prefix}.bias"))
+    }
+
+    /// The layer whose weight and bias the parameters `weight` and `bias` are.
+    fn at(adam: &Adam, weight: &str, bias: &str) -> Result<Self, String> {
+        let span = |name: &str| {
+            adam.span(name)
+                .ok_or_else(|| format!("the network has no {name}"))
         };
-        let ((w, w_len), (b, out)) = (span("weight")?, span("bias")?);
+        let ((w, w_len), (b, out)) = (span(weight)?, span(bias)?);
         Ok(Self {
             w,
             b,
@@ -122,27 +127,33 @@ impl Dense {
             }
         }
         if let Some(dx) = dx {
-            let w = &p[self.w..self.w + out * inp];
-            assert!(dx.len() >= rows * inp);
-            // SAFETY: dy [rows, out] · W [out, inp] → dx [rows, inp], within bounds.
-            unsafe {
-                matrixmultiply::sgemm(
-                    rows,
-                    out,
-                    inp,
-                    1.0,
-                    dy.as_ptr(),
-                    out as isize,
-                    1,
-                    w.as_ptr(),
-                    inp as isize,
-                    1,
-                    0.0,
-                    dx.as_mut_ptr(),
-                    inp as isize,
-                    1,
-                );
-            }
+            self.input_grad(p, dy, rows, dx, false);
+        }
+    }
+
+    /// `dx[rows, inp] = dy·W` (or `+=` with `accumulate`).
+    fn input_grad(&self, p: &[f32], dy: &[f32], rows: usize, dx: &mut [f32], accumulate: bool) {
+        let (inp, out) = (self.inp, self.out);
+        let w = &p[self.w..self.w + out * inp];
+        assert!(dy.len() >= rows * out && dx.len() >= rows * inp);
+        // SAFETY: dy [rows, out] · W [out, inp] → dx [rows, inp], within bounds.
+        unsafe {
+            matrixmultiply::sgemm(
+                rows,
+                out,
+                inp,
+                1.0,
+                dy.as_ptr(),
+                out as isize,
+                1,
+                w.as_ptr(),
+                inp as isize,
+                1,
+                if accumulate { 1.0 } else { 0.0 },
+                dx.as_mut_ptr(),
+                inp as isize,
+                1,
+            );
         }
     }
 }
@@ -151,6 +162,14 @@ impl Dense {
 /// polynomial ratio that the compiler vectorises, within a few ulp of tanh (libm's
 /// `tanhf` per element would cost as much as the products).
 fn tanh_in_place(v: &mut [f32]) {
+    for y in v {
+        *y = fast_tanh(*y);
+    }
+}
+
+/// [`tanh_in_place`] of one value.
+#[inline]
+fn fast_tanh(y: f32) -> f32 {
     const CLAMP: f32 = 7.905_311;
     const A1: f32 = 4.893_524_6e-3;
     const A3: f32 = 6.372_619_3e-4;
@@ -163,13 +182,15 @@ fn tanh_in_place(v: &mut [f32]) {
     const B2: f32 = 2.268_434_6e-3;
     const B4: f32 = 1.185_347e-4;
     const B6: f32 = 1.198_258_4e-6;
-    for y in v {
-        let x = y.clamp(-CLAMP, CLAMP);
-        let x2 = x * x;
-        let p = x * (A1 + x2 * (A3 + x2 * (A5 + x2 * (A7 + x2 * (A9 + x2 * (A11 + x2 * A13))))));
-        let q = B0 + x2 * (B2 + x2 * (B4 + x2 * B6));
-        // Near 0 the ratio loses the last bits that x itself has.
-        *y = if x.abs() < 4e-4 { x } else { p / q };
+    let x = y.clamp(-CLAMP, CLAMP);
+    let x2 = x * x;
+    let p = x * (A1 + x2 * (A3 + x2 * (A5 + x2 * (A7 + x2 * (A9 + x2 * (A11 + x2 * A13))))));
+    let q = B0 + x2 * (B2 + x2 * (B4 + x2 * B6));
+    // Near 0 the ratio loses the last bits that x itself has.
+    if x.abs() < 4e-4 {
+        x
+    } else {
+        p / q
     }
 }
 
@@ -554,6 +575,11 @@ fn normalize_sample(v: &mut [f32]) {
         *x = ((*x as f64 - mean) / std) as f32;
     }
 }
+
+// Its loops index several parallel buffers at once, as the formulas read.
+#[allow(clippy::needless_range_loop)]
+mod recurrent;
+pub(crate) use recurrent::Recurrent;
 
 #[cfg(test)]
 mod tests;

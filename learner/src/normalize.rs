@@ -131,6 +131,32 @@ impl ValueNorm {
         });
     }
 
+    /// [`ValueNorm::update`] of returns on the host (the fused engine's): the batch's
+    /// mean and mean square, folded in by the same tensor arithmetic.
+    pub fn update_host(&mut self, returns: &[f32]) {
+        let n = returns.len() as f64;
+        let mean = returns.iter().map(|&r| r as f64).sum::<f64>() / n;
+        let mean_sq = returns.iter().map(|&r| (r as f64).powi(2)).sum::<f64>() / n;
+        let batch =
+            Tensor::from_slice(&[mean as f32, mean_sq as f32, 1.0]).to_device(self.stats.device());
+        tch::no_grad(|| {
+            let _ = self.stats.g_mul_scalar_(Self::BETA);
+            let _ = self.stats.g_add_(&(batch * (1.0 - Self::BETA)));
+        });
+    }
+
+    /// [`ValueNorm::normalize`] in place on the host: `(x − mean) / √var` in f32.
+    pub fn normalize_host(&self, values: &mut [f32]) {
+        let (mean, var) = tch::no_grad(|| self.mean_var());
+        let (mean, std) = (
+            mean.double_value(&[]) as f32,
+            var.sqrt().double_value(&[]) as f32,
+        );
+        for v in values {
+            *v = (*v - mean) / std;
+        }
+    }
+
     /// Debiased mean and variance, 0-d tensors.
     fn mean_var(&self) -> (Tensor, Tensor) {
         let debias = self.stats.get(2).clamp_min(1e-5);

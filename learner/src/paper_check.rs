@@ -298,30 +298,49 @@ fn the_paper_learner_matches_the_paper_code_number_for_number() {
     assert!(dev.update < UPDATE_TOL, "{dev:?}");
 }
 
+/// The same check with the update computed by the recurrent fused engine
+/// (`learn.update_engine = "fused"`): its update matches the paper's code as closely.
+#[test]
+fn the_fused_paper_learner_matches_the_paper_code_number_for_number() {
+    let dev = compare(&[FUSED]);
+    eprintln!("learning = \"paper\", fused: {dev:?}");
+    assert!(dev.update < UPDATE_TOL, "{dev:?}");
+}
+
+const FUSED: &str = "learn.update_engine=\"fused\"";
+
 /// Each of the paper code's learner choices, switched back to this project's default,
-/// breaks the match (so the test above could fail on each).
+/// breaks the match (so the test above could fail on each), with either engine.
 #[test]
 fn each_switched_back_choice_breaks_the_match() {
-    for switch in [
-        "learn.log_std_head=\"parameter\"",
-        "learn.hidden_layer_norm=false",
-        "learn.value_norm=false",
-        "learn.huber_delta=1",
-        "learn.grad_clip=\"global\"",
-        "learn.max_grad_norm=0.5",
-        "learn.priority_ratio=\"joint\"",
-        "learn.advantage_norm=\"minibatch\"",
-        "learn.sequence_layout=\"chunks\"",
-    ] {
-        let dev = compare(&[switch]);
+    for (switch, engine) in SWITCHED_BACK
+        .iter()
+        .flat_map(|s| [(*s, None), (*s, Some(FUSED))])
+    {
+        let sets: Vec<&str> = [switch].into_iter().chain(engine).collect();
+        let dev = compare(&sets);
         let matched = dev.acting < ACTING_TOL
             && dev.chunks < CHUNKS_TOL
             && dev.returns < RETURNS_TOL
             && dev.update < UPDATE_TOL;
-        assert!(!matched, "{switch} still matches the paper's code: {dev:?}");
-        eprintln!("{switch}: {dev:?}");
+        assert!(!matched, "{sets:?} still matches the paper's code: {dev:?}");
+        eprintln!("{sets:?}: {dev:?}");
     }
 }
+
+/// The paper code's choices that `each_switched_back_choice_breaks_the_match` switches
+/// back one at a time.
+const SWITCHED_BACK: [&str; 9] = [
+    "learn.log_std_head=\"parameter\"",
+    "learn.hidden_layer_norm=false",
+    "learn.value_norm=false",
+    "learn.huber_delta=1",
+    "learn.grad_clip=\"global\"",
+    "learn.max_grad_norm=0.5",
+    "learn.priority_ratio=\"joint\"",
+    "learn.advantage_norm=\"minibatch\"",
+    "learn.sequence_layout=\"chunks\"",
+];
 
 /// A fresh learner at `learning = "paper"` starts as the paper code's does (the fixture
 /// loads its weights, so it cannot see this): the log-std head's bias at 0 (log-std ≈ 0,

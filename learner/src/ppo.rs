@@ -19,7 +19,7 @@ use crate::adam::Adam;
 use crate::buffer::Rollout;
 use crate::carried::{reset_ended, Memory, Progress};
 use crate::distribution::{to_priority, LOG_SQRT_2PI};
-use crate::fused::Fused;
+use crate::fused::{Fused, Recurrent};
 use crate::metrics::UpdateStats;
 use crate::nets::ActorCritic;
 use crate::normalize::{RewardScaler, RunningMeanStd, ValueNorm};
@@ -79,8 +79,10 @@ pub struct Learner {
     normalized: Vec<f32>,
     /// Why `device = "cuda"` runs on the CPU, where it does.
     cpu_fallback: Option<String>,
-    /// The update's engine where it is not libtorch (`learn.update_engine = "fused"`).
+    /// The update's engine where it is not libtorch (`learn.update_engine = "fused"`):
+    /// the feed-forward one (which also acts), or the recurrent one (update only).
     pub(crate) fused: Option<Fused>,
+    pub(crate) fused_recurrent: Option<Recurrent>,
 }
 
 impl Learner {
@@ -109,15 +111,31 @@ impl Learner {
         let adam_actor = Adam::new(&net.actor_vs, cfg.lr_actor, cfg.adam_eps);
         let adam_critic = Adam::new(&net.critic_vs, cfg.lr_critic, cfg.adam_eps);
         let memory = Memory::new(shape.n_envs, cfg.rollout_steps, net.state_dim);
-        let fused = match cfg.update_engine {
-            UpdateEngine::Fused => Some(
+        let fused_engine = cfg.update_engine == UpdateEngine::Fused;
+        let fused = match fused_engine && !cfg.recurrent {
+            true => Some(
                 Fused::new(&adam_actor, &adam_critic, cfg, shape.input_dim, a)
                     .map_err(LearnError::Fused)?,
             ),
-            UpdateEngine::Libtorch => None,
+            false => None,
+        };
+        let fused_recurrent = match fused_engine && cfg.recurrent {
+            true => Some(
+                Recurrent::new(
+                    &adam_actor,
+                    &adam_critic,
+                    cfg,
+                    shape.input_dim,
+                    a,
+                    shape.control_dim,
+                )
+                .map_err(LearnError::Fused)?,
+            ),
+            false => None,
         };
         Ok(Self {
             fused,
+            fused_recurrent,
             memory,
             value_norm: cfg.value_norm.then(|| ValueNorm::new(device)),
             last_log_std: Vec::new(),

@@ -30,8 +30,9 @@ impl Learner {
             self.adam_actor.lr = cfg.lr_actor * frac.max(0.0);
             self.adam_critic.lr = cfg.lr_critic * frac.max(0.0);
         }
-        // The libtorch engine's rollout as tensors; the fused engine reads the rollout.
-        let batches = self.fused.is_none().then(|| {
+        // The libtorch engine's rollout as tensors; the fused engines read the rollout.
+        let fused = self.fused.is_some() || self.fused_recurrent.is_some();
+        let batches = (!fused).then(|| {
             Batches::new(
                 &self.rollout,
                 &self.memory,
@@ -45,9 +46,10 @@ impl Learner {
         });
 
         // A minibatch is whole sequences (single steps for a feed-forward learner).
-        let units = match &batches {
-            Some(b) => b.units(),
-            None => self.rollout.len * self.shape.n_envs,
+        let units = match (&batches, &self.fused_recurrent) {
+            (Some(b), _) => b.units(),
+            (None, Some(engine)) => engine.units(&self.rollout),
+            (None, None) => self.rollout.len * self.shape.n_envs,
         };
         let minibatch = units / cfg.minibatches;
         let old_parts = batches
@@ -73,6 +75,15 @@ impl Learner {
                         let idx = Tensor::from_slice(units).to_device(self.device);
                         let (diag, log_std) =
                             self.minibatch_step(batches, &idx, old_parts.as_ref(), &cfg);
+                        let stepped = log_std.is_some();
+                        if log_std.is_some() {
+                            last_policy_log_std = log_std;
+                        }
+                        (diag, stepped)
+                    }
+                    None if self.fused_recurrent.is_some() => {
+                        let (diag, log_std) =
+                            self.fused_recurrent_step(units, (&advantages, &returns), &cfg);
                         let stepped = log_std.is_some();
                         if log_std.is_some() {
                             last_policy_log_std = log_std;
@@ -267,6 +278,47 @@ impl Learner {
             return (diag, false);
         }
         let (actor_sq, critic_sq) = fused.backward(adam_actor, adam_critic, &d_log_std);
+        self.fused_adam_steps((actor_sq, critic_sq), cfg);
+        (diag, true)
+    }
+
+    /// [`Learner::minibatch_step`] by the recurrent fused engine, on the rollout's
+    /// sequences `units`. Returns the diagnostics and the policy's mean log-std over the
+    /// minibatch's rows `[1, a]`, or none where the KL limit stopped the update.
+    fn fused_recurrent_step(
+        &mut self,
+        units: &[i64],
+        targets: (&[f32], &[f32]),
+        cfg: &LearnConfig,
+    ) -> (Diagnostics, Option<Tensor>) {
+        let engine = self
+            .fused_recurrent
+            .as_mut()
+            .expect("the recurrent fused engine");
+        let diag = engine.forward(
+            &self.adam_actor,
+            &self.adam_critic,
+            &self.rollout,
+            &self.memory,
+            units,
+            targets,
+            self.value_norm.as_mut(),
+            cfg,
+        );
+        if cfg.target_kl > 0.0 && diag.approx_kl > cfg.target_kl {
+            return (diag, None);
+        }
+        let log_std = engine.mean_log_std();
+        let norms = engine.backward(&mut self.adam_actor, &mut self.adam_critic);
+        self.fused_adam_steps(norms, cfg);
+        let a = log_std.len() as i64;
+        (diag, Some(Tensor::from_slice(&log_std).view([1, a])))
+    }
+
+    /// One Adam step of actor and critic from gradients of squared norms `actor_sq` and
+    /// `critic_sq` in their flat buffers, clipped as `grad_clip` says; then the
+    /// log-std bounds.
+    fn fused_adam_steps(&mut self, (actor_sq, critic_sq): (f64, f64), cfg: &LearnConfig) {
         let (actor_scale, critic_scale) = match cfg.grad_clip {
             GradClip::Global => {
                 let scale = clip_factor((actor_sq + critic_sq).sqrt(), cfg.max_grad_norm);
@@ -277,10 +329,9 @@ impl Learner {
                 clip_factor(critic_sq.sqrt(), cfg.max_grad_norm),
             ),
         };
-        adam_actor.step(actor_scale);
-        adam_critic.step(critic_scale);
+        self.adam_actor.step(actor_scale);
+        self.adam_critic.step(critic_scale);
         self.project_log_std();
-        (diag, true)
     }
 
     /// Closes an update: its metrics row (timings left at 0 for the caller), and the

@@ -30,7 +30,8 @@ struct Args {
 
 const DEFAULTS: &[&str] = &[];
 
-/// The defaults with the update's minibatch steps by the fused engine.
+/// The update's minibatch steps by the fused engine (the recurrent one for the paper
+/// code's learner).
 const FUSED: &[&str] = &["learn.update_engine=\"fused\""];
 
 /// Every case: its name, its config file, its learning overrides (none: this project's
@@ -42,7 +43,7 @@ type Case = (
     &'static [&'static str],
 );
 
-fn cases() -> [Case; 14] {
+fn cases() -> [Case; 17] {
     [
         (
             "multiwalker N=3 paper-256",
@@ -55,6 +56,12 @@ fn cases() -> [Case; 14] {
             "multiwalker-3-priority.toml",
             PAPER_LEARN_OVERRIDES,
             &[],
+        ),
+        (
+            "multiwalker N=3 paper code fused",
+            "multiwalker-3-priority.toml",
+            PAPER_LEARN_OVERRIDES,
+            FUSED,
         ),
         (
             "multiwalker N=3 defaults",
@@ -93,6 +100,12 @@ fn cases() -> [Case; 14] {
             &[],
         ),
         (
+            "formation N=8 paper code fused",
+            "formation-8-priority.toml",
+            PAPER_LEARN_OVERRIDES,
+            FUSED,
+        ),
+        (
             "formation N=8 defaults",
             "formation-8-priority.toml",
             DEFAULTS,
@@ -115,6 +128,12 @@ fn cases() -> [Case; 14] {
             "coverage-3-priority.toml",
             PAPER_LEARN_OVERRIDES,
             &[],
+        ),
+        (
+            "coverage N=3 paper code fused",
+            "coverage-3-priority.toml",
+            PAPER_LEARN_OVERRIDES,
+            FUSED,
         ),
         (
             "coverage N=3 defaults",

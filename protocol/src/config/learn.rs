@@ -411,31 +411,42 @@ impl Config {
     }
 }
 
-/// `update_engine = "fused"` computes only the learner it was written for: every option
-/// it does not compute is named, rather than silently run by libtorch.
+/// `update_engine = "fused"` computes only the learners it was written for: every option
+/// it does not compute is named, rather than silently run by libtorch. The recurrent
+/// learner (the paper code's among others) has its own fused engine, for the update.
 fn check_fused(l: &LearnConfig) -> Result<(), ConfigError> {
     if l.update_engine != UpdateEngine::Fused {
         return Ok(());
     }
-    let unsupported = [
-        ("learn.recurrent = true", l.recurrent),
-        ("learn.input_layer_norm = true", l.input_layer_norm),
-        ("learn.hidden_layer_norm = true", l.hidden_layer_norm),
-        (
-            "learn.log_std_head = \"linear\"",
-            l.log_std_head != LogStdHead::Parameter,
+    let cuda = ("learn.device = \"cuda\"", l.device != ComputeDevice::Cpu);
+    let separate = (
+        "learn.priority_ratio = \"separate\"",
+        l.priority_ratio == PriorityRatio::Separate,
+    );
+    let (learner, unsupported) = match l.recurrent {
+        true => ("the recurrent learner", vec![separate, cuda]),
+        false => (
+            "the feed-forward MLP learner",
+            vec![
+                ("learn.input_layer_norm = true", l.input_layer_norm),
+                ("learn.hidden_layer_norm = true", l.hidden_layer_norm),
+                (
+                    "learn.log_std_head = \"linear\"",
+                    l.log_std_head != LogStdHead::Parameter,
+                ),
+                (
+                    "learn.priority_ratio other than \"joint\"",
+                    l.priority_ratio != PriorityRatio::Joint,
+                ),
+                ("learn.value_norm = true", l.value_norm),
+                ("learn.huber_value_loss = true", l.huber_value_loss),
+                cuda,
+            ],
         ),
-        (
-            "learn.priority_ratio other than \"joint\"",
-            l.priority_ratio != PriorityRatio::Joint,
-        ),
-        ("learn.value_norm = true", l.value_norm),
-        ("learn.huber_value_loss = true", l.huber_value_loss),
-        ("learn.device = \"cuda\"", l.device != ComputeDevice::Cpu),
-    ];
+    };
     match unsupported.iter().find(|(_, set)| *set) {
         Some((what, _)) => Err(ConfigError::Invalid(format!(
-            "learn.update_engine = \"fused\" computes the feed-forward MLP learner on the CPU only: {what} needs learn.update_engine = \"libtorch\""
+            "learn.update_engine = \"fused\" computes {learner} on the CPU only: {what} needs learn.update_engine = \"libtorch\""
         ))),
         None => Ok(()),
     }

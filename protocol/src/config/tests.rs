@@ -171,8 +171,16 @@ fn every_documented_key_refuses_a_bad_value_naming_it() {
         (&["learn.device=\"tpu\""], "unknown variant `tpu`"),
         (&["learn.update_engine=\"jax\""], "unknown variant `jax`"),
         (
-            &["learn.update_engine=\"fused\"", "learn.recurrent=true"],
-            "learn.update_engine = \"fused\" computes the feed-forward MLP learner on the CPU only: learn.recurrent = true needs learn.update_engine = \"libtorch\"",
+            &["learn.update_engine=\"fused\"", "learn.value_norm=true"],
+            "learn.update_engine = \"fused\" computes the feed-forward MLP learner on the CPU only: learn.value_norm = true needs learn.update_engine = \"libtorch\"",
+        ),
+        (
+            &[
+                "learn.update_engine=\"fused\"",
+                "learn.recurrent=true",
+                "learn.priority_ratio=\"separate\"",
+            ],
+            "learn.update_engine = \"fused\" computes the recurrent learner on the CPU only: learn.priority_ratio = \"separate\" needs learn.update_engine = \"libtorch\"",
         ),
         (
             &["learn.update_engine=\"fused\"", "learn.device=\"cuda\""],

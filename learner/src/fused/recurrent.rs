@@ -1,0 +1,918 @@
+//! The recurrent learner's minibatch step without libtorch (`learn.update_engine =
+//! "fused"` with `learn.recurrent = true`, the paper code's learner among others): the
+//! replay of whole sequences through LayerNorms, the MLP body and the GRU, the heads
+//! (the mean, and the log-std as a parameter or a clamped linear head), the PPO losses
+//! (joint or per-dimension ratios; squared or Huber value loss, clipped, on normalised
+//! targets) and the backward pass through time, over flat f32 buffers.
+//!
+//! Why: at the paper's configuration a libtorch update runs at 2.3–2.9× its arithmetic
+//! floor (`results/benchmarks/REPORT.md`), its time in a few thousand small dispatched
+//! operators per epoch (every GRU step is a dozen). The formulas are those of `nets`
+//! (`Gru::sequences`, LayerNorm with ε = 1e-5), `batches` (the step-major layouts, the
+//! paper's interleaved one included), `losses` and `distribution`, with PyTorch's rules
+//! at the edges (`maximum` splits its gradient at a tie, `clamp` passes it at its bounds
+//! inclusive, `where(|e| ≤ δ)` takes the square at δ); the rounding is not libtorch's.
+
+use protocol::config::SequenceLayout;
+use protocol::config::{Activation, AdvantageNorm, LearnConfig, LogStdHead, PriorityRatio};
+
+use super::{fast_tanh, normalize_sample, sum_squares, Dense};
+use crate::adam::Adam;
+use crate::buffer::Rollout;
+use crate::carried::Memory;
+use crate::distribution::LOG_SQRT_2PI;
+use crate::metrics::Diagnostics;
+use crate::normalize::ValueNorm;
+
+/// PyTorch's LayerNorm ε (`nn::layer_norm`'s default).
+const LAYER_NORM_EPS: f64 = 1e-5;
+
+/// A LayerNorm's place in its network's flat buffer: gain `[dim]` at `w`, shift at `b`.
+#[derive(Debug, Clone, Copy)]
+struct Norm {
+    w: usize,
+    b: usize,
+    dim: usize,
+}
+
+/// What a LayerNorm's forward pass keeps for its backward pass.
+#[derive(Default)]
+struct NormCache {
+    x_hat: Vec<f32>,
+    rstd: Vec<f32>,
+}
+
+impl Norm {
+    fn find(adam: &Adam, prefix: &str) -> Result<Self, String> {
+        let span = |part: &str| {
+            adam.span(&format!("{prefix}.{part}"))
+                .ok_or_else(|| format!("the network has no {prefix}.{part}"))
+        };
+        let ((w, dim), (b, _)) = (span("weight")?, span("bias")?);
+        Ok(Self { w, b, dim })
+    }
+
+    /// `y = γ·(x − μ)/√(σ² + ε) + β` per row (σ² the biased variance).
+    fn forward(&self, p: &[f32], x: &[f32], rows: usize, y: &mut Vec<f32>, c: &mut NormCache) {
+        let d = self.dim;
+        let (gain, shift) = (&p[self.w..self.w + d], &p[self.b..self.b + d]);
+        y.resize(rows * d, 0.0);
+        c.x_hat.resize(rows * d, 0.0);
+        c.rstd.resize(rows, 0.0);
+        for r in 0..rows {
+            let xr = &x[r * d..(r + 1) * d];
+            let mean = xr.iter().map(|&v| v as f64).sum::<f64>() / d as f64;
+            let var = xr.iter().map(|&v| (v as f64 - mean).powi(2)).sum::<f64>() / d as f64;
+            let rstd = 1.0 / (var + LAYER_NORM_EPS).sqrt();
+            c.rstd[r] = rstd as f32;
+            for k in 0..d {
+                let h = ((xr[k] as f64 - mean) * rstd) as f32;
+                c.x_hat[r * d + k] = h;
+                y[r * d + k] = h * gain[k] + shift[k];
+            }
+        }
+    }
+
+    /// From `dy`: the gain's and shift's gradients into `g`, and `dx` where asked.
+    fn backward(
+        &self,
+        p: &[f32],
+        c: &NormCache,
+        dy: &[f32],
+        rows: usize,
+        g: &mut [f32],
+        dx: Option<&mut [f32]>,
+    ) {
+        let d = self.dim;
+        let gain = &p[self.w..self.w + d];
+        {
+            let (dg, db) = (self.w..self.w + d, self.b..self.b + d);
+            g[dg.clone()].fill(0.0);
+            g[db.clone()].fill(0.0);
+            for r in 0..rows {
+                for k in 0..d {
+                    let i = r * d + k;
+                    g[dg.start + k] += dy[i] * c.x_hat[i];
+                    g[db.start + k] += dy[i];
+                }
+            }
+        }
+        let Some(dx) = dx else { return };
+        for r in 0..rows {
+            let (mut m1, mut m2) = (0.0f64, 0.0f64);
+            for k in 0..d {
+                let dxh = (dy[r * d + k] * gain[k]) as f64;
+                m1 += dxh;
+                m2 += dxh * c.x_hat[r * d + k] as f64;
+            }
+            let (m1, m2) = (m1 / d as f64, m2 / d as f64);
+            let rstd = c.rstd[r] as f64;
+            for k in 0..d {
+                let i = r * d + k;
+                let dxh = (dy[i] * gain[k]) as f64;
+                dx[i] = (rstd * (dxh - m1 - c.x_hat[i] as f64 * m2)) as f32;
+            }
+        }
+    }
+}
+
+fn sigmoid(x: f32) -> f32 {
+    1.0 / (1.0 + (-x).exp())
+}
+
+/// One hidden layer of the body: linear, activation, optional LayerNorm.
+struct Hidden {
+    dense: Dense,
+    norm: Option<Norm>,
+}
+
+/// One network's trunk as [`crate::nets`] builds it for a recurrent learner: optional
+/// input LayerNorm, the hidden layers, the GRU and its optional LayerNorm.
+struct Trunk {
+    input_norm: Option<Norm>,
+    hidden: Vec<Hidden>,
+    gru_ih: Dense,
+    gru_hh: Dense,
+    gru_norm: Option<Norm>,
+    width: usize,
+}
+
+/// A trunk's buffers for one minibatch (kept between minibatches).
+#[derive(Default)]
+struct TrunkScratch {
+    /// `outs[0]` the input (after its LayerNorm), `outs[k + 1]` layer k's output (after
+    /// its LayerNorm; its activation's output without one).
+    outs: Vec<Vec<f32>>,
+    /// Each hidden layer's activation output, where a LayerNorm follows it.
+    acts: Vec<Vec<f32>>,
+    norms: Vec<NormCache>,
+    input_norm: NormCache,
+    /// `[R, 3H]`: the input side of every step; `[R, 3H]` the hidden side.
+    gi: Vec<f32>,
+    gh: Vec<f32>,
+    /// `[R, H]` each: the state a step started from (after its reset), the gates r, z,
+    /// the candidate n and the state after the step.
+    hp: Vec<f32>,
+    r: Vec<f32>,
+    z: Vec<f32>,
+    n: Vec<f32>,
+    h: Vec<f32>,
+    /// `[R, H]`: the trunk's features (the states after the GRU's LayerNorm).
+    features: Vec<f32>,
+    gru_norm: NormCache,
+    /// Backward buffers.
+    d_features: Vec<f32>,
+    d_h: Vec<f32>,
+    d_gi: Vec<f32>,
+    d_gh: Vec<f32>,
+    d_carry: Vec<f32>,
+    d_hp: Vec<f32>,
+    d_a: Vec<f32>,
+    d_b: Vec<f32>,
+}
+
+impl Trunk {
+    fn find(adam: &Adam, prefix: &str, cfg: &LearnConfig) -> Result<Self, String> {
+        let hidden: Vec<Hidden> = (0..cfg.layers)
+            .map(|k| {
+                Ok(Hidden {
+                    dense: Dense::find(adam, &format!("{prefix}.fc{k}"))?,
+                    norm: match cfg.hidden_layer_norm {
+                        true => Some(Norm::find(adam, &format!("{prefix}.norm{k}"))?),
+                        false => None,
+                    },
+                })
+            })
+            .collect::<Result<_, String>>()?;
+        let gru = |part: &str| {
+            Dense::at(
+                adam,
+                &format!("{prefix}.gru.w_{part}"),
+                &format!("{prefix}.gru.b_{part}"),
+            )
+        };
+        let (gru_ih, gru_hh) = (gru("ih")?, gru("hh")?);
+        Ok(Self {
+            input_norm: match cfg.input_layer_norm {
+                true => Some(Norm::find(adam, &format!("{prefix}.input_norm"))?),
+                false => None,
+            },
+            hidden,
+            width: gru_hh.inp,
+            gru_ih,
+            gru_hh,
+            gru_norm: match cfg.hidden_layer_norm {
+                true => Some(Norm::find(adam, &format!("{prefix}.gru_norm"))?),
+                false => None,
+            },
+        })
+    }
+
+    /// The features `[R, H]` (into `s.features`) of the step-major rows `x` `[R, d]`
+    /// (R = L·u: u sequences of L steps, step l of sequence j at row l·u + j), each
+    /// sequence replayed from its state `h0` `[u, H]`, reset where `keep` `[R]` is 0
+    /// (read from the second step on, as `Gru::sequences` does).
+    #[allow(clippy::too_many_arguments)]
+    fn forward(
+        &self,
+        p: &[f32],
+        x: &[f32],
+        u: usize,
+        h0: &[f32],
+        keep: &[f32],
+        relu: bool,
+        s: &mut TrunkScratch,
+    ) {
+        let rows = keep.len();
+        let n_layers = self.hidden.len();
+        s.outs.resize_with(n_layers + 1, Vec::new);
+        s.acts.resize_with(n_layers, Vec::new);
+        s.norms.resize_with(n_layers, NormCache::default);
+        match &self.input_norm {
+            Some(norm) => norm.forward(p, x, rows, &mut s.outs[0], &mut s.input_norm),
+            None => {
+                s.outs[0].clear();
+                s.outs[0].extend_from_slice(x);
+            }
+        }
+        for (k, layer) in self.hidden.iter().enumerate() {
+            let (done, rest) = s.outs.split_at_mut(k + 1);
+            let input = &done[k];
+            let out = &mut rest[0];
+            let y = match layer.norm {
+                Some(_) => &mut s.acts[k],
+                None => &mut *out,
+            };
+            y.resize(rows * layer.dense.out, 0.0);
+            layer.dense.forward(p, input, rows, y);
+            if relu {
+                y.iter_mut().for_each(|v| *v = v.max(0.0));
+            } else {
+                y.iter_mut().for_each(|v| *v = fast_tanh(*v));
+            }
+            if let Some(norm) = &layer.norm {
+                norm.forward(p, &s.acts[k], rows, out, &mut s.norms[k]);
+            }
+        }
+        let h = self.width;
+        let body = &s.outs[n_layers];
+        s.gi.resize(rows * 3 * h, 0.0);
+        self.gru_ih.forward(p, body, rows, &mut s.gi);
+        for v in [&mut s.hp, &mut s.r, &mut s.z, &mut s.n, &mut s.h] {
+            v.resize(rows * h, 0.0);
+        }
+        s.gh.resize(rows * 3 * h, 0.0);
+        let steps = rows / u;
+        for t in 0..steps {
+            let span = t * u * h..(t + 1) * u * h;
+            if t == 0 {
+                s.hp[span.clone()].copy_from_slice(&h0[..u * h]);
+            } else {
+                for j in 0..u {
+                    let keep = keep[t * u + j];
+                    let (prev, now) = ((t - 1) * u + j, t * u + j);
+                    for c in 0..h {
+                        s.hp[now * h + c] = s.h[prev * h + c] * keep;
+                    }
+                }
+            }
+            self.gru_hh.forward(
+                p,
+                &s.hp[span.clone()],
+                u,
+                &mut s.gh[t * u * 3 * h..(t + 1) * u * 3 * h],
+            );
+            for row in t * u..(t + 1) * u {
+                let (gi, gh) = (&s.gi[row * 3 * h..], &s.gh[row * 3 * h..]);
+                for c in 0..h {
+                    let r = sigmoid(gi[c] + gh[c]);
+                    let z = sigmoid(gi[h + c] + gh[h + c]);
+                    let n = fast_tanh(gi[2 * h + c] + r * gh[2 * h + c]);
+                    let i = row * h + c;
+                    s.r[i] = r;
+                    s.z[i] = z;
+                    s.n[i] = n;
+                    s.h[i] = n + z * (s.hp[i] - n);
+                }
+            }
+        }
+        match &self.gru_norm {
+            Some(norm) => norm.forward(p, &s.h, rows, &mut s.features, &mut s.gru_norm),
+            None => {
+                s.features.clear();
+                s.features.extend_from_slice(&s.h);
+            }
+        }
+    }
+
+    /// Every parameter's gradient into `g` (zeroed first) from the gradient with respect
+    /// to the features, `s.d_features`, through time.
+    fn backward(
+        &self,
+        p: &[f32],
+        u: usize,
+        keep: &[f32],
+        relu: bool,
+        s: &mut TrunkScratch,
+        g: &mut [f32],
+    ) {
+        let rows = keep.len();
+        let h = self.width;
+        let steps = rows / u;
+        // Through the GRU's LayerNorm: the gradient with respect to each step's state.
+        s.d_h.resize(rows * h, 0.0);
+        match &self.gru_norm {
+            Some(norm) => norm.backward(p, &s.gru_norm, &s.d_features, rows, g, Some(&mut s.d_h)),
+            None => s.d_h.copy_from_slice(&s.d_features[..rows * h]),
+        }
+        // Through time: h' = n + z·(h − n), n = tanh(i_n + r·h_n), r, z = σ(i + h).
+        s.d_gi.resize(rows * 3 * h, 0.0);
+        s.d_gh.resize(rows * 3 * h, 0.0);
+        s.d_carry.clear();
+        s.d_carry.resize(u * h, 0.0);
+        s.d_hp.resize(u * h, 0.0);
+        for t in (0..steps).rev() {
+            for j in 0..u {
+                let row = t * u + j;
+                for c in 0..h {
+                    let i = row * h + c;
+                    let dh = s.d_carry[j * h + c] + s.d_h[i];
+                    let (r, z, n, hp) = (s.r[i], s.z[i], s.n[i], s.hp[i]);
+                    let gh_n = s.gh[row * 3 * h + 2 * h + c];
+                    let da_n = dh * (1.0 - z) * (1.0 - n * n);
+                    let da_z = dh * (hp - n) * z * (1.0 - z);
+                    let da_r = da_n * gh_n * r * (1.0 - r);
+                    let gate = row * 3 * h;
+                    s.d_gi[gate + c] = da_r;
+                    s.d_gi[gate + h + c] = da_z;
+                    s.d_gi[gate + 2 * h + c] = da_n;
+                    s.d_gh[gate + c] = da_r;
+                    s.d_gh[gate + h + c] = da_z;
+                    s.d_gh[gate + 2 * h + c] = da_n * r;
+                    s.d_hp[j * h + c] = dh * z;
+                }
+            }
+            if t == 0 {
+                break; // the start states are stored, not learned
+            }
+            let gates = &s.d_gh[t * u * 3 * h..(t + 1) * u * 3 * h];
+            self.gru_hh.input_grad(p, gates, u, &mut s.d_hp, true);
+            for j in 0..u {
+                let keep = keep[t * u + j];
+                for c in 0..h {
+                    s.d_carry[j * h + c] = s.d_hp[j * h + c] * keep;
+                }
+            }
+        }
+        self.gru_hh.backward(p, &s.hp, &s.d_gh, rows, g, None);
+        let n_layers = self.hidden.len();
+        let width = self
+            .hidden
+            .iter()
+            .map(|l| l.dense.inp.max(l.dense.out))
+            .chain([self.gru_ih.inp])
+            .max()
+            .unwrap_or(0);
+        s.d_a.resize(rows * width, 0.0);
+        s.d_b.resize(rows * width, 0.0);
+        let body_needs_dx = n_layers > 0 || self.input_norm.is_some();
+        self.gru_ih.backward(
+            p,
+            &s.outs[n_layers],
+            &s.d_gi,
+            rows,
+            g,
+            body_needs_dx.then_some(&mut s.d_a[..]),
+        );
+        // s.d_a: the gradient with respect to outs[k + 1], going down.
+        for k in (0..n_layers).rev() {
+            let layer = &self.hidden[k];
+            let out = layer.dense.out;
+            if let Some(norm) = &layer.norm {
+                norm.backward(
+                    p,
+                    &s.norms[k],
+                    &s.d_a[..rows * out],
+                    rows,
+                    g,
+                    Some(&mut s.d_b[..rows * out]),
+                );
+                std::mem::swap(&mut s.d_a, &mut s.d_b);
+            }
+            // Through the activation, from its output.
+            let y = match layer.norm {
+                Some(_) => &s.acts[k],
+                None => &s.outs[k + 1],
+            };
+            let dy = &mut s.d_a[..rows * out];
+            if relu {
+                dy.iter_mut().zip(y).for_each(|(d, &y)| {
+                    if y <= 0.0 {
+                        *d = 0.0
+                    }
+                });
+            } else {
+                dy.iter_mut().zip(y).for_each(|(d, &y)| *d *= 1.0 - y * y);
+            }
+            let needs_dx = k > 0 || self.input_norm.is_some();
+            layer.dense.backward(
+                p,
+                &s.outs[k],
+                &s.d_a[..rows * out],
+                rows,
+                g,
+                needs_dx.then_some(&mut s.d_b[..]),
+            );
+            std::mem::swap(&mut s.d_a, &mut s.d_b);
+        }
+        if let Some(norm) = &self.input_norm {
+            norm.backward(p, &s.input_norm, &s.d_a, rows, g, None);
+        }
+    }
+}
+
+/// Where the actor's log-std comes from (`learn.log_std_head`), as in `nets`.
+enum LogStdPlace {
+    /// The parameter `[a]` at this offset of the actor's buffer.
+    Parameter(usize),
+    /// A linear layer of the actor's features, clamped per dimension.
+    Linear {
+        dense: Dense,
+        min: Vec<f32>,
+        max: Vec<f32>,
+    },
+}
+
+/// The recurrent fused engine of one learner: where its parameters lie, and its buffers.
+pub(crate) struct Recurrent {
+    actor: Trunk,
+    critic: Trunk,
+    mean_out: Dense,
+    head: LogStdPlace,
+    value_out: Dense,
+    relu: bool,
+    per_dimension: bool,
+    interleaved: bool,
+    seq_len: usize,
+    input_dim: usize,
+    action_dim: usize,
+    /// The minibatch gathered from the rollout, step-major (`[R, ..]`, R = L·u).
+    x: Vec<f32>,
+    actions: Vec<f32>,
+    /// `[R]` (joint) or `[R, a]` (per dimension).
+    old_log_probs: Vec<f32>,
+    old_values: Vec<f32>,
+    advantages: Vec<f32>,
+    targets: Vec<f32>,
+    keep: Vec<f32>,
+    h0_actor: Vec<f32>,
+    h0_critic: Vec<f32>,
+    /// The heads' outputs: means and log-stds `[R, a]` (the clamp's input too), values.
+    mean: Vec<f32>,
+    log_std_raw: Vec<f32>,
+    log_std: Vec<f32>,
+    d_mean: Vec<f32>,
+    d_log_std: Vec<f32>,
+    d_value: Vec<f32>,
+    d_features: Vec<f32>,
+    units: usize,
+    actor_s: TrunkScratch,
+    critic_s: TrunkScratch,
+}
+
+impl Recurrent {
+    /// The engine for the recurrent networks whose parameters the two Adams hold.
+    pub(crate) fn new(
+        adam_actor: &Adam,
+        adam_critic: &Adam,
+        cfg: &LearnConfig,
+        input_dim: usize,
+        action_dim: usize,
+        control_dim: usize,
+    ) -> Result<Self, String> {
+        if cfg.priority_ratio == PriorityRatio::Separate {
+            return Err("learn.priority_ratio = \"separate\" is not fused".into());
+        }
+        let bounds = |control: f64, priority: f64| -> Vec<f32> {
+            (0..action_dim)
+                .map(|k| if k < control_dim { control } else { priority } as f32)
+                .collect()
+        };
+        let head = match cfg.log_std_head {
+            LogStdHead::Parameter => {
+                let (at, len) = adam_actor
+                    .span("actor_log_std")
+                    .ok_or("the actor has no log-std parameter")?;
+                if len != action_dim {
+                    return Err(format!("the log-std has {len} values, not {action_dim}"));
+                }
+                LogStdPlace::Parameter(at)
+            }
+            LogStdHead::Linear => LogStdPlace::Linear {
+                dense: Dense::find(adam_actor, "actor.log_std_out")?,
+                min: bounds(cfg.log_std_min, cfg.priority_log_std_min),
+                max: bounds(cfg.log_std_max, cfg.priority_log_std_max),
+            },
+        };
+        Ok(Self {
+            actor: Trunk::find(adam_actor, "actor", cfg)?,
+            critic: Trunk::find(adam_critic, "critic", cfg)?,
+            mean_out: Dense::find(adam_actor, "actor.out")?,
+            head,
+            value_out: Dense::find(adam_critic, "critic.out")?,
+            relu: cfg.activation == Activation::Relu,
+            per_dimension: cfg.priority_ratio == PriorityRatio::PerDimension,
+            interleaved: cfg.sequence_layout == SequenceLayout::Interleaved && cfg.seq_len > 1,
+            seq_len: cfg.seq_len,
+            input_dim,
+            action_dim,
+            x: Vec::new(),
+            actions: Vec::new(),
+            old_log_probs: Vec::new(),
+            old_values: Vec::new(),
+            advantages: Vec::new(),
+            targets: Vec::new(),
+            keep: Vec::new(),
+            h0_actor: Vec::new(),
+            h0_critic: Vec::new(),
+            mean: Vec::new(),
+            log_std_raw: Vec::new(),
+            log_std: Vec::new(),
+            d_mean: Vec::new(),
+            d_log_std: Vec::new(),
+            d_value: Vec::new(),
+            d_features: Vec::new(),
+            units: 0,
+            actor_s: TrunkScratch::default(),
+            critic_s: TrunkScratch::default(),
+        })
+    }
+
+    /// How many sequences the rollout holds (the units a minibatch draws).
+    pub(crate) fn units(&self, r: &Rollout) -> usize {
+        r.len / self.seq_len * r.n_envs
+    }
+
+    /// Gathers the sequences `units` step-major, as `Batches::forward` lays them out:
+    /// step l of sequence j at row l·u + j; with the interleaved layout the chunks end
+    /// to end read step-major, each replay's start state reset where its first sample
+    /// starts an episode.
+    fn gather(
+        &mut self,
+        r: &Rollout,
+        memory: &Memory,
+        units: &[i64],
+        advantages: &[f32],
+        returns: &[f32],
+    ) {
+        let (d, a, l, e) = (self.input_dim, self.action_dim, self.seq_len, r.n_envs);
+        let u = units.len();
+        let rows = l * u;
+        let h = self.actor.width;
+        self.x.resize(rows * d, 0.0);
+        self.actions.resize(rows * a, 0.0);
+        let per = if self.per_dimension { a } else { 1 };
+        self.old_log_probs.resize(rows * per, 0.0);
+        for v in [
+            &mut self.old_values,
+            &mut self.advantages,
+            &mut self.targets,
+            &mut self.keep,
+        ] {
+            v.resize(rows, 0.0);
+        }
+        // The rollout row of step `step` of sequence `unit` (sequence s·E + e holds
+        // steps s·L.. of instance e; rollout row t·E + e).
+        let rollout_row = |unit: usize, step: usize| (unit / e * l + step) * e + unit % e;
+        for row in 0..rows {
+            let (step, j) = (row / u, row % u);
+            let (unit, step) = match self.interleaved {
+                true => (units[row / l] as usize, row % l),
+                false => (units[j] as usize, step),
+            };
+            let src = rollout_row(unit, step);
+            self.x[row * d..(row + 1) * d].copy_from_slice(&r.inputs[src * d..(src + 1) * d]);
+            self.actions[row * a..(row + 1) * a]
+                .copy_from_slice(&r.actions[src * a..(src + 1) * a]);
+            if self.per_dimension {
+                self.old_log_probs[row * a..(row + 1) * a]
+                    .copy_from_slice(&r.log_probs_dims[src * a..(src + 1) * a]);
+            } else {
+                self.old_log_probs[row] = r.log_probs[src];
+            }
+            self.old_values[row] = r.values[src];
+            self.advantages[row] = advantages[src];
+            self.targets[row] = returns[src];
+            // An episode starts at this step when the instance's previous step ended one.
+            self.keep[row] = match src.checked_sub(e) {
+                Some(prev) if r.dones[prev] => 0.0,
+                _ => 1.0,
+            };
+        }
+        for (h0, stored) in [
+            (&mut self.h0_actor, &memory.rollout_actor),
+            (&mut self.h0_critic, &memory.rollout_critic),
+        ] {
+            h0.resize(u * h, 0.0);
+            for (j, &unit) in units.iter().enumerate() {
+                let src = rollout_row(unit as usize, 0);
+                let first = if self.interleaved { self.keep[j] } else { 1.0 };
+                for c in 0..h {
+                    h0[j * h + c] = stored[src * h + c] * first;
+                }
+            }
+        }
+        self.units = u;
+    }
+
+    /// The forward pass and the losses of the minibatch of sequences `units`: its
+    /// diagnostics, with the gradients with respect to the heads' outputs kept for
+    /// [`Recurrent::backward`]. The value normaliser takes in the minibatch's returns
+    /// first, and the critic is fitted to them normalised (the paper code's order).
+    #[allow(clippy::too_many_arguments)]
+    pub(crate) fn forward(
+        &mut self,
+        adam_actor: &Adam,
+        adam_critic: &Adam,
+        r: &Rollout,
+        memory: &Memory,
+        units: &[i64],
+        (advantages, returns): (&[f32], &[f32]),
+        value_norm: Option<&mut ValueNorm>,
+        cfg: &LearnConfig,
+    ) -> Diagnostics {
+        self.gather(r, memory, units, advantages, returns);
+        let u = self.units;
+        let rows = self.keep.len();
+        let pa = adam_actor.host_params();
+        let pc = adam_critic.host_params();
+        self.actor.forward(
+            pa,
+            &self.x,
+            u,
+            &self.h0_actor,
+            &self.keep,
+            self.relu,
+            &mut self.actor_s,
+        );
+        self.critic.forward(
+            pc,
+            &self.x,
+            u,
+            &self.h0_critic,
+            &self.keep,
+            self.relu,
+            &mut self.critic_s,
+        );
+        let a = self.action_dim;
+        self.mean.resize(rows * a, 0.0);
+        self.mean_out
+            .forward(pa, &self.actor_s.features, rows, &mut self.mean);
+        self.log_std_raw.resize(rows * a, 0.0);
+        self.log_std.resize(rows * a, 0.0);
+        match &self.head {
+            LogStdPlace::Parameter(at) => {
+                for row in self.log_std_raw.chunks_exact_mut(a) {
+                    row.copy_from_slice(&pa[*at..*at + a]);
+                }
+                self.log_std.copy_from_slice(&self.log_std_raw);
+            }
+            LogStdPlace::Linear { dense, min, max } => {
+                dense.forward(pa, &self.actor_s.features, rows, &mut self.log_std_raw);
+                for (i, (y, &x)) in self.log_std.iter_mut().zip(&self.log_std_raw).enumerate() {
+                    let k = i % a;
+                    // clamp(x, min, max) as PyTorch's clamp_tensor: max(min(x, hi), lo).
+                    *y = x.min(max[k]).max(min[k]);
+                }
+            }
+        }
+        let mut values = vec![0.0f32; rows];
+        self.value_out
+            .forward(pc, &self.critic_s.features, rows, &mut values);
+        if cfg.advantage_norm == AdvantageNorm::Minibatch {
+            normalize_sample(&mut self.advantages);
+        }
+        if let Some(vn) = value_norm {
+            vn.update_host(&self.targets);
+            vn.normalize_host(&mut self.targets);
+        }
+        let policy = self.policy_loss(cfg);
+        let value_loss = self.value_loss(&values, cfg);
+        let entropy = self
+            .log_std
+            .iter()
+            .map(|&s| (s as f64) + 0.5 + LOG_SQRT_2PI)
+            .sum::<f64>()
+            / rows as f64;
+        Diagnostics {
+            value_loss,
+            entropy,
+            ..policy
+        }
+    }
+
+    /// The clipped surrogate of the joint or the per-dimension ratios with the entropy
+    /// bonus: the policy's diagnostics (on the joint ratio either way), and the
+    /// gradients with respect to the means and the log-stds (after their clamp) into
+    /// `d_mean` and `d_log_std`.
+    fn policy_loss(&mut self, cfg: &LearnConfig) -> Diagnostics {
+        let (rows, a) = (self.keep.len(), self.action_dim);
+        let (lo, hi) = ((1.0 - cfg.clip) as f32, (1.0 + cfg.clip) as f32);
+        self.d_mean.resize(rows * a, 0.0);
+        self.d_log_std.resize(rows * a, 0.0);
+        let (mut pg_sum, mut kl_sum, mut clipped, mut ratio_sum, mut ratio_max) =
+            (0.0f64, 0.0f64, 0usize, 0.0f64, f64::NEG_INFINITY);
+        let inv_rows = 1.0 / rows as f32;
+        // d max(−A·ρ, −A·clip(ρ)) / dρ, PyTorch's way: a tie splits the gradient; the
+        // clamp passes it within its bounds (inclusive). Returns (loss, d/dρ).
+        let surrogate = |adv: f32, ratio: f32| {
+            let unclipped = -adv * ratio;
+            let clipped_loss = -adv * ratio.clamp(lo, hi);
+            let inside = (lo..=hi).contains(&ratio) as u8 as f32;
+            let d = if unclipped > clipped_loss {
+                -adv
+            } else if unclipped < clipped_loss {
+                -adv * inside
+            } else {
+                0.5 * (-adv) + 0.5 * (-adv * inside)
+            };
+            (unclipped.max(clipped_loss), d)
+        };
+        let mut lp = vec![0.0f32; a];
+        let mut d_lp = vec![0.0f32; a];
+        for i in 0..rows {
+            let adv = self.advantages[i];
+            let mut joint = 0.0f32;
+            for k in 0..a {
+                let s = self.log_std[i * a + k];
+                let var = (s * 2.0).exp();
+                let diff = self.actions[i * a + k] - self.mean[i * a + k];
+                lp[k] = -(diff * diff / (var * 2.0)) - s - LOG_SQRT_2PI as f32;
+                joint += lp[k];
+            }
+            let joint_log_ratio = if self.per_dimension {
+                let mut sum = 0.0f32;
+                for k in 0..a {
+                    let log_ratio = lp[k] - self.old_log_probs[i * a + k];
+                    let (loss, d) = surrogate(adv, log_ratio.exp());
+                    pg_sum += loss as f64;
+                    d_lp[k] = d * log_ratio.exp() * inv_rows;
+                    sum += log_ratio;
+                }
+                sum
+            } else {
+                let log_ratio = joint - self.old_log_probs[i];
+                let ratio = log_ratio.exp();
+                let (loss, d) = surrogate(adv, ratio);
+                pg_sum += loss as f64;
+                d_lp.fill(d * ratio * inv_rows);
+                log_ratio
+            };
+            let ratio = joint_log_ratio.exp();
+            kl_sum += ((ratio - 1.0) - joint_log_ratio) as f64;
+            clipped += ((ratio - 1.0).abs() as f64 > cfg.clip) as usize;
+            ratio_sum += ratio as f64;
+            ratio_max = ratio_max.max(ratio as f64);
+            for k in 0..a {
+                let s = self.log_std[i * a + k];
+                let var = (s * 2.0).exp();
+                let diff = self.actions[i * a + k] - self.mean[i * a + k];
+                self.d_mean[i * a + k] = d_lp[k] * diff / var;
+                // The entropy bonus: −coef · mean over rows of Σ (log σ + …).
+                self.d_log_std[i * a + k] =
+                    d_lp[k] * (diff * diff / var - 1.0) - cfg.entropy_coef as f32 * inv_rows;
+            }
+        }
+        let n = rows as f64;
+        Diagnostics {
+            policy_loss: pg_sum / n,
+            approx_kl: kl_sum / n,
+            clip_frac: clipped as f64 / n,
+            ratio_mean: ratio_sum / n,
+            ratio_max,
+            ..Diagnostics::default()
+        }
+    }
+
+    /// ½·mean of max(ℓ(v − R), ℓ(v_clipped − R)) (`losses::value_loss`), ℓ the square
+    /// or twice the Huber loss: the loss, and its gradient (times `value_coef`) into
+    /// `d_value`.
+    fn value_loss(&mut self, values: &[f32], cfg: &LearnConfig) -> f64 {
+        let rows = values.len();
+        let huber = cfg.huber_value_loss.then_some(cfg.huber_delta as f32);
+        // ℓ(e) and dℓ/de.
+        let loss = |e: f32| match huber {
+            Some(delta) if e.abs() > delta => (
+                (e.abs() - delta / 2.0) * delta * 2.0,
+                2.0 * delta * e.signum(),
+            ),
+            _ => (e * e, 2.0 * e),
+        };
+        self.d_value.resize(rows, 0.0);
+        let c = cfg.value_clip as f32;
+        let scale = (cfg.value_coef * 0.5 / rows as f64) as f32;
+        let mut sum = 0.0f64;
+        for i in 0..rows {
+            let (v, old, target) = (values[i], self.old_values[i], self.targets[i]);
+            let (unclipped, d_u) = loss(v - target);
+            if c > 0.0 {
+                let step = v - old;
+                let vc = old + step.clamp(-c, c);
+                let (clipped_loss, d_c) = loss(vc - target);
+                let inside = (-c..=c).contains(&step) as u8 as f32;
+                let d_c = d_c * inside;
+                self.d_value[i] = scale
+                    * if unclipped > clipped_loss {
+                        d_u
+                    } else if unclipped < clipped_loss {
+                        d_c
+                    } else {
+                        0.5 * d_u + 0.5 * d_c
+                    };
+                sum += unclipped.max(clipped_loss) as f64;
+            } else {
+                self.d_value[i] = scale * d_u;
+                sum += unclipped as f64;
+            }
+        }
+        sum / rows as f64 * 0.5
+    }
+
+    /// The backward pass of the last [`Recurrent::forward`]: every parameter's gradient
+    /// into the Adams' flat gradient buffers. Returns the squared L2 norms of the
+    /// actor's and the critic's gradients (for the clip).
+    pub(crate) fn backward(&mut self, adam_actor: &mut Adam, adam_critic: &mut Adam) -> (f64, f64) {
+        let (rows, a, u) = (self.keep.len(), self.action_dim, self.units);
+        let h = self.actor.width;
+        let (pa, ga) = adam_actor.host_slices();
+        ga.fill(0.0);
+        self.d_features.resize(rows * h, 0.0);
+        self.actor_s.d_features.resize(rows * h, 0.0);
+        self.critic_s.d_features.resize(rows * h, 0.0);
+        self.mean_out.backward(
+            pa,
+            &self.actor_s.features,
+            &self.d_mean,
+            rows,
+            ga,
+            Some(&mut self.actor_s.d_features),
+        );
+        match &self.head {
+            LogStdPlace::Parameter(at) => {
+                let d = &mut ga[*at..*at + a];
+                d.fill(0.0);
+                for row in self.d_log_std.chunks_exact(a) {
+                    for (g, v) in d.iter_mut().zip(row) {
+                        *g += v;
+                    }
+                }
+            }
+            LogStdPlace::Linear { dense, min, max } => {
+                // Through the clamp: the gradient passes within [min, max], inclusive.
+                for (i, d) in self.d_log_std.iter_mut().enumerate() {
+                    let (x, k) = (self.log_std_raw[i], i % a);
+                    if x < min[k] || x > max[k] {
+                        *d = 0.0;
+                    }
+                }
+                dense.backward(
+                    pa,
+                    &self.actor_s.features,
+                    &self.d_log_std,
+                    rows,
+                    ga,
+                    Some(&mut self.d_features),
+                );
+                for (d, v) in self.actor_s.d_features.iter_mut().zip(&self.d_features) {
+                    *d += v;
+                }
+            }
+        }
+        self.actor
+            .backward(pa, u, &self.keep, self.relu, &mut self.actor_s, ga);
+        let actor_sq = sum_squares(ga);
+        let (pc, gc) = adam_critic.host_slices();
+        gc.fill(0.0);
+        self.value_out.backward(
+            pc,
+            &self.critic_s.features,
+            &self.d_value,
+            rows,
+            gc,
+            Some(&mut self.critic_s.d_features),
+        );
+        self.critic
+            .backward(pc, u, &self.keep, self.relu, &mut self.critic_s, gc);
+        (actor_sq, sum_squares(gc))
+    }
+
+    /// Each dimension's log-std averaged over the last minibatch's rows (measured
+    /// before its step), as the update reports the linear head's.
+    pub(crate) fn mean_log_std(&self) -> Vec<f32> {
+        let a = self.action_dim;
+        let rows = (self.log_std.len() / a.max(1)).max(1);
+        (0..a)
+            .map(|k| self.log_std.iter().skip(k).step_by(a).sum::<f32>() / rows as f32)
+            .collect()
+    }
+}
