@@ -48,6 +48,10 @@ struct Deviation {
 /// parameter by up to 7.5e-3; the smallest change a switched-back choice makes, the
 /// advantages' std over one minibatch taken with n − 1, moves them by 1.1e-5).
 const ACTING_TOL: f64 = 1e-6;
+/// The fused engine's acting: its tanh and sigmoid are rational approximations within a
+/// few ulp, and its products another kernel's (measured 8.3e-7 here; the kernel
+/// matrixmultiply picks depends on the CPU).
+const FUSED_ACTING_TOL: f64 = 4e-6;
 const CHUNKS_TOL: f64 = 1e-5;
 const RETURNS_TOL: f64 = 1e-5;
 const UPDATE_TOL: f64 = 1e-6;
@@ -305,6 +309,46 @@ fn the_fused_paper_learner_matches_the_paper_code_number_for_number() {
     let dev = compare(&[FUSED]);
     eprintln!("learning = \"paper\", fused: {dev:?}");
     assert!(dev.update < UPDATE_TOL, "{dev:?}");
+    // Its acting, step by step from the fixture's states.
+    let f = fixture();
+    let cfg = paper_config(&[FUSED]);
+    let shape = Shape {
+        n_envs: E,
+        input_dim: D,
+        control_dim: A - 1,
+        with_priority: true,
+    };
+    let mut learner = Learner::new(&cfg, shape, 1_000, 1, 0).expect("learner");
+    load_weights(&learner, &f);
+    let engine = learner.fused_recurrent.as_mut().expect("the fused engine");
+    let (obs, h_actor, h_critic) = (
+        get(&f, "rollout/obs"),
+        get(&f, "rollout/h_actor"),
+        get(&f, "rollout/h_critic"),
+    );
+    let mut worst = 0.0f64;
+    for t in 0..T as i64 {
+        let (mut ha, mut hc) = (floats(&h_actor.get(t)), floats(&h_critic.get(t)));
+        let x = floats(&obs.get(t));
+        let (mean, log_std, value) = engine.act(
+            &learner.adam_actor,
+            &learner.adam_critic,
+            &x,
+            E,
+            (&mut ha, &mut hc),
+        );
+        for (mine, key) in [
+            (mean, "step/mean"),
+            (log_std, "step/log_std"),
+            (value, "step/value"),
+            (&ha[..], "step/h_actor"),
+            (&hc[..], "step/h_critic"),
+        ] {
+            worst = worst.max(max_abs(&Tensor::from_slice(mine), &get(&f, key).get(t)));
+        }
+    }
+    eprintln!("fused acting: {worst:e}");
+    assert!(worst < FUSED_ACTING_TOL, "fused acting off by {worst:e}");
 }
 
 const FUSED: &str = "learn.update_engine=\"fused\"";

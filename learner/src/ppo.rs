@@ -245,6 +245,7 @@ impl Learner {
                 let rows: Vec<f32> = (0..e).flat_map(|_| log_std.iter().copied()).collect();
                 (mean.to_vec(), rows, value.to_vec())
             }
+            None if self.fused_recurrent.is_some() => self.fused_recurrent_act(),
             None => self.forward_for_acting(),
         };
         if self.net.log_std_parameter().is_none() {
@@ -280,6 +281,29 @@ impl Learner {
         self.rollout
             .push(&self.normalized, &raw, &log_probs, &value);
         stats
+    }
+
+    /// The recurrent fused engine's forward pass for acting, as
+    /// [`Learner::forward_for_acting`]: means, log-stds, values; the states move on.
+    fn fused_recurrent_act(&mut self) -> (Vec<f32>, Vec<f32>, Vec<f32>) {
+        let e = self.shape.n_envs;
+        // The states this step runs with go into the rollout; the next ones carry on.
+        let span = self.rollout.len * e * self.net.state_dim
+            ..(self.rollout.len + 1) * e * self.net.state_dim;
+        self.memory.rollout_actor[span.clone()].copy_from_slice(&self.memory.actor);
+        self.memory.rollout_critic[span].copy_from_slice(&self.memory.critic);
+        let engine = self
+            .fused_recurrent
+            .as_mut()
+            .expect("the recurrent fused engine");
+        let (mean, log_std, value) = engine.act(
+            &self.adam_actor,
+            &self.adam_critic,
+            &self.normalized,
+            e,
+            (&mut self.memory.actor, &mut self.memory.critic),
+        );
+        (mean.to_vec(), log_std.to_vec(), value.to_vec())
     }
 
     /// libtorch's forward pass of the normalised inputs for acting: means, log-stds

@@ -59,16 +59,25 @@ impl Norm {
         y.resize(rows * d, 0.0);
         c.x_hat.resize(rows * d, 0.0);
         c.rstd.resize(rows, 0.0);
-        for r in 0..rows {
-            let xr = &x[r * d..(r + 1) * d];
-            let mean = xr.iter().map(|&v| v as f64).sum::<f64>() / d as f64;
-            let var = xr.iter().map(|&v| (v as f64 - mean).powi(2)).sum::<f64>() / d as f64;
-            let rstd = 1.0 / (var + LAYER_NORM_EPS).sqrt();
-            c.rstd[r] = rstd as f32;
-            for k in 0..d {
-                let h = ((xr[k] as f64 - mean) * rstd) as f32;
-                c.x_hat[r * d + k] = h;
-                y[r * d + k] = h * gain[k] + shift[k];
+        for (r, ((xr, yr), hr)) in x[..rows * d]
+            .chunks_exact(d)
+            .zip(y[..rows * d].chunks_exact_mut(d))
+            .zip(c.x_hat[..rows * d].chunks_exact_mut(d))
+            .enumerate()
+        {
+            let mean = lane_sum(xr, |v| v) / d as f32;
+            let var = lane_sum(xr, |v| (v - mean) * (v - mean)) / d as f32;
+            let rstd = 1.0 / (var + LAYER_NORM_EPS as f32).sqrt();
+            c.rstd[r] = rstd;
+            for ((((y, h), &x), &g), &b) in yr
+                .iter_mut()
+                .zip(hr.iter_mut())
+                .zip(xr)
+                .zip(gain)
+                .zip(shift)
+            {
+                *h = (x - mean) * rstd;
+                *y = *h * g + b;
             }
         }
     }
@@ -85,39 +94,63 @@ impl Norm {
     ) {
         let d = self.dim;
         let gain = &p[self.w..self.w + d];
-        {
-            let (dg, db) = (self.w..self.w + d, self.b..self.b + d);
-            g[dg.clone()].fill(0.0);
-            g[db.clone()].fill(0.0);
-            for r in 0..rows {
-                for k in 0..d {
-                    let i = r * d + k;
-                    g[dg.start + k] += dy[i] * c.x_hat[i];
-                    g[db.start + k] += dy[i];
-                }
+        let mut d_gain = vec![0.0f32; d];
+        let mut d_shift = vec![0.0f32; d];
+        for (dyr, hr) in dy[..rows * d].chunks_exact(d).zip(c.x_hat.chunks_exact(d)) {
+            for (((dg, ds), &dy), &h) in d_gain.iter_mut().zip(d_shift.iter_mut()).zip(dyr).zip(hr)
+            {
+                *dg += dy * h;
+                *ds += dy;
             }
         }
+        g[self.w..self.w + d].copy_from_slice(&d_gain);
+        g[self.b..self.b + d].copy_from_slice(&d_shift);
         let Some(dx) = dx else { return };
-        for r in 0..rows {
-            let (mut m1, mut m2) = (0.0f64, 0.0f64);
-            for k in 0..d {
-                let dxh = (dy[r * d + k] * gain[k]) as f64;
-                m1 += dxh;
-                m2 += dxh * c.x_hat[r * d + k] as f64;
+        let inv_d = 1.0 / d as f32;
+        for (((dyr, hr), dxr), &rstd) in dy[..rows * d]
+            .chunks_exact(d)
+            .zip(c.x_hat.chunks_exact(d))
+            .zip(dx[..rows * d].chunks_exact_mut(d))
+            .zip(&c.rstd)
+        {
+            let (mut m1, mut m2) = ([0.0f32; LANES], [0.0f32; LANES]);
+            for (k, ((&dy, &g), &h)) in dyr.iter().zip(gain).zip(hr).enumerate() {
+                m1[k % LANES] += dy * g;
+                m2[k % LANES] += dy * g * h;
             }
-            let (m1, m2) = (m1 / d as f64, m2 / d as f64);
-            let rstd = c.rstd[r] as f64;
-            for k in 0..d {
-                let i = r * d + k;
-                let dxh = (dy[i] * gain[k]) as f64;
-                dx[i] = (rstd * (dxh - m1 - c.x_hat[i] as f64 * m2)) as f32;
+            let (m1, m2) = (
+                m1.iter().sum::<f32>() * inv_d,
+                m2.iter().sum::<f32>() * inv_d,
+            );
+            for (((dx, &dy), &g), &h) in dxr.iter_mut().zip(dyr).zip(gain).zip(hr) {
+                *dx = rstd * (dy * g - m1 - h * m2);
             }
         }
     }
 }
 
+/// Accumulators of a sum kept apart so that the compiler may vectorise it (a float sum
+/// in one accumulator must be added in order).
+const LANES: usize = 8;
+
+/// Σ f(x) over `xs`, in [`LANES`] interleaved partial sums.
+#[inline]
+fn lane_sum(xs: &[f32], f: impl Fn(f32) -> f32) -> f32 {
+    let mut acc = [0.0f32; LANES];
+    let chunks = xs.chunks_exact(LANES);
+    let tail = chunks.remainder();
+    for c in chunks {
+        for (a, &x) in acc.iter_mut().zip(c) {
+            *a += f(x);
+        }
+    }
+    acc.iter().sum::<f32>() + tail.iter().map(|&x| f(x)).sum::<f32>()
+}
+
+/// σ(x) as ½·tanh(x/2) + ½, by [`fast_tanh`] (vectorised, unlike `expf`).
+#[inline]
 fn sigmoid(x: f32) -> f32 {
-    1.0 / (1.0 + (-x).exp())
+    0.5 * fast_tanh(0.5 * x) + 0.5
 }
 
 /// One hidden layer of the body: linear, activation, optional LayerNorm.
@@ -268,12 +301,13 @@ impl Trunk {
             if t == 0 {
                 s.hp[span.clone()].copy_from_slice(&h0[..u * h]);
             } else {
-                for j in 0..u {
-                    let keep = keep[t * u + j];
-                    let (prev, now) = ((t - 1) * u + j, t * u + j);
-                    for c in 0..h {
-                        s.hp[now * h + c] = s.h[prev * h + c] * keep;
-                    }
+                let prev = &s.h[(t - 1) * u * h..t * u * h];
+                for ((hp, prev), &keep) in s.hp[span.clone()]
+                    .chunks_exact_mut(h)
+                    .zip(prev.chunks_exact(h))
+                    .zip(&keep[t * u..(t + 1) * u])
+                {
+                    hp.iter_mut().zip(prev).for_each(|(hp, &v)| *hp = v * keep);
                 }
             }
             self.gru_hh.forward(
@@ -282,17 +316,36 @@ impl Trunk {
                 u,
                 &mut s.gh[t * u * 3 * h..(t + 1) * u * 3 * h],
             );
-            for row in t * u..(t + 1) * u {
-                let (gi, gh) = (&s.gi[row * 3 * h..], &s.gh[row * 3 * h..]);
-                for c in 0..h {
-                    let r = sigmoid(gi[c] + gh[c]);
-                    let z = sigmoid(gi[h + c] + gh[h + c]);
-                    let n = fast_tanh(gi[2 * h + c] + r * gh[2 * h + c]);
-                    let i = row * h + c;
-                    s.r[i] = r;
-                    s.z[i] = z;
-                    s.n[i] = n;
-                    s.h[i] = n + z * (s.hp[i] - n);
+            let span = t * u * h..(t + 1) * u * h;
+            let gates = t * u * 3 * h..(t + 1) * u * 3 * h;
+            for (((((gi, gh), hp), r), z), (n, h_out)) in s.gi[gates.clone()]
+                .chunks_exact(3 * h)
+                .zip(s.gh[gates].chunks_exact(3 * h))
+                .zip(s.hp[span.clone()].chunks_exact(h))
+                .zip(s.r[span.clone()].chunks_exact_mut(h))
+                .zip(s.z[span.clone()].chunks_exact_mut(h))
+                .zip(
+                    s.n[span.clone()]
+                        .chunks_exact_mut(h)
+                        .zip(s.h[span].chunks_exact_mut(h)),
+                )
+            {
+                let (gi_r, gi) = gi.split_at(h);
+                let (gi_z, gi_n) = gi.split_at(h);
+                let (gh_r, gh) = gh.split_at(h);
+                let (gh_z, gh_n) = gh.split_at(h);
+                for (r, (&a, &b)) in r.iter_mut().zip(gi_r.iter().zip(gh_r)) {
+                    *r = sigmoid(a + b);
+                }
+                for (z, (&a, &b)) in z.iter_mut().zip(gi_z.iter().zip(gh_z)) {
+                    *z = sigmoid(a + b);
+                }
+                for ((n, &r), (&a, &b)) in n.iter_mut().zip(r.iter()).zip(gi_n.iter().zip(gh_n)) {
+                    *n = fast_tanh(a + r * b);
+                }
+                for (((h_out, &n), &z), &hp) in h_out.iter_mut().zip(n.iter()).zip(z.iter()).zip(hp)
+                {
+                    *h_out = n + z * (hp - n);
                 }
             }
         }
@@ -332,24 +385,57 @@ impl Trunk {
         s.d_carry.resize(u * h, 0.0);
         s.d_hp.resize(u * h, 0.0);
         for t in (0..steps).rev() {
-            for j in 0..u {
-                let row = t * u + j;
+            let span = t * u * h..(t + 1) * u * h;
+            let gates = t * u * 3 * h..(t + 1) * u * 3 * h;
+            for ((((((carry, d_h), d_hp), (r, z)), (n, hp)), gh), (d_gi, d_gh)) in s
+                .d_carry
+                .chunks_exact(h)
+                .zip(s.d_h[span.clone()].chunks_exact(h))
+                .zip(s.d_hp.chunks_exact_mut(h))
+                .zip(
+                    s.r[span.clone()]
+                        .chunks_exact(h)
+                        .zip(s.z[span.clone()].chunks_exact(h)),
+                )
+                .zip(
+                    s.n[span.clone()]
+                        .chunks_exact(h)
+                        .zip(s.hp[span].chunks_exact(h)),
+                )
+                .zip(s.gh[gates.clone()].chunks_exact(3 * h))
+                .zip(
+                    s.d_gi[gates.clone()]
+                        .chunks_exact_mut(3 * h)
+                        .zip(s.d_gh[gates].chunks_exact_mut(3 * h)),
+                )
+            {
+                // Every slice cut to h, so that the loop below runs without bounds checks.
+                let gh_n = &gh[2 * h..3 * h];
+                let (gi_r, rest) = d_gi.split_at_mut(h);
+                let (gi_z, gi_n) = rest.split_at_mut(h);
+                let (gh_r, rest) = d_gh.split_at_mut(h);
+                let (gh_z, gh_nd) = rest.split_at_mut(h);
+                let (gi_z, gi_n, gh_z, gh_nd) = (
+                    &mut gi_z[..h],
+                    &mut gi_n[..h],
+                    &mut gh_z[..h],
+                    &mut gh_nd[..h],
+                );
+                let (carry, d_h, d_hp) = (&carry[..h], &d_h[..h], &mut d_hp[..h]);
+                let (r, z, n, hp) = (&r[..h], &z[..h], &n[..h], &hp[..h]);
                 for c in 0..h {
-                    let i = row * h + c;
-                    let dh = s.d_carry[j * h + c] + s.d_h[i];
-                    let (r, z, n, hp) = (s.r[i], s.z[i], s.n[i], s.hp[i]);
-                    let gh_n = s.gh[row * 3 * h + 2 * h + c];
+                    let dh = carry[c] + d_h[c];
+                    let (r, z, n) = (r[c], z[c], n[c]);
                     let da_n = dh * (1.0 - z) * (1.0 - n * n);
-                    let da_z = dh * (hp - n) * z * (1.0 - z);
-                    let da_r = da_n * gh_n * r * (1.0 - r);
-                    let gate = row * 3 * h;
-                    s.d_gi[gate + c] = da_r;
-                    s.d_gi[gate + h + c] = da_z;
-                    s.d_gi[gate + 2 * h + c] = da_n;
-                    s.d_gh[gate + c] = da_r;
-                    s.d_gh[gate + h + c] = da_z;
-                    s.d_gh[gate + 2 * h + c] = da_n * r;
-                    s.d_hp[j * h + c] = dh * z;
+                    let da_z = dh * (hp[c] - n) * z * (1.0 - z);
+                    let da_r = da_n * gh_n[c] * r * (1.0 - r);
+                    gi_r[c] = da_r;
+                    gi_z[c] = da_z;
+                    gi_n[c] = da_n;
+                    gh_r[c] = da_r;
+                    gh_z[c] = da_z;
+                    gh_nd[c] = da_n * r;
+                    d_hp[c] = dh * z;
                 }
             }
             if t == 0 {
@@ -357,11 +443,13 @@ impl Trunk {
             }
             let gates = &s.d_gh[t * u * 3 * h..(t + 1) * u * 3 * h];
             self.gru_hh.input_grad(p, gates, u, &mut s.d_hp, true);
-            for j in 0..u {
-                let keep = keep[t * u + j];
-                for c in 0..h {
-                    s.d_carry[j * h + c] = s.d_hp[j * h + c] * keep;
-                }
+            for ((carry, d_hp), &keep) in s
+                .d_carry
+                .chunks_exact_mut(h)
+                .zip(s.d_hp.chunks_exact(h))
+                .zip(&keep[t * u..(t + 1) * u])
+            {
+                carry.iter_mut().zip(d_hp).for_each(|(c, &d)| *c = d * keep);
             }
         }
         self.gru_hh.backward(p, &s.hp, &s.d_gh, rows, g, None);
@@ -406,11 +494,10 @@ impl Trunk {
             };
             let dy = &mut s.d_a[..rows * out];
             if relu {
-                dy.iter_mut().zip(y).for_each(|(d, &y)| {
-                    if y <= 0.0 {
-                        *d = 0.0
-                    }
-                });
+                // A select, not a branch per element (it vectorises).
+                dy.iter_mut()
+                    .zip(y)
+                    .for_each(|(d, &y)| *d = if y > 0.0 { *d } else { 0.0 });
             } else {
                 dy.iter_mut().zip(y).for_each(|(d, &y)| *d *= 1.0 - y * y);
             }
@@ -429,6 +516,52 @@ impl Trunk {
             norm.backward(p, &s.input_norm, &s.d_a, rows, g, None);
         }
     }
+}
+
+/// The actor's heads on its features `[rows, H]`: the means, the log-stds before their
+/// clamp (`raw`) and after it, `[rows, a]` each.
+fn heads(
+    (mean_out, head): (&Dense, &LogStdPlace),
+    pa: &[f32],
+    features: &[f32],
+    rows: usize,
+    mean: &mut Vec<f32>,
+    raw: &mut Vec<f32>,
+    log_std: &mut Vec<f32>,
+) {
+    let a = mean_out.out;
+    mean.resize(rows * a, 0.0);
+    mean_out.forward(pa, features, rows, mean);
+    raw.resize(rows * a, 0.0);
+    log_std.resize(rows * a, 0.0);
+    match head {
+        LogStdPlace::Parameter(at) => {
+            for row in raw.chunks_exact_mut(a) {
+                row.copy_from_slice(&pa[*at..*at + a]);
+            }
+            log_std.copy_from_slice(raw);
+        }
+        LogStdPlace::Linear { dense, min, max } => {
+            dense.forward(pa, features, rows, raw);
+            for (i, (y, &x)) in log_std.iter_mut().zip(raw.iter()).enumerate() {
+                let k = i % a;
+                // clamp(x, min, max) as PyTorch's clamp_tensor: max(min(x, hi), lo).
+                *y = x.min(max[k]).max(min[k]);
+            }
+        }
+    }
+}
+
+/// Acting's buffers (kept apart from the update's).
+#[derive(Default)]
+struct Acting {
+    actor: TrunkScratch,
+    critic: TrunkScratch,
+    keep: Vec<f32>,
+    mean: Vec<f32>,
+    raw: Vec<f32>,
+    log_std: Vec<f32>,
+    value: Vec<f32>,
 }
 
 /// Where the actor's log-std comes from (`learn.log_std_head`), as in `nets`.
@@ -478,6 +611,7 @@ pub(crate) struct Recurrent {
     units: usize,
     actor_s: TrunkScratch,
     critic_s: TrunkScratch,
+    acting: Acting,
 }
 
 impl Recurrent {
@@ -545,7 +679,45 @@ impl Recurrent {
             units: 0,
             actor_s: TrunkScratch::default(),
             critic_s: TrunkScratch::default(),
+            acting: Acting::default(),
         })
+    }
+
+    /// Acting's forward pass of one step for `rows` instances `x` `[rows, d]` from their
+    /// states `h_actor`, `h_critic` `[rows, H]`, which move on to the next ones: the
+    /// policy's means and log-stds `[rows, a]` and the values `[rows]`.
+    pub(crate) fn act<'s>(
+        &'s mut self,
+        adam_actor: &Adam,
+        adam_critic: &Adam,
+        x: &[f32],
+        rows: usize,
+        (h_actor, h_critic): (&mut [f32], &mut [f32]),
+    ) -> (&'s [f32], &'s [f32], &'s [f32]) {
+        let (pa, pc) = (adam_actor.host_params(), adam_critic.host_params());
+        let s = &mut self.acting;
+        s.keep.resize(rows, 1.0);
+        self.actor
+            .forward(pa, x, rows, h_actor, &s.keep, self.relu, &mut s.actor);
+        self.critic
+            .forward(pc, x, rows, h_critic, &s.keep, self.relu, &mut s.critic);
+        h_actor.copy_from_slice(&s.actor.h[..h_actor.len()]);
+        h_critic.copy_from_slice(&s.critic.h[..h_critic.len()]);
+        let actor_heads = (&self.mean_out, &self.head);
+        let features = &s.actor.features;
+        heads(
+            actor_heads,
+            pa,
+            features,
+            rows,
+            &mut s.mean,
+            &mut s.raw,
+            &mut s.log_std,
+        );
+        s.value.resize(rows, 0.0);
+        self.value_out
+            .forward(pc, &s.critic.features, rows, &mut s.value);
+        (&s.mean, &s.log_std, &s.value)
     }
 
     /// How many sequences the rollout holds (the units a minibatch draws).
@@ -664,28 +836,17 @@ impl Recurrent {
             self.relu,
             &mut self.critic_s,
         );
-        let a = self.action_dim;
-        self.mean.resize(rows * a, 0.0);
-        self.mean_out
-            .forward(pa, &self.actor_s.features, rows, &mut self.mean);
-        self.log_std_raw.resize(rows * a, 0.0);
-        self.log_std.resize(rows * a, 0.0);
-        match &self.head {
-            LogStdPlace::Parameter(at) => {
-                for row in self.log_std_raw.chunks_exact_mut(a) {
-                    row.copy_from_slice(&pa[*at..*at + a]);
-                }
-                self.log_std.copy_from_slice(&self.log_std_raw);
-            }
-            LogStdPlace::Linear { dense, min, max } => {
-                dense.forward(pa, &self.actor_s.features, rows, &mut self.log_std_raw);
-                for (i, (y, &x)) in self.log_std.iter_mut().zip(&self.log_std_raw).enumerate() {
-                    let k = i % a;
-                    // clamp(x, min, max) as PyTorch's clamp_tensor: max(min(x, hi), lo).
-                    *y = x.min(max[k]).max(min[k]);
-                }
-            }
-        }
+        let (mean, raw, log_std) = (&mut self.mean, &mut self.log_std_raw, &mut self.log_std);
+        let actor_heads = (&self.mean_out, &self.head);
+        heads(
+            actor_heads,
+            pa,
+            &self.actor_s.features,
+            rows,
+            mean,
+            raw,
+            log_std,
+        );
         let mut values = vec![0.0f32; rows];
         self.value_out
             .forward(pc, &self.critic_s.features, rows, &mut values);
