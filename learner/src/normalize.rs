@@ -147,14 +147,19 @@ impl ValueNorm {
 
     /// [`ValueNorm::normalize`] in place on the host: `(x − mean) / √var` in f32.
     pub fn normalize_host(&self, values: &mut [f32]) {
-        let (mean, var) = tch::no_grad(|| self.mean_var());
-        let (mean, std) = (
-            mean.double_value(&[]) as f32,
-            var.sqrt().double_value(&[]) as f32,
-        );
+        let (mean, std) = self.host_mean_std();
         for v in values {
             *v = (*v - mean) / std;
         }
+    }
+
+    /// Debiased mean and √variance as f32 on the host.
+    fn host_mean_std(&self) -> (f32, f32) {
+        let (mean, var) = tch::no_grad(|| self.mean_var());
+        (
+            mean.double_value(&[]) as f32,
+            var.sqrt().double_value(&[]) as f32,
+        )
     }
 
     /// Debiased mean and variance, 0-d tensors.
@@ -174,11 +179,7 @@ impl ValueNorm {
 
     /// Denormalises values in place on the host: `v · √var + mean`.
     pub fn denormalize(&self, values: &mut [f32]) {
-        let (mean, var) = tch::no_grad(|| self.mean_var());
-        let (mean, std) = (
-            mean.double_value(&[]) as f32,
-            var.sqrt().double_value(&[]) as f32,
-        );
+        let (mean, std) = self.host_mean_std();
         for v in values {
             *v = *v * std + mean;
         }

@@ -79,6 +79,16 @@ fn paper_config(switched_back: &[&str]) -> LearnConfig {
     cfg
 }
 
+/// The fixture's agent: E instances, inputs of D, A − 1 controls and the priority.
+fn paper_shape() -> Shape {
+    Shape {
+        n_envs: E,
+        input_dim: D,
+        control_dim: A - 1,
+        with_priority: true,
+    }
+}
+
 fn max_abs(a: &Tensor, b: &Tensor) -> f64 {
     assert_eq!(a.numel(), b.numel(), "{:?} vs {:?}", a.size(), b.size());
     (a.reshape([-1]) - b.reshape([-1]).to_kind(Kind::Float))
@@ -97,12 +107,7 @@ fn compare(switched_back: &[&str]) -> Deviation {
     tch::set_num_threads(1);
     let f = fixture();
     let cfg = paper_config(switched_back);
-    let shape = Shape {
-        n_envs: E,
-        input_dim: D,
-        control_dim: A - 1,
-        with_priority: true,
-    };
+    let shape = paper_shape();
     let mut learner = Learner::new(&cfg, shape, 1_000, 1, 0).expect("learner");
     load_weights(&learner, &f);
     if let Some(vn) = &mut learner.value_norm {
@@ -312,12 +317,7 @@ fn the_fused_paper_learner_matches_the_paper_code_number_for_number() {
     // Its acting, step by step from the fixture's states.
     let f = fixture();
     let cfg = paper_config(&[FUSED]);
-    let shape = Shape {
-        n_envs: E,
-        input_dim: D,
-        control_dim: A - 1,
-        with_priority: true,
-    };
+    let shape = paper_shape();
     let mut learner = Learner::new(&cfg, shape, 1_000, 1, 0).expect("learner");
     load_weights(&learner, &f);
     let engine = learner.fused_recurrent.as_mut().expect("the fused engine");
@@ -393,12 +393,7 @@ const SWITCHED_BACK: [&str; 9] = [
 #[test]
 fn a_fresh_paper_learner_starts_as_the_paper_code_does() {
     let cfg = paper_config(&[]);
-    let shape = Shape {
-        n_envs: E,
-        input_dim: D,
-        control_dim: A - 1,
-        with_priority: true,
-    };
+    let shape = paper_shape();
     let learner = Learner::new(&cfg, shape, 1_000, 7, 0).expect("learner");
     let vars: HashMap<String, Tensor> = learner
         .net

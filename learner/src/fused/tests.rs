@@ -109,33 +109,58 @@ fn one_minibatch_matches_libtorch_autograd() {
         let fused_actor = flat(adam_actor.gradient());
         let fused_critic = flat(adam_critic.gradient());
 
-        for (name, got, want) in [
-            ("policy loss", diag.policy_loss, reference.policy_loss),
-            ("value loss", diag.value_loss, reference.value_loss),
-            ("entropy", diag.entropy, reference.entropy),
-            ("approx kl", diag.approx_kl, reference.approx_kl),
-            ("ratio mean", diag.ratio_mean, reference.ratio_mean),
-            ("ratio max", diag.ratio_max, reference.ratio_max),
-            ("clip fraction", diag.clip_frac, reference.clip_frac),
-        ] {
-            assert!(
-                (got - want).abs() <= 1e-5 * want.abs().max(1.0),
-                "{activation:?} {name}: fused {got}, libtorch {want}"
-            );
-        }
-        let (ga, gc) = (
-            relative_gap(&fused_actor, &torch_actor),
-            relative_gap(&fused_critic, &torch_critic),
+        assert_same_step(
+            &format!("{activation:?}"),
+            (&diag, &reference),
+            (&fused_actor, &fused_critic),
+            (&torch_actor, &torch_critic),
+            (actor_sq, critic_sq),
         );
+    }
+}
+
+/// One minibatch's diagnostics, gradients and gradient norms by the fused engine
+/// (`fused`, `norms`) against libtorch's (`reference`, `torch`), and not a vacuous
+/// match: nearly every parameter of both networks has a gradient.
+fn assert_same_step(
+    case: &str,
+    (diag, reference): (&Diagnostics, &Diagnostics),
+    (fused_actor, fused_critic): (&[f32], &[f32]),
+    (torch_actor, torch_critic): (&[f32], &[f32]),
+    (actor_sq, critic_sq): (f64, f64),
+) {
+    for (name, got, want) in [
+        ("policy loss", diag.policy_loss, reference.policy_loss),
+        ("value loss", diag.value_loss, reference.value_loss),
+        ("entropy", diag.entropy, reference.entropy),
+        ("approx kl", diag.approx_kl, reference.approx_kl),
+        ("ratio mean", diag.ratio_mean, reference.ratio_mean),
+        ("ratio max", diag.ratio_max, reference.ratio_max),
+        ("clip fraction", diag.clip_frac, reference.clip_frac),
+    ] {
         assert!(
-            ga < 1e-5 && gc < 1e-5,
-            "{activation:?}: gradients off by {ga:e} (actor), {gc:e} (critic)"
+            (got - want).abs() <= 1e-5 * want.abs().max(1.0),
+            "{case} {name}: fused {got}, libtorch {want}"
         );
-        let norm = |g: &[f32]| g.iter().map(|&x| (x as f64).powi(2)).sum::<f64>();
-        assert!((actor_sq - norm(&torch_actor)).abs() <= 1e-5 * norm(&torch_actor));
-        assert!((critic_sq - norm(&torch_critic)).abs() <= 1e-5 * norm(&torch_critic));
-        // Not a vacuous match: every parameter of both networks gets a gradient.
-        assert!(torch_actor.iter().filter(|g| **g != 0.0).count() > torch_actor.len() * 9 / 10);
+    }
+    let (ga, gc) = (
+        relative_gap(fused_actor, torch_actor),
+        relative_gap(fused_critic, torch_critic),
+    );
+    assert!(
+        ga < 1e-5 && gc < 1e-5,
+        "{case}: gradients off by {ga:e} (actor), {gc:e} (critic)"
+    );
+    let norm = |g: &[f32]| g.iter().map(|&x| (x as f64).powi(2)).sum::<f64>();
+    assert!((actor_sq - norm(torch_actor)).abs() <= 1e-5 * norm(torch_actor));
+    assert!((critic_sq - norm(torch_critic)).abs() <= 1e-5 * norm(torch_critic));
+    for (net, g) in [("actor", torch_actor), ("critic", torch_critic)] {
+        let live = g.iter().filter(|g| **g != 0.0).count();
+        assert!(
+            live > g.len() * 8 / 10,
+            "{case}: {live} of {} in the {net}",
+            g.len()
+        );
     }
 }
 
@@ -145,11 +170,19 @@ fn one_minibatch_matches_libtorch_autograd() {
 /// the two forward passes do).
 #[test]
 fn three_updates_of_either_engine_agree() {
+    three_updates_agree(|engine| config(engine, Activation::Tanh));
+}
+
+/// Learners of `config(engine)` for either engine, fed the same inputs, rewards and
+/// episode ends for three updates: their metrics and parameters agree to float rounding.
+fn three_updates_agree(config: impl Fn(UpdateEngine) -> LearnConfig) {
     let mut rows = Vec::new();
     let mut params = Vec::new();
     for engine in [UpdateEngine::Libtorch, UpdateEngine::Fused] {
-        let cfg = config(engine, Activation::Tanh);
+        let cfg = config(engine);
         let mut learner = Learner::new(&cfg, SHAPE, 10_000, 3, 1).unwrap();
+        let fused = learner.fused.is_some() || learner.fused_recurrent.is_some();
+        assert_eq!(fused, engine == UpdateEngine::Fused);
         let mut rng = ChaCha8Rng::seed_from_u64(9);
         let mut stats = Vec::new();
         let (e, d) = (SHAPE.n_envs, SHAPE.input_dim);
@@ -181,6 +214,11 @@ fn three_updates_of_either_engine_agree() {
             ("value loss", torch.value_loss, fused.value_loss),
             ("approx kl", torch.approx_kl, fused.approx_kl),
             ("entropy", torch.entropy, fused.entropy),
+            (
+                "log-std priority",
+                torch.log_std_priority,
+                fused.log_std_priority,
+            ),
         ] {
             assert!(
                 (a - b).abs() <= 1e-3 * a.abs().max(1e-2),
@@ -335,40 +373,13 @@ fn one_recurrent_minibatch_matches_libtorch_autograd() {
                 "{case}: normaliser"
             );
         }
-        for (name, got, want) in [
-            ("policy loss", diag.policy_loss, reference.policy_loss),
-            ("value loss", diag.value_loss, reference.value_loss),
-            ("entropy", diag.entropy, reference.entropy),
-            ("approx kl", diag.approx_kl, reference.approx_kl),
-            ("ratio mean", diag.ratio_mean, reference.ratio_mean),
-            ("ratio max", diag.ratio_max, reference.ratio_max),
-            ("clip fraction", diag.clip_frac, reference.clip_frac),
-        ] {
-            assert!(
-                (got - want).abs() <= 1e-5 * want.abs().max(1.0),
-                "{case} {name}: fused {got}, libtorch {want}"
-            );
-        }
-        let (ga, gc) = (
-            relative_gap(&fused_actor, &torch_actor),
-            relative_gap(&fused_critic, &torch_critic),
+        assert_same_step(
+            &case,
+            (&diag, &reference),
+            (&fused_actor, &fused_critic),
+            (&torch_actor, &torch_critic),
+            (actor_sq, critic_sq),
         );
-        assert!(
-            ga < 1e-5 && gc < 1e-5,
-            "{case}: gradients off by {ga:e} (actor), {gc:e} (critic)"
-        );
-        let norm = |g: &[f32]| g.iter().map(|&x| (x as f64).powi(2)).sum::<f64>();
-        assert!((actor_sq - norm(&torch_actor)).abs() <= 1e-5 * norm(&torch_actor));
-        assert!((critic_sq - norm(&torch_critic)).abs() <= 1e-5 * norm(&torch_critic));
-        // Not a vacuous match: nearly every parameter of both networks has a gradient.
-        for (net, g) in [("actor", &torch_actor), ("critic", &torch_critic)] {
-            let live = g.iter().filter(|g| **g != 0.0).count();
-            assert!(
-                live > g.len() * 8 / 10,
-                "{case}: {live} of {} in the {net}",
-                g.len()
-            );
-        }
     }
 }
 
@@ -376,67 +387,14 @@ fn one_recurrent_minibatch_matches_libtorch_autograd() {
 /// after three updates their metrics and parameters agree to float rounding.
 #[test]
 fn three_recurrent_updates_of_either_engine_agree() {
-    let mut rows = Vec::new();
-    let mut params = Vec::new();
-    for engine in [UpdateEngine::Libtorch, UpdateEngine::Fused] {
-        let cfg = LearnConfig {
-            log_std_min: -6.0,
-            log_std_max: 2.0,
-            ..recurrent_config(
-                engine,
-                Activation::Relu,
-                true,
-                protocol::config::SequenceLayout::Interleaved,
-            )
-        };
-        let mut learner = Learner::new(&cfg, SHAPE, 10_000, 3, 1).unwrap();
-        assert_eq!(
-            learner.fused_recurrent.is_some(),
-            engine == UpdateEngine::Fused
-        );
-        let mut rng = ChaCha8Rng::seed_from_u64(9);
-        let mut stats = Vec::new();
-        let (e, d) = (SHAPE.n_envs, SHAPE.input_dim);
-        let mut controls = vec![0.0f32; e * SHAPE.control_dim];
-        let mut priorities = vec![0.0f32; e];
-        while stats.len() < 3 {
-            let inputs: Vec<f32> = (0..e * d).map(|_| rng.random_range(-2.0..2.0)).collect();
-            if let Some(s) = learner.act(&inputs, &mut controls, &mut priorities) {
-                stats.push(s);
-            }
-            let rewards: Vec<f32> = (0..e).map(|_| rng.random_range(-1.0..1.0)).collect();
-            let ends: Vec<bool> = (0..e).map(|_| rng.random_bool(0.05)).collect();
-            learner.observe(&rewards, &ends, &vec![false; e]);
-        }
-        rows.push(stats);
-        params.push((
-            flat(learner.adam_actor.flat_params()),
-            flat(learner.adam_critic.flat_params()),
-        ));
-    }
-    for (torch, fused) in rows[0].iter().zip(&rows[1]) {
-        for (name, a, b) in [
-            ("policy loss", torch.policy_loss, fused.policy_loss),
-            ("value loss", torch.value_loss, fused.value_loss),
-            ("approx kl", torch.approx_kl, fused.approx_kl),
-            ("entropy", torch.entropy, fused.entropy),
-            (
-                "log-std priority",
-                torch.log_std_priority,
-                fused.log_std_priority,
-            ),
-        ] {
-            assert!(
-                (a - b).abs() <= 1e-3 * a.abs().max(1e-2),
-                "update {} {name}: libtorch {a}, fused {b}",
-                torch.update
-            );
-        }
-    }
-    let actor_gap = relative_gap(&params[1].0, &params[0].0);
-    let critic_gap = relative_gap(&params[1].1, &params[0].1);
-    assert!(
-        actor_gap < 1e-4 && critic_gap < 1e-4,
-        "parameters off by {actor_gap:e} / {critic_gap:e}"
-    );
+    three_updates_agree(|engine| LearnConfig {
+        log_std_min: -6.0,
+        log_std_max: 2.0,
+        ..recurrent_config(
+            engine,
+            Activation::Relu,
+            true,
+            protocol::config::SequenceLayout::Interleaved,
+        )
+    });
 }
