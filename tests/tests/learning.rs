@@ -124,6 +124,30 @@ fn a_recurrent_run_killed_and_resumed_ends_exactly_like_the_uninterrupted_one() 
     );
 }
 
+/// The same with the paper code's learner pieces computed by the recurrent fused engine
+/// (LayerNorms, GRU, linear log-std head, per-dimension ratios, value normalisation,
+/// Huber loss): it acts and updates in real agent processes, and a resumed run acts as
+/// the whole one.
+#[test]
+fn a_fused_recurrent_run_killed_and_resumed_ends_exactly_like_the_uninterrupted_one() {
+    resumed_equals_whole(
+        "resume-gru-fused",
+        &tiny(&[
+            "steps=1500",
+            "seed=7",
+            "learn.recurrent=true",
+            "learn.seq_len=10",
+            "learn.input_layer_norm=true",
+            "learn.hidden_layer_norm=true",
+            "learn.log_std_head=\"linear\"",
+            "learn.priority_ratio=\"per_dimension\"",
+            "learn.value_norm=true",
+            "learn.huber_value_loss=true",
+            "learn.update_engine=\"fused\"",
+        ]),
+    );
+}
+
 /// The same on PettingZoo's own Box2D Multiwalker (`physics = "box2d"`): each
 /// instance's Python server is killed with its world, and the resumed world replays
 /// each unfinished episode from its checkpointed seed and actions.
