@@ -87,13 +87,8 @@ fn one_minibatch_matches_libtorch_autograd() {
             1,
             learner.device,
         );
-        let idx = Tensor::from_slice(&units);
-        let (loss, reference, _) = learner.minibatch_loss(&batches, &idx, None, &cfg);
-        learner.adam_actor.zero_grad();
-        learner.adam_critic.zero_grad();
-        loss.backward();
-        let torch_actor = flat(learner.adam_actor.gradient());
-        let torch_critic = flat(learner.adam_critic.gradient());
+        let (reference, torch_actor, torch_critic) =
+            libtorch_step(&mut learner, &batches, &units, &cfg);
 
         let mut fused = Fused::new(&learner.adam_actor, &learner.adam_critic, &cfg, 9, 4).unwrap();
         let (adam_actor, adam_critic) = (&mut learner.adam_actor, &mut learner.adam_critic);
@@ -117,6 +112,23 @@ fn one_minibatch_matches_libtorch_autograd() {
             (actor_sq, critic_sq),
         );
     }
+}
+
+/// libtorch's loss of the minibatch `units` and `backward`: its diagnostics and the
+/// actor's and the critic's flat gradients.
+fn libtorch_step(
+    learner: &mut Learner,
+    batches: &Batches,
+    units: &[i64],
+    cfg: &LearnConfig,
+) -> (Diagnostics, Vec<f32>, Vec<f32>) {
+    let idx = Tensor::from_slice(units);
+    let (loss, reference, _) = learner.minibatch_loss(batches, &idx, None, cfg);
+    learner.adam_actor.zero_grad();
+    learner.adam_critic.zero_grad();
+    loss.backward();
+    let actor = flat(learner.adam_actor.gradient());
+    (reference, actor, flat(learner.adam_critic.gradient()))
 }
 
 /// One minibatch's diagnostics, gradients and gradient norms by the fused engine
@@ -338,13 +350,8 @@ fn one_recurrent_minibatch_matches_libtorch_autograd() {
         .laid_out(cfg.sequence_layout);
         let units: Vec<i64> = (0..batches.units() as i64).filter(|u| u % 3 != 1).collect();
         let norm_before = learner.value_norm.as_ref().map(|vn| vn.stats.copy());
-        let idx = Tensor::from_slice(&units);
-        let (loss, reference, _) = learner.minibatch_loss(&batches, &idx, None, &cfg);
-        learner.adam_actor.zero_grad();
-        learner.adam_critic.zero_grad();
-        loss.backward();
-        let torch_actor = flat(learner.adam_actor.gradient());
-        let torch_critic = flat(learner.adam_critic.gradient());
+        let (reference, torch_actor, torch_critic) =
+            libtorch_step(&mut learner, &batches, &units, &cfg);
         let norm_after = learner.value_norm.as_ref().map(|vn| flat(&vn.stats));
         if let (Some(vn), Some(before)) = (&mut learner.value_norm, &norm_before) {
             tch::no_grad(|| vn.stats.copy_(before));
