@@ -5,7 +5,9 @@
 /// `r_actor_critic_dpo_pri.py` and `utils/distributions.py`) as `--set` overrides of this
 /// project's defaults: what an experiment file with `learning = "paper"` applies to each
 /// of its runs, and what the benchmarks apply to any config. Checked number for number
-/// against that code by `learner/tests/paper_fixture.rs`.
+/// against that code by `learner/src/paper_check.rs` (its fixture in
+/// `learner/tests/fixtures/`), by either update engine: libtorch's (the default) and the
+/// recurrent fused one (`learn.update_engine = "fused"`, 1.6× faster a deployment here).
 ///
 /// Where it still differs from that code, and why:
 /// - T = 380 steps per rollout (14 × 380 samples per update): the code's default is
