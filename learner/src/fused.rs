@@ -457,20 +457,8 @@ impl Fused {
             }
             let log_ratio = lp - self.old_log_probs[i];
             let ratio = log_ratio.exp();
-            let adv = self.advantages[i];
-            let unclipped = -adv * ratio;
-            let clipped_loss = -adv * ratio.clamp(lo, hi);
-            pg_sum += unclipped.max(clipped_loss) as f64;
-            // d max / d ratio, PyTorch's way: a tie splits the gradient; the clamp
-            // passes it within its bounds (inclusive).
-            let inside = (lo..=hi).contains(&ratio) as u8 as f32;
-            let d_ratio = if unclipped > clipped_loss {
-                -adv
-            } else if unclipped < clipped_loss {
-                -adv * inside
-            } else {
-                0.5 * (-adv) + 0.5 * (-adv * inside)
-            };
+            let (loss, d_ratio) = clipped_surrogate(self.advantages[i], ratio, (lo, hi));
+            pg_sum += loss as f64;
             d_log_prob[i] = d_ratio * ratio / b as f32;
             self.ratio[i] = ratio;
             self.log_ratio[i] = log_ratio;
@@ -505,38 +493,10 @@ impl Fused {
     /// ½·mean of the squared error of the values, clipped around the rollout's values:
     /// the loss, and its gradient (times `value_coef`) into `critic_s.d_out`.
     fn value_loss(&mut self, cfg: &LearnConfig) -> f64 {
-        let b = self.returns.len();
-        let values = &self.critic_s.out;
         let d_value = &mut self.critic_s.d_out;
-        d_value.resize(b, 0.0);
-        let c = cfg.value_clip as f32;
-        let scale = (cfg.value_coef * 0.5 / b as f64) as f32;
-        let mut v_sum = 0.0f64;
-        for i in 0..b {
-            let (v, old, ret) = (values[i], self.old_values[i], self.returns[i]);
-            let err = v - ret;
-            let unclipped = err * err;
-            if c > 0.0 {
-                let step = v - old;
-                let vc = old + step.clamp(-c, c);
-                let clipped_loss = (vc - ret) * (vc - ret);
-                let inside = (-c..=c).contains(&step) as u8 as f32;
-                let (d_u, d_c) = (2.0 * err, 2.0 * (vc - ret) * inside);
-                d_value[i] = scale
-                    * if unclipped > clipped_loss {
-                        d_u
-                    } else if unclipped < clipped_loss {
-                        d_c
-                    } else {
-                        0.5 * d_u + 0.5 * d_c
-                    };
-                v_sum += unclipped.max(clipped_loss) as f64;
-            } else {
-                d_value[i] = scale * 2.0 * err;
-                v_sum += unclipped as f64;
-            }
-        }
-        v_sum / b as f64 * 0.5
+        d_value.resize(self.returns.len(), 0.0);
+        let (values, old) = (&self.critic_s.out, &self.old_values);
+        clipped_value_loss((values, old, &self.returns), cfg, d_value)
     }
 
     /// The backward pass of the last [`Fused::forward`]: every parameter's gradient into
@@ -559,6 +519,72 @@ impl Fused {
             .backward(pc, &self.x, b, self.relu, &mut self.critic_s, gc);
         (actor_sq, sum_squares(gc))
     }
+}
+
+/// PPO's clipped surrogate of one ratio, max(−A·ρ, −A·clip(ρ, lo, hi)), and its
+/// derivative in ρ the way PyTorch's autograd takes it: a tie of `maximum` splits the
+/// gradient, `clamp` passes it within its bounds (inclusive).
+fn clipped_surrogate(adv: f32, ratio: f32, (lo, hi): (f32, f32)) -> (f32, f32) {
+    let unclipped = -adv * ratio;
+    let clipped = -adv * ratio.clamp(lo, hi);
+    let inside = (lo..=hi).contains(&ratio) as u8 as f32;
+    let d_ratio = if unclipped > clipped {
+        -adv
+    } else if unclipped < clipped {
+        -adv * inside
+    } else {
+        0.5 * (-adv) + 0.5 * (-adv * inside)
+    };
+    (unclipped.max(clipped), d_ratio)
+}
+
+/// `losses::value_loss` of `values` against `targets`, clipped around `old` values
+/// (`value_clip` > 0): ½·mean of max(ℓ(v − R), ℓ(v_clipped − R)), ℓ the square or twice
+/// the Huber loss (`huber_value_loss`). Returns the loss; its gradient (times
+/// `value_coef`) goes into `d_value`, with PyTorch's rules at ties and bounds (and
+/// `where(|e| ≤ δ)` taking the square at δ).
+fn clipped_value_loss(
+    (values, old, targets): (&[f32], &[f32], &[f32]),
+    cfg: &LearnConfig,
+    d_value: &mut [f32],
+) -> f64 {
+    let rows = values.len();
+    let huber = cfg.huber_value_loss.then_some(cfg.huber_delta as f32);
+    // ℓ(e) and dℓ/de.
+    let loss = |e: f32| match huber {
+        Some(delta) if e.abs() > delta => (
+            (e.abs() - delta / 2.0) * delta * 2.0,
+            2.0 * delta * e.signum(),
+        ),
+        _ => (e * e, 2.0 * e),
+    };
+    let c = cfg.value_clip as f32;
+    let scale = (cfg.value_coef * 0.5 / rows as f64) as f32;
+    let mut sum = 0.0f64;
+    for i in 0..rows {
+        let (v, old, target) = (values[i], old[i], targets[i]);
+        let (unclipped, d_u) = loss(v - target);
+        if c > 0.0 {
+            let step = v - old;
+            let vc = old + step.clamp(-c, c);
+            let (clipped, d_c) = loss(vc - target);
+            let inside = (-c..=c).contains(&step) as u8 as f32;
+            let d_c = d_c * inside;
+            d_value[i] = scale
+                * if unclipped > clipped {
+                    d_u
+                } else if unclipped < clipped {
+                    d_c
+                } else {
+                    0.5 * d_u + 0.5 * d_c
+                };
+            sum += unclipped.max(clipped) as f64;
+        } else {
+            d_value[i] = scale * d_u;
+            sum += unclipped as f64;
+        }
+    }
+    sum / rows as f64 * 0.5
 }
 
 fn sum_squares(v: &[f32]) -> f64 {

@@ -117,15 +117,22 @@ impl ValueNorm {
 
     /// Folds in a batch of returns (any shape).
     pub fn update(&mut self, returns: &Tensor) {
-        tch::no_grad(|| {
-            let batch = Tensor::stack(
+        let batch = tch::no_grad(|| {
+            Tensor::stack(
                 &[
                     returns.mean(Kind::Float),
                     returns.square().mean(Kind::Float),
                     Tensor::ones([], (Kind::Float, self.stats.device())),
                 ],
                 0,
-            );
+            )
+        });
+        self.fold(&batch);
+    }
+
+    /// stats ← β·stats + (1 − β)·batch, `batch` = [mean, mean square, 1].
+    fn fold(&mut self, batch: &Tensor) {
+        tch::no_grad(|| {
             let _ = self.stats.g_mul_scalar_(Self::BETA);
             let _ = self.stats.g_add_(&(batch * (1.0 - Self::BETA)));
         });
@@ -139,10 +146,7 @@ impl ValueNorm {
         let mean_sq = returns.iter().map(|&r| (r as f64).powi(2)).sum::<f64>() / n;
         let batch =
             Tensor::from_slice(&[mean as f32, mean_sq as f32, 1.0]).to_device(self.stats.device());
-        tch::no_grad(|| {
-            let _ = self.stats.g_mul_scalar_(Self::BETA);
-            let _ = self.stats.g_add_(&(batch * (1.0 - Self::BETA)));
-        });
+        self.fold(&batch);
     }
 
     /// [`ValueNorm::normalize`] in place on the host: `(x − mean) / √var` in f32.

@@ -17,7 +17,7 @@ use protocol::config::{
     Activation, AdvantageNorm, LearnConfig, LogStdHead, PriorityRatio, SequenceLayout,
 };
 
-use super::{normalize_sample, sum_squares, Dense};
+use super::{clipped_surrogate, clipped_value_loss, normalize_sample, sum_squares, Dense};
 use crate::adam::Adam;
 use crate::buffer::Rollout;
 use crate::carried::Memory;
@@ -394,21 +394,7 @@ impl Recurrent {
         let (mut pg_sum, mut kl_sum, mut clipped, mut ratio_sum, mut ratio_max) =
             (0.0f64, 0.0f64, 0usize, 0.0f64, f64::NEG_INFINITY);
         let inv_rows = 1.0 / rows as f32;
-        // d max(−A·ρ, −A·clip(ρ)) / dρ, PyTorch's way: a tie splits the gradient; the
-        // clamp passes it within its bounds (inclusive). Returns (loss, d/dρ).
-        let surrogate = |adv: f32, ratio: f32| {
-            let unclipped = -adv * ratio;
-            let clipped_loss = -adv * ratio.clamp(lo, hi);
-            let inside = (lo..=hi).contains(&ratio) as u8 as f32;
-            let d = if unclipped > clipped_loss {
-                -adv
-            } else if unclipped < clipped_loss {
-                -adv * inside
-            } else {
-                0.5 * (-adv) + 0.5 * (-adv * inside)
-            };
-            (unclipped.max(clipped_loss), d)
-        };
+        let surrogate = |adv: f32, ratio: f32| clipped_surrogate(adv, ratio, (lo, hi));
         let mut lp = vec![0.0f32; a];
         let mut d_lp = vec![0.0f32; a];
         for i in 0..rows {
@@ -465,48 +451,11 @@ impl Recurrent {
         }
     }
 
-    /// ½·mean of max(ℓ(v − R), ℓ(v_clipped − R)) (`losses::value_loss`), ℓ the square
-    /// or twice the Huber loss: the loss, and its gradient (times `value_coef`) into
-    /// `d_value`.
+    /// The value loss of `values` ([`clipped_value_loss`]), its gradient into `d_value`.
     fn value_loss(&mut self, values: &[f32], cfg: &LearnConfig) -> f64 {
-        let rows = values.len();
-        let huber = cfg.huber_value_loss.then_some(cfg.huber_delta as f32);
-        // ℓ(e) and dℓ/de.
-        let loss = |e: f32| match huber {
-            Some(delta) if e.abs() > delta => (
-                (e.abs() - delta / 2.0) * delta * 2.0,
-                2.0 * delta * e.signum(),
-            ),
-            _ => (e * e, 2.0 * e),
-        };
-        self.d_value.resize(rows, 0.0);
-        let c = cfg.value_clip as f32;
-        let scale = (cfg.value_coef * 0.5 / rows as f64) as f32;
-        let mut sum = 0.0f64;
-        for i in 0..rows {
-            let (v, old, target) = (values[i], self.old_values[i], self.targets[i]);
-            let (unclipped, d_u) = loss(v - target);
-            if c > 0.0 {
-                let step = v - old;
-                let vc = old + step.clamp(-c, c);
-                let (clipped_loss, d_c) = loss(vc - target);
-                let inside = (-c..=c).contains(&step) as u8 as f32;
-                let d_c = d_c * inside;
-                self.d_value[i] = scale
-                    * if unclipped > clipped_loss {
-                        d_u
-                    } else if unclipped < clipped_loss {
-                        d_c
-                    } else {
-                        0.5 * d_u + 0.5 * d_c
-                    };
-                sum += unclipped.max(clipped_loss) as f64;
-            } else {
-                self.d_value[i] = scale * d_u;
-                sum += unclipped as f64;
-            }
-        }
-        sum / rows as f64 * 0.5
+        self.d_value.resize(values.len(), 0.0);
+        let (old, targets) = (&self.old_values, &self.targets);
+        clipped_value_loss((values, old, targets), cfg, &mut self.d_value)
     }
 
     /// The backward pass of the last [`Recurrent::forward`]: every parameter's gradient
