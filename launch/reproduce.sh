@@ -74,7 +74,8 @@ if [ "$MODE" = local ]; then
 fi
 
 # Every finished run's final checkpoint, evaluated once (an evaluation that did not
-# finish leaves no eval.csv and is redone).
+# finish leaves no eval.csv and is redone). Finished runs of other experiment files of
+# the same name (seeds 4-5 added to a setting) share the folder and count as its own.
 failed=0
 finished=$("$ROOT/launch/experiment.sh" "$EXP" --finished)
 for run in "$RUNS"/*-s*/; do

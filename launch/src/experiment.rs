@@ -185,6 +185,28 @@ pub fn is_finished(dir: &Path) -> bool {
     Config::load(&dir.join(CONFIG_FILE), &[]).is_ok_and(|c| summaries_written(dir, c.n_agents))
 }
 
+/// The folder of every finished run in the experiment's folder, sorted: its own runs
+/// (refusing, as [`state`] does, a folder that holds another config) and any other run
+/// folder there that holds a finished deployment, a run of another experiment file of
+/// the same name (seeds added to a setting, such as `figure4-mw6-seeds45.toml`).
+pub fn finished_runs(exp: &Experiment) -> Result<Vec<PathBuf>, ProcessError> {
+    let mut dirs = Vec::new();
+    for run in &exp.runs {
+        if state(run)? == RunState::Finished {
+            dirs.push(run.dir.clone());
+        }
+    }
+    if let Ok(entries) = std::fs::read_dir(&exp.dir) {
+        for dir in entries.flatten().map(|e| e.path()) {
+            if !dirs.contains(&dir) && is_finished(&dir) {
+                dirs.push(dir);
+            }
+        }
+    }
+    dirs.sort();
+    Ok(dirs)
+}
+
 /// Reads a run's state; refuses a folder that holds another config (the experiment
 /// file changed under it), naming the first key that differs.
 pub fn state(run: &RunSpec) -> Result<RunState, ProcessError> {

@@ -49,7 +49,8 @@ struct Args {
     /// Print every run's state and progress; run nothing.
     #[arg(long)]
     list: bool,
-    /// Print the folder of every finished run, one per line; run nothing.
+    /// Print the folder of every finished run in the experiment's folder, one per line
+    /// (its own and those of experiment files of the same name); run nothing.
     #[arg(long)]
     finished: bool,
     /// The deployment script.
@@ -80,20 +81,18 @@ fn run(args: &Args) -> Result<u8, String> {
     if args.slurm {
         return write_slurm(args, &exp);
     }
+    if args.finished {
+        for dir in experiment::finished_runs(&exp).map_err(|e| e.to_string())? {
+            println!("{}", dir.display());
+        }
+        return Ok(0);
+    }
     let states: Vec<RunState> = exp
         .runs
         .iter()
         .map(experiment::state)
         .collect::<Result<_, _>>()
         .map_err(|e| e.to_string())?;
-    if args.finished {
-        for (run, state) in exp.runs.iter().zip(&states) {
-            if *state == RunState::Finished {
-                println!("{}", run.dir.display());
-            }
-        }
-        return Ok(0);
-    }
     if args.list {
         for (run, state) in exp.runs.iter().zip(&states) {
             println!(

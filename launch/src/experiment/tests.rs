@@ -125,6 +125,27 @@ fn state_is_read_from_the_folder() {
     );
     assert_eq!(env_steps_done(run, &RunState::Finished), 800);
 
+    // Another experiment file of the same name (a seed added) shares the folder: its
+    // finished run is listed, its unfinished one and the logs folder are not.
+    let more = write(
+        &d,
+        "e45.toml",
+        "name = \"t\"\nconfigs = [\"a.toml\"]\nseeds = [4, 5]\n",
+    );
+    let m = load(&more, &d.join("runs"), &[]).unwrap();
+    for r in &m.runs {
+        crate::prepare::prepare(&r.config_path, &r.dir, &r.overrides).unwrap();
+    }
+    std::fs::create_dir_all(e.dir.join("logs")).unwrap();
+    for f in summary_files(3) {
+        write(&m.runs[1].dir, &f, "");
+    }
+    assert_eq!(
+        finished_runs(&e).unwrap(),
+        [run.dir.clone(), m.runs[1].dir.clone()]
+    );
+    assert_eq!(finished_runs(&m).unwrap(), finished_runs(&e).unwrap());
+
     // The experiment changed under the folder: refused, naming the difference.
     let changed = load(&exp, &d.join("runs"), &["steps=500".into()]).unwrap();
     let err = state(&changed.runs[0]).unwrap_err().to_string();
