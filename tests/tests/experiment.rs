@@ -499,7 +499,8 @@ fn pdc_plots_reads_a_tiny_experiment_as_its_runs_wrote_it() {
 /// two seeds): it trains every run, evaluates each, and writes Figure 4 (whose CSV is
 /// the runs' own metrics), Figure 5 and the animation of the Multiwalker run, the
 /// bandwidth table and the evaluations; `--report` then redraws from what is there
-/// without training or evaluating anything again.
+/// without training or evaluating anything again, and evaluates and tables a seed that
+/// another experiment file of the same name added to the folder.
 #[test]
 fn reproduce_trains_evaluates_and_draws_a_tiny_grid() {
     let base = run_dir("reproduce-tiny");
@@ -644,6 +645,36 @@ fn reproduce_trains_evaluates_and_draws_a_tiny_grid() {
         .modified()
         .unwrap();
     assert_eq!(before, after, "--report trained nothing");
+
+    // A seed added to one setting by another experiment file of the same name shares the
+    // folder: once it has run, --report evaluates it (and only it) and tables it.
+    let more = base.join("tiny-grid-s3.toml");
+    std::fs::write(
+        &more,
+        format!(
+            "name = \"tiny-grid\"\nconfigs = {:?}\nseeds = [3]\nset = {sets:?}\n",
+            &configs[..1]
+        ),
+    )
+    .unwrap();
+    let o = Command::new(root().join("launch/experiment.sh"))
+        .arg(&more)
+        .env("PDC_BIN_DIR", bin_dir())
+        .env("PDC_RUNS_ROOT", &runs_root)
+        .output_within(Duration::from_secs(300));
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let o = reproduce(&["--report"]);
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    assert!(o.status.success(), "{stderr}");
+    assert_eq!(stderr.matches("evaluating").count(), 1, "{stderr}");
+    assert!(stderr.contains("coverage-3-priority-s3"), "{stderr}");
+    assert!(results.join("eval-coverage-3-priority-s3.csv").exists());
+    let (header, rows) = read_csv(&results.join("finals.csv"));
+    let col = |name: &str| header.iter().position(|h| h == name).unwrap();
+    assert!(
+        rows.iter().any(|r| r[col("seed")] == "3"),
+        "seed 3 in the finals: {rows:?}"
+    );
 }
 
 /// A Slurm task preempted while its run is under way: Slurm sends the batch script
