@@ -84,6 +84,16 @@ impl Environment for Coverage {
     fn payload(&self, agent: usize) -> [f32; 4] {
         self.agents.payload(agent)
     }
+    fn trace_columns(&self) -> Vec<String> {
+        (0..self.landmarks.len())
+            .flat_map(|m| [format!("landmark{m}_x"), format!("landmark{m}_y")])
+            .collect()
+    }
+    /// The landmarks (fixed within an episode), so that a trace shows what the agents
+    /// were covering.
+    fn trace(&self) -> Vec<f32> {
+        self.landmarks.concat()
+    }
     crate::postcard_state!();
 }
 
@@ -91,6 +101,18 @@ impl Environment for Coverage {
 mod tests {
     use super::*;
     use rand::SeedableRng;
+
+    #[test]
+    fn trace_names_and_gives_each_landmark() {
+        let mut c = Coverage::new(3, 2);
+        c.reset(&mut ChaCha8Rng::seed_from_u64(4));
+        assert_eq!(
+            c.trace_columns(),
+            ["landmark0_x", "landmark0_y", "landmark1_x", "landmark1_y"]
+        );
+        let [a, b] = [c.landmarks[0], c.landmarks[1]];
+        assert_eq!(c.trace(), [a[0], a[1], b[0], b[1]]);
+    }
 
     #[test]
     fn reward_is_minus_mean_nearest_distance() {

@@ -35,7 +35,7 @@ pub trait Environment: Send {
         Vec::new()
     }
     /// Positions worth plotting beside an evaluation trace (Multiwalker: the package's
-    /// and each hull's x).
+    /// and each hull's x; Coverage and Formation: the landmarks' x and y).
     fn trace(&self) -> Vec<f32> {
         Vec::new()
     }

@@ -106,12 +106,27 @@ impl Environment for Formation {
     fn payload(&self, agent: usize) -> [f32; 4] {
         self.agents.payload(agent)
     }
+    fn trace_columns(&self) -> Vec<String> {
+        vec!["landmark_x".to_string(), "landmark_y".to_string()]
+    }
+    /// The landmark the circle is about (fixed within an episode).
+    fn trace(&self) -> Vec<f32> {
+        self.landmark.to_vec()
+    }
     crate::postcard_state!();
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn trace_gives_the_landmark() {
+        let mut f = Formation::new(4);
+        f.landmark = [0.1, -0.2];
+        assert_eq!(f.trace_columns(), ["landmark_x", "landmark_y"]);
+        assert_eq!(f.trace(), [0.1, -0.2]);
+    }
 
     #[test]
     fn perfect_formation_scores_zero_whatever_the_agent_order() {
