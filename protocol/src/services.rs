@@ -16,6 +16,10 @@ use std::path::Path;
 
 use iceoryx2::node::Node;
 use iceoryx2::prelude::*;
+use iceoryx2::service::builder::event::{EventCreateError, EventOpenError, EventOpenOrCreateError};
+use iceoryx2::service::builder::publish_subscribe::{
+    PublishSubscribeCreateError, PublishSubscribeOpenError, PublishSubscribeOpenOrCreateError,
+};
 use iceoryx2::service::port_factory::{event, publish_subscribe};
 
 use crate::config::Config;
@@ -189,23 +193,72 @@ pub struct Services {
     n_agents: usize,
 }
 
-/// Opens a service, retrying for up to 10 s while another process of the deployment is
-/// still creating it: on a loaded machine iceoryx2 reports `HangsInCreation` (or that it
-/// is being created) to the process that opens it meanwhile, which is not a failure.
-fn open_retrying<T, E: std::fmt::Debug>(
+/// Whether an open-or-create failed only because another process of the deployment was
+/// creating (or removing) the same service at that moment: then trying again opens it.
+trait CreationRace {
+    fn is_creation_race(&self) -> bool;
+}
+
+// iceoryx2's open-or-create gives up after its `creation_timeout` (1 s) while another
+// process still holds the service in creation, and then reports the *first* error it met,
+// which is the open's `DoesNotExist` (iceoryx2 0.10, `service/builder/mod.rs`,
+// `open_or_create`): on a loaded machine a creator at nice 19 can take that long.
+impl CreationRace for PublishSubscribeOpenOrCreateError {
+    fn is_creation_race(&self) -> bool {
+        use PublishSubscribeCreateError as Create;
+        use PublishSubscribeOpenError as Open;
+        match self {
+            Self::PublishSubscribeOpenError(e) => matches!(
+                e,
+                Open::DoesNotExist | Open::HangsInCreation | Open::IsMarkedForDestruction
+            ),
+            Self::PublishSubscribeCreateError(e) => matches!(
+                e,
+                Create::AlreadyExists
+                    | Create::IsBeingCreatedByAnotherInstance
+                    | Create::HangsInCreation
+            ),
+            Self::SystemInFlux => true,
+        }
+    }
+}
+
+impl CreationRace for EventOpenOrCreateError {
+    fn is_creation_race(&self) -> bool {
+        use EventCreateError as Create;
+        use EventOpenError as Open;
+        match self {
+            Self::EventOpenError(e) => matches!(
+                e,
+                Open::DoesNotExist | Open::HangsInCreation | Open::IsMarkedForDestruction
+            ),
+            Self::EventCreateError(e) => {
+                matches!(
+                    e,
+                    Create::AlreadyExists | Create::IsBeingCreatedByAnotherInstance
+                )
+            }
+            Self::SystemInFlux => true,
+        }
+    }
+}
+
+/// How long [`open_retrying`] keeps trying through creation races before it gives up.
+const OPEN_RETRY_FOR: std::time::Duration = std::time::Duration::from_secs(10);
+
+/// Opens (or creates) a service, trying again for up to [`OPEN_RETRY_FOR`] while another
+/// process of the deployment is creating it at the same moment ([`CreationRace`]), which
+/// is not a failure; any other error fails at once.
+fn open_retrying<T, E: CreationRace + std::fmt::Debug>(
     what: &str,
     mut open: impl FnMut() -> Result<Result<T, E>, ServiceError>,
 ) -> Result<T, ServiceError> {
-    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(10);
+    let deadline = std::time::Instant::now() + OPEN_RETRY_FOR;
     loop {
         match open()? {
             Ok(service) => return Ok(service),
             Err(err) => {
-                let transient = matches!(
-                    format!("{err:?}").as_str(),
-                    s if s.contains("HangsInCreation") || s.contains("IsBeingCreatedByAnotherInstance")
-                );
-                if !transient || std::time::Instant::now() > deadline {
+                if !err.is_creation_race() || std::time::Instant::now() > deadline {
                     return Err(ServiceError::iox(what, err));
                 }
                 std::thread::sleep(std::time::Duration::from_millis(50));
@@ -432,6 +485,96 @@ mod tests {
         sum.delivery_subscribers += host_b.delivery_subscribers;
         sum.agent_listeners += host_b.agent_listeners;
         assert_eq!(sum, all);
+    }
+
+    #[test]
+    fn a_service_another_process_is_creating_is_a_race_not_a_failure() {
+        use PublishSubscribeOpenOrCreateError as PubSub;
+        assert!(
+            PubSub::PublishSubscribeOpenError(PublishSubscribeOpenError::DoesNotExist)
+                .is_creation_race()
+        );
+        assert!(
+            PubSub::PublishSubscribeOpenError(PublishSubscribeOpenError::HangsInCreation)
+                .is_creation_race()
+        );
+        assert!(PubSub::PublishSubscribeCreateError(
+            PublishSubscribeCreateError::IsBeingCreatedByAnotherInstance
+        )
+        .is_creation_race());
+        assert!(PubSub::SystemInFlux.is_creation_race());
+        // A service of another shape, or too many nodes, is a real failure: no retry.
+        assert!(
+            !PubSub::PublishSubscribeOpenError(PublishSubscribeOpenError::IncompatibleTypes)
+                .is_creation_race()
+        );
+        assert!(!PubSub::PublishSubscribeOpenError(
+            PublishSubscribeOpenError::ExceedsMaxNumberOfNodes
+        )
+        .is_creation_race());
+        assert!(
+            EventOpenOrCreateError::EventOpenError(EventOpenError::DoesNotExist).is_creation_race()
+        );
+        assert!(!EventOpenOrCreateError::EventOpenError(
+            EventOpenError::DoesNotSupportRequestedAmountOfListeners
+        )
+        .is_creation_race());
+    }
+
+    /// Every process of a deployment opens the same services at start-up. With iceoryx2's
+    /// creation timeout cut from 1 s to zero, each node that meets another's creation in
+    /// progress gets at once the `DoesNotExist` a loaded machine gives after a second
+    /// (an evaluation on this project's 2-core machine failed so); all must still open
+    /// every service.
+    #[test]
+    fn nodes_opening_one_deployments_services_at_once_all_get_them() {
+        use std::sync::{Arc, Barrier};
+        let config = Config::from_toml(
+            "env = \"coverage\"\nn_agents = 3\nsteps = 100\nmethod = \"priority\"\nslots = 1\n",
+            "test",
+            &[],
+        )
+        .unwrap();
+        let nodes = config.n_agents + 2 + GATEWAY_NODES + OBSERVERS; // the most the services take
+        for round in 0..20 {
+            let dir =
+                std::env::temp_dir().join(format!("pdc-open-race-{}-{round}", std::process::id()));
+            let prefix = deployment_prefix(&dir);
+            let mut iox = iox_config(&prefix).unwrap();
+            iox.global.creation_timeout = std::time::Duration::ZERO;
+            let start = Arc::new(Barrier::new(nodes));
+            let opened = Arc::new(Barrier::new(nodes));
+            let handles: Vec<_> = (0..nodes)
+                .map(|i| {
+                    let (iox, config) = (iox.clone(), config.clone());
+                    let (start, opened) = (start.clone(), opened.clone());
+                    std::thread::spawn(move || {
+                        let node = create_node(&iox, &format!("node{i}")).unwrap();
+                        start.wait();
+                        let services = Services::open(&node, &config).map(|_| ());
+                        // Hold the services until all have them: a service whose last
+                        // node left is removed, and this test is about its creation.
+                        opened.wait();
+                        services.map_err(|e| e.to_string())
+                    })
+                })
+                .collect();
+            for handle in handles {
+                if let Err(e) = handle.join().unwrap() {
+                    panic!("round {round}: {e}");
+                }
+            }
+            let _ = clean_dead_nodes(&iox);
+            for entry in std::fs::read_dir("/dev/shm")
+                .into_iter()
+                .flatten()
+                .flatten()
+            {
+                if entry.file_name().to_string_lossy().starts_with(&prefix) {
+                    let _ = std::fs::remove_file(entry.path());
+                }
+            }
+        }
     }
 
     #[test]
