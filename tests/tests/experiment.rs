@@ -456,6 +456,34 @@ fn pdc_plots_reads_a_tiny_experiment_as_its_runs_wrote_it() {
         assert_eq!(priority.len(), 1, "{rows:?}");
         assert_eq!(priority[0][col("seeds")], seeds, "keep {keep}: {rows:?}");
     }
+    // With every folder lost, full communication (and so the saving) comes from the
+    // bandwidth.csv beside the kept finals, as the folders had it.
+    let full_bits = |dir: &Path| -> Vec<String> {
+        let (header, rows) = read_csv(&dir.join("bandwidth.csv"));
+        let col = header
+            .iter()
+            .position(|h| h == "full_bits_per_round")
+            .unwrap();
+        rows.iter().map(|r| r[col].clone()).collect()
+    };
+    let nothing_here = base.join("no-folders");
+    std::fs::create_dir_all(&nothing_here).unwrap();
+    let again = base.join("bandwidth-all-lost");
+    let o = Command::new(bin_dir().join("pdc-plots"))
+        .arg("bandwidth")
+        .arg(&nothing_here)
+        .arg("--out")
+        .arg(&again)
+        .arg("--keep")
+        .arg(out.join("finals.csv"))
+        .output_within(COMMAND_LIMIT);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let (earlier, kept) = (full_bits(&out), full_bits(&again));
+    assert!(
+        earlier.len() == 2 && earlier.iter().all(|b| b.parse::<f64>().unwrap() > 0.0),
+        "{earlier:?}"
+    );
+    assert_eq!(kept, earlier);
     // With --finished-only, a run that has not finished (no arbiter summary yet) is in
     // neither file, and its seed is not paired; the kept, finished run still is.
     std::fs::rename(

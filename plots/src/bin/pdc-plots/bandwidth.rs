@@ -10,6 +10,32 @@ use launch::results::{self, mean_std, RunFinals};
 use crate::figure4::setting_order;
 use crate::{write_atomic, write_csv};
 
+/// Each setting's full communication in bits per round from an earlier `bandwidth.csv`
+/// (none if there is no such file; a file of another shape is refused with its name).
+fn earlier_full_bits(path: &Path) -> Result<BTreeMap<String, f64>, String> {
+    if !path.exists() {
+        return Ok(BTreeMap::new());
+    }
+    let (header, rows) = protocol::tables::read_csv(path).map_err(|e| e.to_string())?;
+    let col = |name: &str| {
+        header.iter().position(|h| h == name).ok_or_else(|| {
+            format!(
+                "{}: not a bandwidth table (no {name} column)",
+                path.display()
+            )
+        })
+    };
+    let (setting, full) = (col("setting")?, col("full_bits_per_round")?);
+    Ok(rows
+        .iter()
+        .filter_map(|r| {
+            let bits: f64 = r.get(full)?.parse().ok()?;
+            let setting = r.get(setting)?.to_string();
+            bits.is_finite().then_some((setting, bits))
+        })
+        .collect())
+}
+
 pub(crate) fn bandwidth(exp_dir: &Path, out: &Path, keep: Option<&Path>) -> Result<(), String> {
     let groups = results::group_runs(exp_dir).map_err(|e| e.to_string())?;
     // Full communication (every agent's frame every round) is a setting's, whichever
@@ -28,6 +54,13 @@ pub(crate) fn bandwidth(exp_dir: &Path, out: &Path, keep: Option<&Path>) -> Resu
         }
     }
     let runs = crate::finals::with_kept(runs, keep)?;
+    // A setting none of whose runs has its folder here: full communication from the
+    // bandwidth.csv beside the kept finals (the table drawn when its folders were there).
+    if let Some(keep) = keep {
+        for (setting, full) in earlier_full_bits(&keep.with_file_name("bandwidth.csv"))? {
+            full_bits.entry(setting).or_insert(full);
+        }
+    }
     // A run counts once it finished.
     let mut by_key: BTreeMap<(String, String), Vec<&RunFinals>> = BTreeMap::new();
     for f in &runs {

@@ -20,6 +20,9 @@ pub(crate) struct RunCurves {
     pub method: String,
     pub seed: u64,
     pub finished: bool,
+    /// How far the run got: its last update's env steps. Carried, not read off the
+    /// series, because a kept copy's last point is the mean of its last thinned group.
+    pub env_steps: f64,
     pub facts: Option<RunFacts>,
     pub series: BTreeMap<Quantity, Series>,
 }
@@ -117,6 +120,7 @@ pub(crate) fn from_run_folders(exp_dir: &Path) -> Result<Vec<RunCurves>, String>
                     method,
                     seed,
                     finished: launch::experiment::is_finished(&dir),
+                    env_steps: last_env_steps(&series),
                     facts: run_facts(&dir),
                     series,
                 }),
@@ -125,6 +129,14 @@ pub(crate) fn from_run_folders(exp_dir: &Path) -> Result<Vec<RunCurves>, String>
         }
     }
     Ok(runs)
+}
+
+/// The env steps of a run's last update (of its paper's-quantity series; 0 if none).
+fn last_env_steps(series: &BTreeMap<Quantity, Series>) -> f64 {
+    series
+        .get(&Quantity::Paper)
+        .and_then(|s| s.last())
+        .map_or(0.0, |p| p.0)
 }
 
 fn run_facts(dir: &Path) -> Option<RunFacts> {
@@ -175,18 +187,13 @@ pub(crate) fn write(runs: &[RunCurves], out: &Path, name: &str) -> Result<(), St
     });
     write_csv(&seeds_file(out, name), &SEEDS_HEADER, rows)?;
     let rows = sorted.iter().map(|r| {
-        let steps = r
-            .series
-            .get(&Quantity::Paper)
-            .and_then(|s| s.last())
-            .map_or(0.0, |p| p.0);
         let facts = r.facts.as_ref();
         (
             &r.setting,
             &r.method,
             r.seed,
             r.finished,
-            format!("{steps:.0}"),
+            format!("{:.0}", r.env_steps),
             facts.map(|f| f.slots.to_string()).unwrap_or_default(),
             facts.map(|f| f.budget.to_string()).unwrap_or_default(),
             facts.map(|f| f.learner.clone()).unwrap_or_default(),
@@ -212,6 +219,9 @@ pub(crate) fn read(dir: &Path, name: &str) -> Result<Vec<RunCurves>, String> {
         let finished = field(3)
             .parse()
             .map_err(|_| bad(&runs_path, i + 2, "finished"))?;
+        let env_steps = field(4)
+            .parse()
+            .map_err(|_| bad(&runs_path, i + 2, "env_steps"))?;
         let facts = match (field(5).parse(), field(6).parse()) {
             (Ok(slots), Ok(budget)) => Some(RunFacts {
                 slots,
@@ -225,6 +235,7 @@ pub(crate) fn read(dir: &Path, name: &str) -> Result<Vec<RunCurves>, String> {
             method: field(1).to_string(),
             seed,
             finished,
+            env_steps,
             facts,
             series: BTreeMap::new(),
         });
@@ -282,6 +293,7 @@ mod tests {
             method: method.into(),
             seed,
             finished,
+            env_steps: 2800.0,
             facts: Some(RunFacts {
                 slots: 2,
                 budget: 10_000_000,
@@ -320,6 +332,30 @@ mod tests {
             e.contains("bad-runs.csv") && e.contains("not a runs file"),
             "{e}"
         );
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    /// A kept run says how far it got as its folder did, though its thinned series ends
+    /// on the mean of its last group (a 10 M run read back at 9 989 700, not 9 998 800).
+    #[test]
+    fn a_kept_run_is_as_far_along_as_its_folder_said() {
+        let dir = std::env::temp_dir().join(format!("pdc-seeds-far-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let mut long = run("priority", 1, true, 0.0);
+        for s in long.series.values_mut() {
+            *s = (1..=7142).map(|i| (i as f64 * 1400.0, 1.0)).collect();
+        }
+        long.env_steps = last_env_steps(&long.series);
+        assert_eq!(long.env_steps, 9_998_800.0);
+        write(std::slice::from_ref(&long), &dir, "far").unwrap();
+        let kept = read(&dir, "far").unwrap();
+        assert_eq!(kept[0].env_steps, 9_998_800.0);
+        assert!(kept[0].series[&Quantity::Paper].last().unwrap().0 < 9_998_800.0);
+        // Written again from the kept copy, it still says so.
+        let again = dir.join("again");
+        std::fs::create_dir_all(&again).unwrap();
+        write(&kept, &again, "far").unwrap();
+        assert_eq!(read(&again, "far").unwrap()[0].env_steps, 9_998_800.0);
         std::fs::remove_dir_all(&dir).unwrap();
     }
 
