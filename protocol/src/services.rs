@@ -544,12 +544,20 @@ mod tests {
             iox.global.creation_timeout = std::time::Duration::ZERO;
             let start = Arc::new(Barrier::new(nodes));
             let opened = Arc::new(Barrier::new(nodes));
+            // Nodes are made one at a time: the zero timeout would fail a node that opens
+            // the node-counter segment while another creates it (the same race, at node
+            // creation, in `UnableToGenerateUniqueNodeId`), and this test is about services.
+            let one_at_a_time = Arc::new(std::sync::Mutex::new(()));
             let handles: Vec<_> = (0..nodes)
                 .map(|i| {
                     let (iox, config) = (iox.clone(), config.clone());
                     let (start, opened) = (start.clone(), opened.clone());
+                    let one_at_a_time = one_at_a_time.clone();
                     std::thread::spawn(move || {
-                        let node = create_node(&iox, &format!("node{i}")).unwrap();
+                        let node = {
+                            let _turn = one_at_a_time.lock().unwrap();
+                            create_node(&iox, &format!("node{i}")).unwrap()
+                        };
                         start.wait();
                         let services = Services::open(&node, &config).map(|_| ());
                         // Hold the services until all have them: a service whose last
