@@ -14,7 +14,7 @@
 
 use std::path::Path;
 
-use iceoryx2::node::Node;
+use iceoryx2::node::{Node, NodeCreationFailure};
 use iceoryx2::prelude::*;
 use iceoryx2::service::builder::event::{EventCreateError, EventOpenError, EventOpenOrCreateError};
 use iceoryx2::service::builder::publish_subscribe::{
@@ -67,11 +67,12 @@ pub fn iox_config(prefix: &str) -> Result<iceoryx2::config::Config, ServiceError
 pub fn create_node(iox: &iceoryx2::config::Config, name: &str) -> Result<Node<Ipc>, ServiceError> {
     let node_name =
         NodeName::new(name).map_err(|e| ServiceError::iox(format!("node name {name:?}"), e))?;
-    let node = NodeBuilder::new()
-        .name(&node_name)
-        .config(iox)
-        .create::<Ipc>()
-        .map_err(|e| ServiceError::iox(format!("create node {name}"), e))?;
+    let node = open_retrying(&format!("create node {name}"), || {
+        Ok(NodeBuilder::new()
+            .name(&node_name)
+            .config(iox)
+            .create::<Ipc>())
+    })?;
     restrict_global_mgmt(iox);
     let _ = ORPHAN_WATCH.set((iox.clone(), parent_pid()));
     Ok(node)
@@ -240,6 +241,20 @@ impl CreationRace for EventOpenOrCreateError {
             }
             Self::SystemInFlux => true,
         }
+    }
+}
+
+// A node's id comes from the deployment's node counter (`…global_mgmt`), which the
+// first node creates and the others open (iceoryx2 0.10, `unique_id_generator`): a node
+// that meets the counter in creation for longer than the `creation_timeout` gets
+// `UnableToGenerateUniqueNodeId`, and one that meets it as the last process of a crashed
+// run removes it ([`clean_up_if_orphaned`]) gets `SystemCorrupted`. Both pass.
+impl CreationRace for NodeCreationFailure {
+    fn is_creation_race(&self) -> bool {
+        matches!(
+            self,
+            Self::UnableToGenerateUniqueNodeId | Self::SystemCorrupted
+        )
     }
 }
 
@@ -544,20 +559,12 @@ mod tests {
             iox.global.creation_timeout = std::time::Duration::ZERO;
             let start = Arc::new(Barrier::new(nodes));
             let opened = Arc::new(Barrier::new(nodes));
-            // Nodes are made one at a time: the zero timeout would fail a node that opens
-            // the node-counter segment while another creates it (the same race, at node
-            // creation, in `UnableToGenerateUniqueNodeId`), and this test is about services.
-            let one_at_a_time = Arc::new(std::sync::Mutex::new(()));
             let handles: Vec<_> = (0..nodes)
                 .map(|i| {
                     let (iox, config) = (iox.clone(), config.clone());
                     let (start, opened) = (start.clone(), opened.clone());
-                    let one_at_a_time = one_at_a_time.clone();
                     std::thread::spawn(move || {
-                        let node = {
-                            let _turn = one_at_a_time.lock().unwrap();
-                            create_node(&iox, &format!("node{i}")).unwrap()
-                        };
+                        let node = create_node(&iox, &format!("node{i}")).unwrap();
                         start.wait();
                         let services = Services::open(&node, &config).map(|_| ());
                         // Hold the services until all have them: a service whose last
@@ -572,15 +579,59 @@ mod tests {
                     panic!("round {round}: {e}");
                 }
             }
-            let _ = clean_dead_nodes(&iox);
-            for entry in std::fs::read_dir("/dev/shm")
-                .into_iter()
-                .flatten()
-                .flatten()
-            {
-                if entry.file_name().to_string_lossy().starts_with(&prefix) {
-                    let _ = std::fs::remove_file(entry.path());
-                }
+            remove_shm_files(&iox, &prefix);
+        }
+    }
+
+    /// A deployment's first node creates its node counter (`…global_mgmt`) and the others
+    /// open it. A node that finds the counter still in creation (iceoryx2 makes it
+    /// write-only until it is initialised) past its `creation_timeout` fails with
+    /// `UnableToGenerateUniqueNodeId` (seen in CI on a loaded machine); it must get its
+    /// node once the creator finishes. Here the creator is held mid-creation by hand.
+    #[test]
+    fn a_node_that_finds_the_node_counter_in_creation_waits_for_it() {
+        use std::os::unix::fs::PermissionsExt;
+        let dir = std::env::temp_dir().join(format!("pdc-node-race-{}", std::process::id()));
+        let prefix = deployment_prefix(&dir);
+        let mut iox = iox_config(&prefix).unwrap();
+        iox.global.creation_timeout = std::time::Duration::ZERO;
+        // The counter as its creator leaves it, then as it is while in creation.
+        drop(create_node(&iox, "first").unwrap());
+        let counter = std::fs::read_dir("/dev/shm")
+            .unwrap()
+            .flatten()
+            .map(|e| e.path())
+            .find(|p| {
+                let name = p.file_name().unwrap().to_string_lossy();
+                name.starts_with(&prefix) && name.ends_with(".global_mgmt")
+            })
+            .expect("the first node created the node counter");
+        let initialised = std::fs::read(&counter).unwrap();
+        std::fs::write(&counter, vec![0u8; initialised.len()]).unwrap();
+        std::fs::set_permissions(&counter, std::fs::Permissions::from_mode(0o200)).unwrap();
+
+        let second = {
+            let iox = iox.clone();
+            std::thread::spawn(move || create_node(&iox, "second").map(|_| ()))
+        };
+        std::thread::sleep(std::time::Duration::from_millis(300));
+        std::fs::write(&counter, &initialised).unwrap();
+        std::fs::set_permissions(&counter, std::fs::Permissions::from_mode(0o600)).unwrap();
+        let second = second.join().unwrap();
+        remove_shm_files(&iox, &prefix);
+        second.expect("the node is created once its counter is");
+    }
+
+    /// What a test's deployment left in /dev/shm.
+    fn remove_shm_files(iox: &iceoryx2::config::Config, prefix: &str) {
+        let _ = clean_dead_nodes(iox);
+        for entry in std::fs::read_dir("/dev/shm")
+            .into_iter()
+            .flatten()
+            .flatten()
+        {
+            if entry.file_name().to_string_lossy().starts_with(prefix) {
+                let _ = std::fs::remove_file(entry.path());
             }
         }
     }
