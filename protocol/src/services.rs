@@ -247,8 +247,9 @@ impl CreationRace for EventOpenOrCreateError {
 // A node's id comes from the deployment's node counter (`…global_mgmt`), which the
 // first node creates and the others open (iceoryx2 0.10, `unique_id_generator`): a node
 // that meets the counter in creation for longer than the `creation_timeout` gets
-// `UnableToGenerateUniqueNodeId`, and one that meets it as the last process of a crashed
-// run removes it ([`clean_up_if_orphaned`]) gets `SystemCorrupted`. Both pass.
+// `UnableToGenerateUniqueNodeId`. A node's liveness token is a file it creates and then
+// locks; another process's survey of dead nodes that finds it in between removes it as a
+// dead node's, and the node gets `SystemCorrupted`. Both pass on a second try.
 impl CreationRace for NodeCreationFailure {
     fn is_creation_race(&self) -> bool {
         matches!(
