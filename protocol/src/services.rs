@@ -248,8 +248,8 @@ impl CreationRace for EventOpenOrCreateError {
 // first node creates and the others open (iceoryx2 0.10, `unique_id_generator`): a node
 // that meets the counter in creation for longer than the `creation_timeout` gets
 // `UnableToGenerateUniqueNodeId`. A node's liveness token is a file it creates and then
-// locks; another process's survey of dead nodes that finds it in between removes it as a
-// dead node's, and the node gets `SystemCorrupted`. Both pass on a second try.
+// locks: one removed in between (only another process's cleanup does that) gives
+// `SystemCorrupted`, and a second try makes a new one.
 impl CreationRace for NodeCreationFailure {
     fn is_creation_race(&self) -> bool {
         matches!(
