@@ -385,4 +385,4 @@ impl Waiter {
 }
 
 #[cfg(test)]
-mod tests;
+pub(crate) mod tests;

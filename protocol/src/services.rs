@@ -626,15 +626,7 @@ mod tests {
     /// What a test's deployment left in /dev/shm.
     fn remove_shm_files(iox: &iceoryx2::config::Config, prefix: &str) {
         let _ = clean_dead_nodes(iox);
-        for entry in std::fs::read_dir("/dev/shm")
-            .into_iter()
-            .flatten()
-            .flatten()
-        {
-            if entry.file_name().to_string_lossy().starts_with(prefix) {
-                let _ = std::fs::remove_file(entry.path());
-            }
-        }
+        crate::peers::tests::remove_prefix_files(prefix);
     }
 
     #[test]

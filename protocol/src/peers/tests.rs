@@ -239,7 +239,7 @@ fn test_waiter(
 }
 
 /// Removes what iceoryx2 keeps of a test's prefix once its nodes are dropped.
-fn remove_prefix_files(prefix: &str) {
+pub(crate) fn remove_prefix_files(prefix: &str) {
     for entry in std::fs::read_dir("/dev/shm")
         .into_iter()
         .flatten()
