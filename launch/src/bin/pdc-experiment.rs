@@ -374,7 +374,12 @@ impl<'a> Runner<'a> {
             .spawn()
             .map_err(|e| format!("cannot start {}: {e}", self.args.deploy.display()))?;
         let how = match state {
-            RunState::Resumable(step) => format!("resumed from step {step}"),
+            // The checkpoint's step counts each of the E instances' steps once.
+            RunState::Resumable(step) => format!(
+                "resumed from step {step} of each of its {} instances ({:.2}M env steps)",
+                run.config.n_envs,
+                (step * run.config.n_envs as u64) as f64 / 1e6
+            ),
             _ => "started".to_string(),
         };
         eprintln!("experiment: {} {how} (pid {})", run.name, child.id());
