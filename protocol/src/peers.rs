@@ -385,4 +385,4 @@ impl Waiter {
 }
 
 #[cfg(test)]
-pub(crate) mod tests;
+mod tests;

@@ -238,19 +238,6 @@ fn test_waiter(
     .announcing_in(dir, me)
 }
 
-/// Removes what iceoryx2 keeps of a test's prefix once its nodes are dropped.
-pub(crate) fn remove_prefix_files(prefix: &str) {
-    for entry in std::fs::read_dir("/dev/shm")
-        .into_iter()
-        .flatten()
-        .flatten()
-    {
-        if entry.file_name().to_string_lossy().starts_with(prefix) {
-            let _ = std::fs::remove_file(entry.path());
-        }
-    }
-}
-
 fn test_dir(name: &str) -> std::path::PathBuf {
     let dir = std::env::temp_dir().join(format!("pdc-peers-{name}-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
@@ -289,7 +276,7 @@ fn a_long_wait_is_announced_and_its_announcement_removed_on_a_good_end() {
     );
     assert!(!dir.join("world").exists(), "removed after a good end");
     drop(w);
-    remove_prefix_files(&prefix);
+    crate::services::tests::remove_prefix_files(&prefix);
     let _ = std::fs::remove_dir_all(&dir);
 }
 
@@ -333,6 +320,6 @@ fn a_silent_end_keeps_the_announcement_with_its_verdict() {
         })
     );
     drop((w, _agent));
-    remove_prefix_files(&prefix);
+    crate::services::tests::remove_prefix_files(&prefix);
     let _ = std::fs::remove_dir_all(&dir);
 }
