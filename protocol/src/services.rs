@@ -262,9 +262,9 @@ impl CreationRace for NodeCreationFailure {
 /// How long [`open_retrying`] keeps trying through creation races before it gives up.
 const OPEN_RETRY_FOR: std::time::Duration = std::time::Duration::from_secs(10);
 
-/// Opens (or creates) a service, trying again for up to [`OPEN_RETRY_FOR`] while another
-/// process of the deployment is creating it at the same moment ([`CreationRace`]), which
-/// is not a failure; any other error fails at once.
+/// Opens (or creates) a service or a node, trying again for up to [`OPEN_RETRY_FOR`] while
+/// another process of the deployment is creating what it needs at the same moment
+/// ([`CreationRace`]), which is not a failure; any other error fails at once.
 fn open_retrying<T, E: CreationRace + std::fmt::Debug>(
     what: &str,
     mut open: impl FnMut() -> Result<Result<T, E>, ServiceError>,

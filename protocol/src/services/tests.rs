@@ -74,6 +74,8 @@ fn a_service_another_process_is_creating_is_a_race_not_a_failure() {
         EventOpenError::DoesNotSupportRequestedAmountOfListeners
     )
     .is_creation_race());
+    assert!(NodeCreationFailure::UnableToGenerateUniqueNodeId.is_creation_race());
+    assert!(!NodeCreationFailure::InsufficientPermissions.is_creation_race());
 }
 
 /// Every process of a deployment opens the same services at start-up. With iceoryx2's
