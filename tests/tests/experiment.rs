@@ -526,9 +526,11 @@ fn pdc_plots_reads_a_tiny_experiment_as_its_runs_wrote_it() {
 /// `launch/reproduce.sh --experiment` on a tiny real grid (two settings, both methods,
 /// two seeds): it trains every run, evaluates each, and writes Figure 4 (whose CSV is
 /// the runs' own metrics), Figure 5 and the animation of the Multiwalker run, the
-/// bandwidth table and the evaluations; `--report` then redraws from what is there
-/// without training or evaluating anything again, and evaluates and tables a seed that
-/// another experiment file of the same name added to the folder.
+/// bandwidth table and the evaluations; the same command again on the same runs root,
+/// and `--report`, then redraw from what is there without training or evaluating
+/// anything again (issue 30's `reproduce.sh --budget full` rerun, at a tiny budget), and
+/// `--report` evaluates and tables a seed that another experiment file of the same name
+/// added to the folder.
 #[test]
 fn reproduce_trains_evaluates_and_draws_a_tiny_grid() {
     let base = run_dir("reproduce-tiny");
@@ -657,22 +659,29 @@ fn reproduce_trains_evaluates_and_draws_a_tiny_grid() {
     }
     assert_eq!(checked, 4, "two settings × two methods: {rows:?}");
 
-    // --report: nothing trains or evaluates again; the figures are drawn anew.
-    let before = std::fs::metadata(runs.join("coverage-3-priority-s1/metrics-agent-0.csv"))
-        .unwrap()
-        .modified()
-        .unwrap();
-    std::fs::remove_file(results.join("figure4.csv")).unwrap();
-    let o = reproduce(&["--report"]);
-    let stderr = String::from_utf8_lossy(&o.stderr);
-    assert!(o.status.success(), "{stderr}");
-    assert!(!stderr.contains("evaluating"), "{stderr}");
-    assert!(results.join("figure4.csv").exists());
-    let after = std::fs::metadata(runs.join("coverage-3-priority-s1/metrics-agent-0.csv"))
-        .unwrap()
-        .modified()
-        .unwrap();
-    assert_eq!(before, after, "--report trained nothing");
+    // The same command again on the same runs root (a later stretch of work, the grid
+    // done) and then --report: neither trains nor evaluates again; both draw anew.
+    let trained = |run: &str| {
+        std::fs::metadata(runs.join(run).join("metrics-agent-0.csv"))
+            .unwrap()
+            .modified()
+            .unwrap()
+    };
+    let before: Vec<_> = ["coverage-3-priority-s1", "multiwalker-3-roundrobin-s2"]
+        .map(trained)
+        .to_vec();
+    for args in [&["--jobs", "2"][..], &["--report"]] {
+        std::fs::remove_file(results.join("figure4.csv")).unwrap();
+        let o = reproduce(args);
+        let stderr = String::from_utf8_lossy(&o.stderr);
+        assert!(o.status.success(), "{args:?}: {stderr}");
+        assert!(!stderr.contains("evaluating"), "{args:?}: {stderr}");
+        assert!(results.join("figure4.csv").exists(), "{args:?} drew");
+        let after: Vec<_> = ["coverage-3-priority-s1", "multiwalker-3-roundrobin-s2"]
+            .map(trained)
+            .to_vec();
+        assert_eq!(before, after, "{args:?} trained nothing");
+    }
 
     // A seed added to one setting by another experiment file of the same name shares the
     // folder: once it has run, --report evaluates it (and only it) and tables it.
