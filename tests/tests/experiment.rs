@@ -667,9 +667,8 @@ fn reproduce_trains_evaluates_and_draws_a_tiny_grid() {
             .modified()
             .unwrap()
     };
-    let before: Vec<_> = ["coverage-3-priority-s1", "multiwalker-3-roundrobin-s2"]
-        .map(trained)
-        .to_vec();
+    let watched = ["coverage-3-priority-s1", "multiwalker-3-roundrobin-s2"];
+    let before = watched.map(trained);
     for args in [&["--jobs", "2"][..], &["--report"]] {
         std::fs::remove_file(results.join("figure4.csv")).unwrap();
         let o = reproduce(args);
@@ -677,10 +676,7 @@ fn reproduce_trains_evaluates_and_draws_a_tiny_grid() {
         assert!(o.status.success(), "{args:?}: {stderr}");
         assert!(!stderr.contains("evaluating"), "{args:?}: {stderr}");
         assert!(results.join("figure4.csv").exists(), "{args:?} drew");
-        let after: Vec<_> = ["coverage-3-priority-s1", "multiwalker-3-roundrobin-s2"]
-            .map(trained)
-            .to_vec();
-        assert_eq!(before, after, "{args:?} trained nothing");
+        assert_eq!(before, watched.map(trained), "{args:?} trained nothing");
     }
 
     // A seed added to one setting by another experiment file of the same name shares the
