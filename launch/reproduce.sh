@@ -15,8 +15,9 @@
 # short: 1 M env steps per run (launch/experiments/figure4-short.toml), full: the
 # paper's 10 M (figure4.toml). Everything resumes: rerun the same command after any
 # interruption and finished runs and evaluations are skipped, interrupted runs resume
-# from their checkpoints. Exit: 0, 1 (a run or evaluation failed), 2 (bad arguments),
-# 130 (interrupted).
+# from their checkpoints. Drawn midway (--report while runs are under way), the tables
+# hold the finished runs only. Exit: 0, 1 (a run or evaluation failed, or a run has not
+# finished), 2 (bad arguments), 130 (interrupted).
 set -euo pipefail
 ROOT=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
 usage="usage: launch/reproduce.sh [--budget short|full | --experiment FILE] [--jobs J] [--episodes K] [--slurm | --report]"
@@ -82,7 +83,7 @@ for run in "$RUNS"/*-s*/; do
     run=${run%/}
     [ -f "$run/config.toml" ] || continue
     if ! grep -qxF "$run" <<<"$finished"; then
-        echo "reproduce: $run has not finished; not evaluated" >&2
+        echo "reproduce: $run has not finished; not evaluated, not in the finals" >&2
         failed=1
         continue
     fi
@@ -104,10 +105,12 @@ keep_curves=() keep_finals=()
 [ -f "$RESULTS/figure4-seeds.csv" ] && keep_curves=(--keep "$RESULTS")
 [ -f "$RESULTS/finals.csv" ] && keep_finals=(--keep "$RESULTS/finals.csv")
 "$plots" figure4 "$RUNS" --out "$RESULTS" --name figure4 "${keep_curves[@]}"
-# Per run its finals (paper's quantity, returns, evaluation, bits per round) and per
-# setting the same-seed differences priority - round-robin with their 95 % interval;
-# the bandwidth table from those finals.
-"$plots" finals "$RUNS" --out "$RESULTS" "${keep_finals[@]}" >"$RESULTS/paired.txt"
+# Per finished run its finals (paper's quantity, returns, evaluation, bits per round)
+# and per setting the same-seed differences priority - round-robin with their 95 %
+# interval; the bandwidth table from those finals. A run still under way is left out
+# (its last tenth is not that of the budget; figure 4 leaves it out the same way once
+# its setting has a finished run), so that a grid drawn midway tables only what ended.
+"$plots" finals "$RUNS" --out "$RESULTS" --finished-only "${keep_finals[@]}" >"$RESULTS/paired.txt"
 "$plots" bandwidth "$RUNS" --out "$RESULTS" --keep "$RESULTS/finals.csv"
 for setting in multiwalker-3 multiwalker-6; do
     run=$RUNS/$setting-priority-s1

@@ -530,7 +530,7 @@ fn pdc_plots_reads_a_tiny_experiment_as_its_runs_wrote_it() {
 /// and `--report`, then redraw from what is there without training or evaluating
 /// anything again (issue 30's `reproduce.sh --budget full` rerun, at a tiny budget), and
 /// `--report` evaluates and tables a seed that another experiment file of the same name
-/// added to the folder.
+/// added to the folder, but not a run still under way.
 #[test]
 fn reproduce_trains_evaluates_and_draws_a_tiny_grid() {
     let base = run_dir("reproduce-tiny");
@@ -708,6 +708,76 @@ fn reproduce_trains_evaluates_and_draws_a_tiny_grid() {
         rows.iter().any(|r| r[col("seed")] == "3"),
         "seed 3 in the finals: {rows:?}"
     );
+
+    // A run still under way (here stopped by SIGTERM past a checkpoint, as a stretch of
+    // work ends) is not tabled: --report says so, exits 1, and the finals and paired
+    // differences stay those of the finished runs.
+    let longer: Vec<&str> = sets
+        .iter()
+        .map(|s| {
+            if s.starts_with("steps=") {
+                "steps=4000"
+            } else {
+                s
+            }
+        })
+        .chain(["learn.checkpoint_every=1"])
+        .collect();
+    let under_way = base.join("tiny-grid-s4.toml");
+    std::fs::write(
+        &under_way,
+        format!(
+            "name = \"tiny-grid\"\nconfigs = {:?}\nseeds = [4]\nset = {longer:?}\n",
+            &configs[..1]
+        ),
+    )
+    .unwrap();
+    let run4 = runs.join("coverage-3-priority-s4");
+    let mut child = Command::new(root().join("launch/experiment.sh"))
+        .arg(&under_way)
+        .env("PDC_BIN_DIR", bin_dir())
+        .env("PDC_RUNS_ROOT", &runs_root)
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let start = Instant::now();
+    while newest_common_checkpoint(&run4).is_none() {
+        assert!(start.elapsed() < Duration::from_secs(200), "no checkpoint");
+        assert!(
+            child.try_wait().unwrap().is_none(),
+            "ended before the SIGTERM"
+        );
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    assert!(Command::new("kill")
+        .args(["-TERM", &child.id().to_string()])
+        .status()
+        .unwrap()
+        .success());
+    let o = finish(child, Duration::from_secs(60));
+    assert_eq!(
+        o.status.code(),
+        Some(130),
+        "{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    let o = reproduce(&["--report"]);
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(1), "{stderr}");
+    assert!(
+        stderr.contains(&format!("{} has not finished", run4.display())),
+        "{stderr}"
+    );
+    assert!(!stderr.contains("evaluating"), "{stderr}");
+    let (header, rows) = read_csv(&results.join("finals.csv"));
+    let col = |name: &str| header.iter().position(|h| h == name).unwrap();
+    let seeds: Vec<&str> = rows.iter().map(|r| r[col("seed")].as_str()).collect();
+    assert!(
+        !seeds.contains(&"4"),
+        "the run under way is not tabled: {rows:?}"
+    );
+    assert!(seeds.contains(&"3"), "the finished runs are: {rows:?}");
 }
 
 /// A Slurm task preempted while its run is under way: Slurm sends the batch script
