@@ -523,6 +523,35 @@ fn pdc_plots_reads_a_tiny_experiment_as_its_runs_wrote_it() {
     assert!(paired.iter().any(|r| r[col("seed")] == "2"), "{paired:?}");
 }
 
+/// Waits (bounded) until the run folder `run` has a common checkpoint at step `min_step`
+/// or later, then stops `child` by SIGTERM, as a stretch of work or Slurm ends it, and
+/// checks it exited 130. Returns the newest common checkpoint seen before the signal.
+fn sigterm_past_checkpoint(mut child: Child, run: &Path, min_step: u64) -> u64 {
+    let start = Instant::now();
+    while newest_common_checkpoint(run).is_none_or(|s| s < min_step) {
+        assert!(start.elapsed() < Duration::from_secs(200), "no checkpoints");
+        assert!(
+            child.try_wait().unwrap().is_none(),
+            "ended before the SIGTERM"
+        );
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    let seen = newest_common_checkpoint(run).unwrap();
+    assert!(Command::new("kill")
+        .args(["-TERM", &child.id().to_string()])
+        .status()
+        .unwrap()
+        .success());
+    let o = finish(child, Duration::from_secs(60));
+    assert_eq!(
+        o.status.code(),
+        Some(130),
+        "{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    seen
+}
+
 /// `launch/reproduce.sh --experiment` on a tiny real grid (two settings, both methods,
 /// two seeds): it trains every run, evaluates each, and writes Figure 4 (whose CSV is
 /// the runs' own metrics), Figure 5 and the animation of the Multiwalker run, the
@@ -733,7 +762,7 @@ fn reproduce_trains_evaluates_and_draws_a_tiny_grid() {
     )
     .unwrap();
     let run4 = runs.join("coverage-3-priority-s4");
-    let mut child = Command::new(root().join("launch/experiment.sh"))
+    let child = Command::new(root().join("launch/experiment.sh"))
         .arg(&under_way)
         .env("PDC_BIN_DIR", bin_dir())
         .env("PDC_RUNS_ROOT", &runs_root)
@@ -741,27 +770,7 @@ fn reproduce_trains_evaluates_and_draws_a_tiny_grid() {
         .stderr(Stdio::piped())
         .spawn()
         .unwrap();
-    let start = Instant::now();
-    while newest_common_checkpoint(&run4).is_none() {
-        assert!(start.elapsed() < Duration::from_secs(200), "no checkpoint");
-        assert!(
-            child.try_wait().unwrap().is_none(),
-            "ended before the SIGTERM"
-        );
-        std::thread::sleep(Duration::from_millis(5));
-    }
-    assert!(Command::new("kill")
-        .args(["-TERM", &child.id().to_string()])
-        .status()
-        .unwrap()
-        .success());
-    let o = finish(child, Duration::from_secs(60));
-    assert_eq!(
-        o.status.code(),
-        Some(130),
-        "{}",
-        String::from_utf8_lossy(&o.stderr)
-    );
+    sigterm_past_checkpoint(child, &run4, 0);
     let o = reproduce(&["--report"]);
     let stderr = String::from_utf8_lossy(&o.stderr);
     assert_eq!(o.status.code(), Some(1), "{stderr}");
@@ -807,30 +816,8 @@ fn a_slurm_task_preempted_mid_run_resumes_losing_at_most_one_checkpoint_interval
 
     let cut = base.join("cut");
     let run = cut.join("tiny/smoke-s3");
-    let mut child = task(&cut).spawn().unwrap();
-    let start = Instant::now();
     // Past its second common checkpoint, so that a checkpoint, not the start, is resumed.
-    while newest_common_checkpoint(&run).is_none_or(|s| s < 200) {
-        assert!(start.elapsed() < Duration::from_secs(200), "no checkpoints");
-        assert!(
-            child.try_wait().unwrap().is_none(),
-            "ended before the SIGTERM"
-        );
-        std::thread::sleep(Duration::from_millis(5));
-    }
-    let seen = newest_common_checkpoint(&run).unwrap();
-    assert!(Command::new("kill")
-        .args(["-TERM", &child.id().to_string()])
-        .status()
-        .unwrap()
-        .success());
-    let o = finish(child, Duration::from_secs(60));
-    assert_eq!(
-        o.status.code(),
-        Some(130),
-        "{}",
-        String::from_utf8_lossy(&o.stderr)
-    );
+    let seen = sigterm_past_checkpoint(task(&cut).spawn().unwrap(), &run, 200);
     assert!(
         !run.join("world_summary.toml").exists(),
         "stopped before the end"
