@@ -135,15 +135,15 @@ pub(crate) fn bandwidth(exp_dir: &Path, out: &Path, keep: Option<&Path>) -> Resu
             format!("{bits:.1}"),
             shown(full, ""),
             shown(100.0 * saving, " %"),
-            format!("{p:.1} ± {ps:.1}"),
-            format!("{r:.1} ± {rs:.1}"),
+            over_seeds(p, ps, seeds),
+            over_seeds(r, rs, seeds),
             shown(er, ""),
             shown(ed, " m"),
         ]);
     }
     let mut md = protocol::tables::markdown(&md_header, &md_rows);
     md.push_str(
-        "\nBits on air per round: the 3N-bit priority aggregate (priority method) plus 136 bits per observation frame sent (postcard: sender id + 4 × f32). Final values: the mean over each finished run's last tenth of updates, then mean ± std over seeds. Evaluation: each run's latest `eval-STEP/eval.csv` (launch/evaluate.sh), mean over episodes, then over seeds.\n",
+        "\nBits on air per round: the 3N-bit priority aggregate (priority method) plus 136 bits per observation frame sent (postcard: sender id + 4 × f32). Final values: the mean over each finished run's last tenth of updates, then mean ± std over seeds (a setting with one seed shows its value). Evaluation: each run's latest `eval-STEP/eval.csv` (launch/evaluate.sh), mean over episodes, then over seeds.\n",
     );
     let header = [
         "setting",
@@ -163,4 +163,24 @@ pub(crate) fn bandwidth(exp_dir: &Path, out: &Path, keep: Option<&Path>) -> Resu
     write_atomic(&out.join("bandwidth.md"), md.as_bytes())?;
     println!("{}", out.join("bandwidth.md").display());
     Ok(())
+}
+
+/// A final value over seeds as the table shows it: mean ± std, or the one seed's value
+/// named as such (the std of one value is 0, which would read as no spread).
+fn over_seeds(mean: f64, std: f64, seeds: usize) -> String {
+    match seeds {
+        1 => format!("{mean:.1} (one seed)"),
+        _ => format!("{mean:.1} ± {std:.1}"),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::over_seeds;
+
+    #[test]
+    fn one_seed_is_named_not_given_a_zero_spread() {
+        assert_eq!(over_seeds(65.98, 0.0, 1), "66.0 (one seed)");
+        assert_eq!(over_seeds(186.17, 56.04, 3), "186.2 ± 56.0");
+    }
 }
