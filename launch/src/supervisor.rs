@@ -49,6 +49,17 @@ pub struct RunRequest {
 pub const LOCK_FILE: &str = ".deploy.lock";
 /// Columns of `processes.csv`: a row per process that ended.
 const PROCESSES_HEADER: [&str; 4] = ["name", "pid", "exit_code", "ended_unix_ms"];
+/// Columns of `starts.csv`: a row per start of the deployment (fresh or `--resume`).
+const STARTS_HEADER: [&str; 8] = [
+    "unix_ms",
+    "from_step",
+    "host",
+    "cpu_model",
+    "simd",
+    "cpus",
+    "kernel",
+    "deployctl_version",
+];
 
 fn now_ms() -> u128 {
     SystemTime::now()
@@ -194,6 +205,7 @@ async fn supervise(request: RunRequest) -> Result<u8, Exit> {
     };
     let out = &deployment.out;
     let iox_config = lay_out_folder(out)?;
+    deployment.record_start(resume)?;
 
     let restarts = config.supervise.restarts;
     let mut reaped = JoinSet::new();

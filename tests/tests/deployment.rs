@@ -79,6 +79,26 @@ fn n3_e4_takes_every_step_and_every_agent_gets_deliveries() {
     let (_, procs) = read_csv(&out.join("processes.csv"));
     assert_eq!(procs.len(), 5);
     assert!(procs.iter().all(|p| p[2] == "0"), "{procs:?}");
+    // One start, from the beginning, naming this machine's CPU.
+    let (header, starts) = read_csv(&out.join("starts.csv"));
+    assert_eq!(starts.len(), 1, "{starts:?}");
+    let cell = |name: &str| &starts[0][header.iter().position(|c| c == name).unwrap()];
+    assert_eq!(cell("from_step"), "0");
+    let cpuinfo = std::fs::read_to_string("/proc/cpuinfo").unwrap();
+    let name = cpuinfo
+        .lines()
+        .find_map(|l| l.strip_prefix("model name"))
+        .map(|v| v.trim_start_matches([' ', '\t', ':']).to_string())
+        .unwrap();
+    assert!(
+        cell("cpu_model").starts_with(&format!("{name} (family ")),
+        "cpu_model {:?}, /proc/cpuinfo says {name:?}",
+        cell("cpu_model")
+    );
+    assert_eq!(
+        cell("cpus").parse::<usize>().ok(),
+        std::thread::available_parallelism().ok().map(|n| n.get())
+    );
     assert!(
         leftovers(&out).is_empty(),
         "left behind: {:?}",

@@ -154,6 +154,19 @@ fn a_killed_experiment_resumes_to_the_uninterrupted_files() {
                 "{run} agent {agent}"
             );
         }
+        // starts.csv: the uninterrupted run started once, the cut one twice, its second
+        // start from the step the runner said it resumed from.
+        let (_, whole_starts) = read_csv(&a.join("starts.csv"));
+        assert_eq!(whole_starts.len(), 1, "{run}: {whole_starts:?}");
+        let (header, cut_starts) = read_csv(&b.join("starts.csv"));
+        let from = header.iter().position(|c| c == "from_step").unwrap();
+        assert_eq!(cut_starts.len(), 2, "{run}: {cut_starts:?}");
+        assert_eq!(cut_starts[0][from], "0");
+        let resumed = &cut_starts[1][from];
+        assert!(
+            resumed != "0" && stderr.contains(&format!("resumed from step {resumed} of")),
+            "{run}: second start from {resumed}: {stderr}"
+        );
         assert!(leftovers(&b).is_empty());
     }
     // Two seeds, two different runs.

@@ -307,7 +307,74 @@ pub(super) fn newest_progress(log: &Path) -> Option<String> {
     Some(line[line.find("progress: ")?..].to_string())
 }
 
+/// The machine this process runs on, as `starts.csv` records it: host name; CPU model
+/// with family, model and stepping (a VM's model name alone may say only "AMD EPYC");
+/// the vector extensions libtorch picks its float kernels by (AVX2, AVX-512, FMA);
+/// CPUs this process may use; kernel release. "unknown" for what `/proc` does not say.
+fn this_machine() -> (String, String, String, usize, String) {
+    let proc_line = |path: &str| {
+        std::fs::read_to_string(path)
+            .map(|s| s.trim().to_string())
+            .unwrap_or_else(|_| "unknown".into())
+    };
+    let cpuinfo = std::fs::read_to_string("/proc/cpuinfo").unwrap_or_default();
+    // The first processor's fields (every core of one machine reports the same).
+    let field = |name: &str| {
+        cpuinfo
+            .lines()
+            .take_while(|l| !l.trim().is_empty())
+            .filter_map(|l| l.split_once(':'))
+            .find(|(key, _)| key.trim() == name)
+            .map(|(_, value)| value.trim().to_string())
+    };
+    let cpu_model = match field("model name") {
+        Some(name) => format!(
+            "{name} (family {}, model {}, stepping {})",
+            field("cpu family").unwrap_or_else(|| "?".into()),
+            field("model").unwrap_or_else(|| "?".into()),
+            field("stepping").unwrap_or_else(|| "?".into()),
+        ),
+        None => "unknown".into(),
+    };
+    let flags = field("flags").unwrap_or_default();
+    let simd = ["avx2", "fma", "avx512f", "avx512_bf16"]
+        .into_iter()
+        .filter(|f| flags.split_whitespace().any(|g| g == *f))
+        .collect::<Vec<_>>()
+        .join(" ");
+    let cpus = std::thread::available_parallelism().map_or(0, |n| n.get());
+    (
+        proc_line("/proc/sys/kernel/hostname"),
+        cpu_model,
+        simd,
+        cpus,
+        proc_line("/proc/sys/kernel/osrelease"),
+    )
+}
+
 impl Deployment {
+    /// Records this start in `starts.csv`: when, from which step (0: the beginning) and
+    /// on what machine. A resume is bit-identical only on the same machine (another
+    /// CPU's float kernels may round differently), so a reader of a run that went on
+    /// across machines needs to know which stretch ran where.
+    pub(super) fn record_start(&self, resume: Option<u64>) -> Result<(), Exit> {
+        let (host, cpu_model, simd, cpus, kernel) = this_machine();
+        self.append_row(
+            "starts.csv",
+            &STARTS_HEADER,
+            &(
+                now_ms(),
+                resume.unwrap_or(0),
+                host,
+                cpu_model,
+                simd,
+                cpus,
+                kernel,
+                env!("CARGO_PKG_VERSION"),
+            ),
+        )
+    }
+
     /// Records supervised restart `attempt` of `restarts` after the roles `failed`
     /// (the first is the cause) in `restarts.csv` and says so; returns the step it
     /// resumes from (the last common checkpoint; none: from the start).
