@@ -50,7 +50,7 @@ pub const LOCK_FILE: &str = ".deploy.lock";
 /// Columns of `processes.csv`: a row per process that ended.
 const PROCESSES_HEADER: [&str; 4] = ["name", "pid", "exit_code", "ended_unix_ms"];
 /// Columns of `starts.csv`: a row per start of the deployment (fresh or `--resume`).
-const STARTS_HEADER: [&str; 8] = [
+const STARTS_HEADER: [&str; 9] = [
     "unix_ms",
     "from_step",
     "host",
@@ -58,8 +58,13 @@ const STARTS_HEADER: [&str; 8] = [
     "simd",
     "cpus",
     "kernel",
+    "float_env",
     "deployctl_version",
 ];
+/// The environment variables that choose libtorch's float code paths (MKL's branch,
+/// ATen's vector kernels): `starts.csv` records those set, since they change a run's
+/// numbers as a CPU does (`results/cross-machine/REPORT.md`).
+const FLOAT_ENV: [&str; 2] = ["MKL_CBWR", "ATEN_CPU_CAPABILITY"];
 
 fn now_ms() -> u128 {
     SystemTime::now()

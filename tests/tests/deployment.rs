@@ -99,6 +99,12 @@ fn n3_e4_takes_every_step_and_every_agent_gets_deliveries() {
         cell("cpus").parse::<usize>().ok(),
         std::thread::available_parallelism().ok().map(|n| n.get())
     );
+    // The float code paths asked for: what this test's environment says (usually none).
+    let asked: Vec<String> = ["MKL_CBWR", "ATEN_CPU_CAPABILITY"]
+        .iter()
+        .filter_map(|v| Some(format!("{v}={}", std::env::var(v).ok()?)))
+        .collect();
+    assert_eq!(cell("float_env"), &asked.join(" "));
     assert!(
         leftovers(&out).is_empty(),
         "left behind: {:?}",
@@ -109,13 +115,24 @@ fn n3_e4_takes_every_step_and_every_agent_gets_deliveries() {
 #[test]
 fn round_robin_baseline_runs_without_priority_frames() {
     let out = run_dir("round-robin");
-    let o = deploy(
+    // With MKL's compatible branch asked for (README: runs across machines), which
+    // starts.csv records.
+    let child = deploy_command(
         &root().join("launch/configs/formation-8-roundrobin.toml"),
         &out,
         &["steps=100", "n_envs=2", "policy.kind=\"heuristic\""],
-        Duration::from_secs(60),
-    );
+    )
+    .env("MKL_CBWR", "COMPATIBLE")
+    .env_remove("ATEN_CPU_CAPABILITY")
+    .stdout(std::process::Stdio::piped())
+    .stderr(std::process::Stdio::piped())
+    .spawn()
+    .unwrap();
+    let o = wait_for_end(child, &out, Duration::from_secs(60));
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let (header, starts) = read_csv(&out.join("starts.csv"));
+    let float_env = header.iter().position(|c| c == "float_env").unwrap();
+    assert_eq!(starts[0][float_env], "MKL_CBWR=COMPATIBLE");
     let a = read_toml(&out.join("arbiter_summary.toml"));
     assert_eq!(a["priority_sent"].as_integer(), Some(0));
     assert_eq!(

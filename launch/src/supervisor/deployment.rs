@@ -353,12 +353,18 @@ fn this_machine() -> (String, String, String, usize, String) {
 }
 
 impl Deployment {
-    /// Records this start in `starts.csv`: when, from which step (0: the beginning) and
-    /// on what machine. A resume is bit-identical only on the same machine (another
-    /// CPU's float kernels may round differently), so a reader of a run that went on
-    /// across machines needs to know which stretch ran where.
+    /// Records this start in `starts.csv`: when, from which step (0: the beginning), on
+    /// what machine and with which float code paths asked for. A resume is bit-identical
+    /// only on the same machine (another CPU's float kernels may round differently), so
+    /// a reader of a run that went on across machines needs to know which stretch ran
+    /// where.
     pub(super) fn record_start(&self, resume: Option<u64>) -> Result<(), Exit> {
         let (host, cpu_model, simd, cpus, kernel) = this_machine();
+        let float_env = FLOAT_ENV
+            .iter()
+            .filter_map(|name| Some(format!("{name}={}", std::env::var(name).ok()?)))
+            .collect::<Vec<_>>()
+            .join(" ");
         self.append_row(
             "starts.csv",
             &STARTS_HEADER,
@@ -370,6 +376,7 @@ impl Deployment {
                 simd,
                 cpus,
                 kernel,
+                float_env,
                 env!("CARGO_PKG_VERSION"),
             ),
         )
