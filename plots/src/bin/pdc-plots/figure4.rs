@@ -238,19 +238,12 @@ impl Figure<'_> {
             v.dedup();
             v.join(" / ")
         };
-        let seeds = {
-            let mut v: Vec<usize> = self
-                .curves
-                .values()
-                .filter_map(|q| q.get(&self.main).map(|(s, _)| s.len()))
-                .collect();
-            v.sort();
-            v.dedup();
-            v.iter()
-                .map(|n| n.to_string())
-                .collect::<Vec<_>>()
-                .join(" / ")
-        };
+        let seeds = self
+            .seed_counts()
+            .iter()
+            .map(|n| n.to_string())
+            .collect::<Vec<_>>()
+            .join(" / ");
         let band = if seeds == "1" {
             "1 seed".to_string()
         } else {
@@ -261,6 +254,18 @@ impl Figure<'_> {
             distinct(&|f| millions(f.budget as f64)),
             distinct(&|f| f.learner.clone())
         )
+    }
+
+    /// The numbers of seeds the curves have, sorted, each once.
+    fn seed_counts(&self) -> Vec<usize> {
+        let mut v: Vec<usize> = self
+            .curves
+            .values()
+            .filter_map(|q| q.get(&self.main).map(|(s, _)| s.len()))
+            .collect();
+        v.sort();
+        v.dedup();
+        v
     }
 
     /// A panel's caption: the setting and each method's slots.
@@ -331,9 +336,13 @@ fn draw_panels<DB: DrawingBackend>(
             .light_line_style(WHITE.mix(0.0))
             .draw()
             .map_err(err)?;
+        // Where the panels differ in seeds (the title lists "3 / 5"), each curve names its own.
+        let uneven = fig.seed_counts().len() > 1;
         for (place, (method, q)) in methods.iter().enumerate() {
             let color = method_color(method, place);
-            draw_method(&mut chart, method, color, q, fig.main, fig.control)?;
+            let seeds = q.get(&fig.main).map_or(0, |(s, _)| s.len());
+            let label = legend_label(method, seeds, uneven);
+            draw_method(&mut chart, &label, method, color, q, fig.main, fig.control)?;
         }
         crate::draw_legend(&mut chart, SeriesLabelPosition::LowerRight)?;
     }
@@ -377,10 +386,20 @@ fn method_color(method: &str, place: usize) -> RGBColor {
     }
 }
 
-/// One method's curve in a panel: its mean ± std band and mean line, and for the
-/// priority method its control reward alone, dashed.
+/// A curve's legend entry: the method, and its seeds where `with_seeds`.
+fn legend_label(method: &str, seeds: usize, with_seeds: bool) -> String {
+    match (with_seeds, seeds) {
+        (false, _) => method_title(method),
+        (true, 1) => format!("{} (1 seed)", method_title(method)),
+        (true, n) => format!("{} ({n} seeds)", method_title(method)),
+    }
+}
+
+/// One method's curve in a panel, under `label`: its mean ± std band and mean line, and
+/// for the priority method its control reward alone, dashed.
 fn draw_method<'a, DB: DrawingBackend + 'a>(
     chart: &mut ChartContext<'a, DB, Cartesian2d<RangedCoordf64, RangedCoordf64>>,
+    label: &str,
     method: &str,
     color: RGBColor,
     q: &MethodCurves,
@@ -402,7 +421,7 @@ fn draw_method<'a, DB: DrawingBackend + 'a>(
                 color.stroke_width(2),
             ))
             .map_err(err)?
-            .label(method_title(method))
+            .label(label)
             .legend(move |(x, y)| {
                 // The band's shade behind the mean's line, as in the panel.
                 EmptyElement::at((x, y))
@@ -462,5 +481,12 @@ mod tests {
             .join("../launch/configs/coverage-3-priority.toml");
         let paper = Config::load(&base, &sets).unwrap().learn;
         assert_eq!(learner_label(&paper), "the paper code's learner");
+    }
+
+    #[test]
+    fn curves_name_their_seeds_where_the_panels_differ() {
+        assert_eq!(legend_label("roundrobin", 5, false), "round-robin");
+        assert_eq!(legend_label("priority", 5, true), "priority (5 seeds)");
+        assert_eq!(legend_label("roundrobin", 1, true), "round-robin (1 seed)");
     }
 }
