@@ -203,20 +203,32 @@ pub fn csv_bytes<S: AsRef<str>, R: Serialize>(
 }
 
 /// Appends one row to `path`, writing `header` first when the file is new or empty.
+///
+/// A file that starts with another header (written by an older version, whose columns
+/// differ) is not appended to: its rows would not line up with the new ones. It is set
+/// aside, renamed to `STEM.old-K.EXT` with the first free `K`, and a new file is begun,
+/// so nothing it holds is lost and a resumed run is not refused over a log file.
 pub fn append_csv_row<S: AsRef<str>>(
     path: &Path,
     header: &[S],
     row: &impl Serialize,
 ) -> Result<(), ProcessError> {
     let row = encode_row(header, row).map_err(|e| write_error(path, e))?;
-    let bytes = match fs::metadata(path).map_or(true, |m| m.len() == 0) {
-        true => {
-            let mut bytes =
-                csv_bytes(header, std::iter::empty::<()>()).map_err(|e| write_error(path, e))?;
-            bytes.extend(row);
-            bytes
-        }
-        false => row,
+    let header_bytes =
+        csv_bytes(header, std::iter::empty::<()>()).map_err(|e| write_error(path, e))?;
+    let existing = match fs::read(path) {
+        Ok(bytes) => bytes,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => Vec::new(),
+        Err(e) => return Err(ProcessError::read(path, e)),
+    };
+    let continues = !existing.is_empty() && existing.starts_with(&header_bytes);
+    if !existing.is_empty() && !continues {
+        let aside = set_aside_path(path);
+        fs::rename(path, &aside).map_err(|e| ProcessError::write(&aside, e))?;
+    }
+    let bytes = match continues {
+        true => row,
+        false => [header_bytes, row].concat(),
     };
     OpenOptions::new()
         .create(true)
@@ -224,6 +236,19 @@ pub fn append_csv_row<S: AsRef<str>>(
         .open(path)
         .and_then(|mut f| f.write_all(&bytes))
         .map_err(|e| ProcessError::write(path, e))
+}
+
+/// `dir/STEM.old-K.EXT` for the first `K` from 1 that names no file yet.
+fn set_aside_path(path: &Path) -> PathBuf {
+    let stem = path.file_stem().unwrap_or_default().to_string_lossy();
+    let ext = path
+        .extension()
+        .map(|e| format!(".{}", e.to_string_lossy()))
+        .unwrap_or_default();
+    (1..)
+        .map(|k| path.with_file_name(format!("{stem}.old-{k}{ext}")))
+        .find(|p| !p.exists())
+        .expect("some K names no file")
 }
 
 /// A Markdown table of `header` and `rows` (GitHub's pipe table, columns padded to their
@@ -328,6 +353,35 @@ mod tests {
         let (header, rows) = read_csv(&p).unwrap();
         assert_eq!(column(&header, &rows, "code"), Some(vec![0.0, 3.0]));
         assert!(append_csv_row(&p, &["name", "code"], &("x", 1u8, 2u8)).is_err());
+        fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn a_file_under_another_header_is_set_aside_not_appended_to() {
+        let dir = dir("csv-append-header");
+        let p = dir.join("starts.csv");
+        append_csv_row(&p, &["time", "host"], &(1u64, "a")).unwrap();
+        append_csv_row(&p, &["time", "host", "cpus"], &(2u64, "b", 4u8)).unwrap();
+        append_csv_row(&p, &["time", "host", "cpus"], &(3u64, "b", 4u8)).unwrap();
+        assert_eq!(
+            fs::read_to_string(&p).unwrap(),
+            "time,host,cpus\n2,b,4\n3,b,4\n"
+        );
+        assert_eq!(
+            fs::read_to_string(dir.join("starts.old-1.csv")).unwrap(),
+            "time,host\n1,a\n"
+        );
+        // A second change of header takes the next free name; the first stays.
+        append_csv_row(&p, &["time"], &(4u64,)).unwrap();
+        assert_eq!(fs::read_to_string(&p).unwrap(), "time\n4\n");
+        assert_eq!(
+            fs::read_to_string(dir.join("starts.old-2.csv")).unwrap(),
+            "time,host,cpus\n2,b,4\n3,b,4\n"
+        );
+        assert!(dir.join("starts.old-1.csv").exists());
+        // A header that is a prefix of the new one's first line is not a match.
+        append_csv_row(&p, &["time", "x"], &(5u64, 6u8)).unwrap();
+        assert_eq!(fs::read_to_string(&p).unwrap(), "time,x\n5,6\n");
         fs::remove_dir_all(&dir).unwrap();
     }
 

@@ -85,16 +85,20 @@ fn n3_e4_takes_every_step_and_every_agent_gets_deliveries() {
     let cell = |name: &str| &starts[0][header.iter().position(|c| c == name).unwrap()];
     assert_eq!(cell("from_step"), "0");
     let cpuinfo = std::fs::read_to_string("/proc/cpuinfo").unwrap();
-    let name = cpuinfo
+    // x86 Linux names the model; where /proc/cpuinfo has no such line (some ARM
+    // kernels), the row says "unknown".
+    match cpuinfo
         .lines()
         .find_map(|l| l.strip_prefix("model name"))
         .map(|v| v.trim_start_matches([' ', '\t', ':']).to_string())
-        .unwrap();
-    assert!(
-        cell("cpu_model").starts_with(&format!("{name} (family ")),
-        "cpu_model {:?}, /proc/cpuinfo says {name:?}",
-        cell("cpu_model")
-    );
+    {
+        Some(name) => assert!(
+            cell("cpu_model").starts_with(&format!("{name} (family ")),
+            "cpu_model {:?}, /proc/cpuinfo says {name:?}",
+            cell("cpu_model")
+        ),
+        None => assert_eq!(cell("cpu_model"), "unknown"),
+    }
     assert_eq!(
         cell("cpus").parse::<usize>().ok(),
         std::thread::available_parallelism().ok().map(|n| n.get())

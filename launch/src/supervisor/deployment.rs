@@ -311,7 +311,16 @@ pub(super) fn newest_progress(log: &Path) -> Option<String> {
 /// with family, model and stepping (a VM's model name alone may say only "AMD EPYC");
 /// the vector extensions libtorch picks its float kernels by (AVX2, AVX-512, FMA);
 /// CPUs this process may use; kernel release. "unknown" for what `/proc` does not say.
-fn this_machine() -> (String, String, String, usize, String) {
+struct Machine {
+    host: String,
+    cpu_model: String,
+    simd: String,
+    cpus: usize,
+    kernel: String,
+}
+
+/// Reads [`Machine`] from `/proc` (and the CPUs this process may use).
+fn this_machine() -> Machine {
     let proc_line = |path: &str| {
         std::fs::read_to_string(path)
             .map(|s| s.trim().to_string())
@@ -343,13 +352,13 @@ fn this_machine() -> (String, String, String, usize, String) {
         .collect::<Vec<_>>()
         .join(" ");
     let cpus = std::thread::available_parallelism().map_or(0, |n| n.get());
-    (
-        proc_line("/proc/sys/kernel/hostname"),
+    Machine {
+        host: proc_line("/proc/sys/kernel/hostname"),
         cpu_model,
         simd,
         cpus,
-        proc_line("/proc/sys/kernel/osrelease"),
-    )
+        kernel: proc_line("/proc/sys/kernel/osrelease"),
+    }
 }
 
 impl Deployment {
@@ -359,7 +368,13 @@ impl Deployment {
     /// a reader of a run that went on across machines needs to know which stretch ran
     /// where.
     pub(super) fn record_start(&self, resume: Option<u64>) -> Result<(), Exit> {
-        let (host, cpu_model, simd, cpus, kernel) = this_machine();
+        let Machine {
+            host,
+            cpu_model,
+            simd,
+            cpus,
+            kernel,
+        } = this_machine();
         let float_env = FLOAT_ENV
             .iter()
             .filter_map(|name| Some(format!("{name}={}", std::env::var(name).ok()?)))
