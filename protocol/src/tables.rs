@@ -379,7 +379,7 @@ mod tests {
             "time,host,cpus\n2,b,4\n3,b,4\n"
         );
         assert!(dir.join("starts.old-1.csv").exists());
-        // A header that is a prefix of the new one's first line is not a match.
+        // An old header that begins the new one ("time" of "time,x") is another header.
         append_csv_row(&p, &["time", "x"], &(5u64, 6u8)).unwrap();
         assert_eq!(fs::read_to_string(&p).unwrap(), "time,x\n5,6\n");
         fs::remove_dir_all(&dir).unwrap();
